@@ -1,0 +1,24 @@
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+SHARED_DATA = Path(os.environ.get('PCDET_SOT_SHARED_DATA', REPO_ROOT.parent / 'shared' / 'data'))
+KITTI_TRACKING = SHARED_DATA / 'kitti_tracking' / 'training'
+
+
+@pytest.fixture(scope='session')
+def kitti_root():
+    """The real KITTI tracking training folder of ../shared/data (skips when absent)."""
+    if not (KITTI_TRACKING / 'label_02').is_dir():
+        pytest.skip(f'real KITTI tracking data not found at {KITTI_TRACKING} '
+                    f'(set PCDET_SOT_SHARED_DATA to the folder holding kitti_tracking/)')
+    return KITTI_TRACKING
+
+
+@pytest.fixture(scope='session')
+def shared_data():
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f'../shared/data not found at {SHARED_DATA}')
+    return SHARED_DATA
