@@ -1,0 +1,70 @@
+import sys
+import textwrap
+
+import pytest
+from easydict import EasyDict
+
+from pcdet_sot import registry
+
+
+@pytest.fixture
+def clean_heads():
+    table = registry.get_family('HEAD')
+    before = dict(table)
+    yield table
+    table.clear()
+    table.update(before)
+
+
+def test_every_family_has_an_all_dict():
+    for family in registry.FAMILY_PACKAGES:
+        assert isinstance(registry.get_family(family), dict)
+
+
+def test_unknown_name_lists_registered_names(clean_heads):
+    registry.register('HEAD', 'KnownHead', type('KnownHead', (), {}))
+    with pytest.raises(registry.RegistryError, match=r"unknown HEAD NAME 'Nope'.*KnownHead"):
+        registry.get_module('HEAD', 'Nope')
+    with pytest.raises(registry.RegistryError, match='valid families'):
+        registry.get_module('HEADS', 'x')
+
+
+def test_register_decorator_and_override(clean_heads):
+    @registry.register('HEAD')
+    class MyHead:
+        pass
+
+    assert registry.get_module('HEAD', 'MyHead') is MyHead
+    other = type('MyHead', (), {})
+    with pytest.raises(registry.RegistryError, match='already has'):
+        registry.register('HEAD', obj=other)
+    registry.register('HEAD', obj=other, override=True)
+    assert registry.get_module('HEAD', 'MyHead') is other
+
+
+def test_plugin_distribution_found_through_entry_point(tmp_path, monkeypatch, clean_heads):
+    pkg = tmp_path / 'sot_plugin_demo'
+    pkg.mkdir()
+    (pkg / '__init__.py').write_text(textwrap.dedent("""
+        from pcdet_sot.registry import register
+
+        @register('HEAD')
+        class PluginHead:
+            def __init__(self, model_cfg, **kwargs):
+                self.model_cfg = model_cfg
+                self.kwargs = kwargs
+    """))
+    dist = tmp_path / 'sot_plugin_demo-0.1.dist-info'
+    dist.mkdir()
+    (dist / 'METADATA').write_text('Metadata-Version: 2.1\nName: sot-plugin-demo\nVersion: 0.1\n')
+    (dist / 'entry_points.txt').write_text('[pcdet_sot.plugins]\ndemo = sot_plugin_demo\n')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(registry, '_plugins_loaded', False)
+    monkeypatch.delitem(sys.modules, 'sot_plugin_demo', raising=False)
+
+    head_cfg = EasyDict({'NAME': 'PluginHead', 'WIDTH': 8})
+    cls = registry.get_module('HEAD', head_cfg.NAME)  # miss -> entry points loaded
+    head = cls(model_cfg=head_cfg, input_channels=4)
+    assert type(head).__module__ == 'sot_plugin_demo'
+    assert head.model_cfg.WIDTH == 8 and head.kwargs == {'input_channels': 4}
+    assert 'PluginHead' in registry.list_modules()['HEAD']
