@@ -28,7 +28,7 @@ setup(
         'tqdm',
     ],
     extras_require={
-        'dev': ['pytest', 'shapely', 'matplotlib'],
+        'dev': ['pytest', 'shapely', 'matplotlib', 'tensorboard'],
         'viz': ['matplotlib'],
         'tensorboard': ['tensorboard'],
         'nuscenes': ['nuscenes-devkit'],
