@@ -1,0 +1,61 @@
+"""Optimizer and learning-rate schedule named by the ``OPTIMIZATION`` config section.
+
+Keys read::
+
+    OPTIMIZER: adamw | adam | sgd
+    LR: 1.0e-4
+    WEIGHT_DECAY: 0.05
+    MOMENTUM: 0.9                # sgd only (default 0.9)
+    BETAS: [0.9, 0.999]          # adam / adamw (default)
+    SCHEDULER: multistep | cosine | onecycle   (default multistep)
+    DECAY_STEP_LIST: [63, 69]    # multistep: epochs after which LR *= LR_DECAY
+    LR_DECAY: 0.1
+    LR_CLIP: 1.0e-7              # cosine: final LR (default 0)
+    PCT_START: 0.4               # onecycle (default 0.4)
+    DIV_FACTOR: 10               # onecycle (default 10)
+
+Schedules are stepped once per iteration; epoch milestones are converted to iterations, so
+resuming from an epoch checkpoint lands on the same LR as an uninterrupted run.
+"""
+import torch
+from torch.optim import lr_scheduler
+
+OPTIMIZERS = ('adamw', 'adam', 'sgd')
+SCHEDULERS = ('multistep', 'cosine', 'onecycle')
+
+
+def build_optimizer(model, optim_cfg):
+    name = str(optim_cfg.get('OPTIMIZER', 'adamw')).lower()
+    lr = float(optim_cfg.LR)
+    weight_decay = float(optim_cfg.get('WEIGHT_DECAY', 0.0))
+    params = [p for p in model.parameters() if p.requires_grad]
+    if name == 'adamw':
+        betas = tuple(optim_cfg.get('BETAS', (0.9, 0.999)))
+        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, betas=betas)
+    if name == 'adam':
+        betas = tuple(optim_cfg.get('BETAS', (0.9, 0.999)))
+        return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, betas=betas)
+    if name == 'sgd':
+        return torch.optim.SGD(params, lr=lr, weight_decay=weight_decay,
+                               momentum=float(optim_cfg.get('MOMENTUM', 0.9)))
+    raise ValueError(f"OPTIMIZATION.OPTIMIZER '{optim_cfg.get('OPTIMIZER')}' is unknown; "
+                     f"valid: {', '.join(OPTIMIZERS)}")
+
+
+def build_scheduler(optimizer, optim_cfg, iters_per_epoch, total_epochs):
+    """A per-iteration LR scheduler for ``total_epochs * iters_per_epoch`` iterations."""
+    name = str(optim_cfg.get('SCHEDULER', 'multistep')).lower()
+    total_iters = max(int(total_epochs) * int(iters_per_epoch), 1)
+    if name == 'multistep':
+        milestones = [int(e) * int(iters_per_epoch) for e in optim_cfg.get('DECAY_STEP_LIST', [])]
+        return lr_scheduler.MultiStepLR(optimizer, milestones=milestones,
+                                        gamma=float(optim_cfg.get('LR_DECAY', 0.1)))
+    if name == 'cosine':
+        return lr_scheduler.CosineAnnealingLR(optimizer, T_max=total_iters,
+                                              eta_min=float(optim_cfg.get('LR_CLIP', 0.0)))
+    if name == 'onecycle':
+        return lr_scheduler.OneCycleLR(optimizer, max_lr=float(optim_cfg.LR), total_steps=total_iters,
+                                       pct_start=float(optim_cfg.get('PCT_START', 0.4)),
+                                       div_factor=float(optim_cfg.get('DIV_FACTOR', 10.0)))
+    raise ValueError(f"OPTIMIZATION.SCHEDULER '{optim_cfg.get('SCHEDULER')}' is unknown; "
+                     f"valid: {', '.join(SCHEDULERS)}")
