@@ -1,0 +1,185 @@
+"""The online tracker: one object, one new scan at a time.
+
+    tracker.init(points, box)       # first scan and the object's box in it
+    box = tracker.track(points)     # each later scan -> the predicted box (7,)
+
+Per step (docs/architecture.md, SPEC "Tracker step"):
+
+1. template: canonical points (``crop_template``) of the reference boxes chosen by the
+   template mode: ``first`` (the first frame with its given box), ``previous`` (the previous
+   frame cropped by the previous prediction), ``first_and_previous`` (both stacked) or
+   ``all`` (every frame so far);
+2. search area: ``crop_search`` around the previous predicted centre (x, y; z absolute);
+3. the network predicts a box in the search frame; it is shifted back by the search centre
+   and given the first frame's size.
+
+Fallbacks, each recorded in :attr:`OnlineTracker.last_status`: the previous box is kept when
+the search area has no points (``'empty_search'``), when the template has no points
+(``'empty_template'``) or when the head finds no foreground (``'no_foreground'``). A crop by
+a predicted box that holds no points is not added to the templates: the previous-frame part
+of the template then stays the latest crop that had points.
+
+:func:`track_batch` advances several trackers with one network call; ``tracker.track`` is
+``track_batch([tracker], [points])[0]``.
+"""
+import numpy as np
+import torch
+
+from ..datasets.processor.crop import boxes_from_search_frame, search_center_of
+from ..datasets.sot_dataset import load_data_to_device
+
+TEMPLATE_MODES = ('first', 'previous', 'first_and_previous', 'all')
+STATUS_OK = 'ok'
+FALLBACKS = ('empty_search', 'empty_template', 'no_foreground')
+
+
+def _as_box(box):
+    box = np.asarray(box, dtype=np.float64).reshape(-1)
+    if box.shape != (7,) or not np.all(np.isfinite(box)):
+        raise ValueError(f"box must be 7 finite values [x, y, z, dx, dy, dz, heading], got {box}")
+    return box
+
+
+def _as_points(points):
+    points = np.asarray(points, dtype=np.float32)
+    if points.ndim != 2 or points.shape[1] < 3:
+        raise ValueError(f"points must be (N, C>=3), got shape {points.shape}")
+    return points
+
+
+class OnlineTracker:
+    """Tracks one object with a tracker network (eval mode) and its data processor.
+
+    Args:
+        model: a ``Tracker3DTemplate`` (see :func:`pcdet_sot.models.build_network`).
+        processor: the ``SOTDatasetTemplate`` of the model's DATA_CONFIG; it supplies
+            ``crop_template`` / ``crop_search`` (the config's crop settings),
+            ``prepare_sample`` and ``collate_batch``.
+        template_mode: one of :data:`TEMPLATE_MODES`.
+        device: torch device of the network (default: the device of its parameters).
+    """
+
+    def __init__(self, model, processor, template_mode='first_and_previous', device=None):
+        if template_mode not in TEMPLATE_MODES:
+            raise ValueError(f"unknown template mode '{template_mode}'; valid: {', '.join(TEMPLATE_MODES)}")
+        self.model = model.eval()
+        self.processor = processor
+        self.template_mode = template_mode
+        self.device = torch.device(device) if device is not None else next(model.parameters()).device
+        self.last_status = None
+        self._first_template = None
+        self._templates = []
+        self.prev_box = None
+        self.size = None
+
+    # -- the public API -----------------------------------------------------------------------
+    def init(self, points, box):
+        """Start tracking the object ``box`` (7,) in the scan ``points`` (N, C)."""
+        points, box = _as_points(points), _as_box(box)
+        self.size = box[3:6].copy()
+        self.prev_box = box.copy()
+        self._first_template = self._crop_template(points, box)
+        self._templates = [self._first_template] if len(self._first_template) else []
+        self._prev_is_first = True
+        self.last_status = STATUS_OK
+        return box.copy()
+
+    def track(self, points):
+        """Predict the box (7,) in the next scan ``points`` (N, C)."""
+        return track_batch([self], [points])[0]
+
+    # -- the steps, used by track_batch -------------------------------------------------------
+    def _crop_template(self, points, box):
+        return self.processor.crop_template(points, box)
+
+    def template_points(self):
+        """The stacked canonical template points for the next step ``(M, C)``."""
+        first = self._first_template
+        if self.template_mode == 'first':
+            parts = [first]
+        elif self.template_mode == 'previous':
+            parts = self._templates[-1:]
+        elif self.template_mode == 'first_and_previous':
+            parts = [first] if self._prev_is_first else [first] + self._templates[-1:]
+        else:
+            parts = self._templates
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return np.zeros((0, first.shape[1]), dtype=first.dtype)
+        return np.concatenate(parts, axis=0)
+
+    def search_center(self):
+        """World offset of the search frame: previous predicted (x, y), z kept absolute."""
+        return search_center_of(self.prev_box[:3])
+
+    def prepare(self, points):
+        """The network sample for ``points``, or None when a fallback applies (status set)."""
+        if self.prev_box is None:
+            raise RuntimeError('call tracker.init(points, box) before tracker.track(points)')
+        points = _as_points(points)
+        self._pending_points = points
+        template = self.template_points()
+        if len(template) == 0:
+            self.last_status = 'empty_template'
+            return None
+        center = self.search_center()
+        search = self.processor.crop_search(points, center)
+        if len(search) == 0:
+            self.last_status = 'empty_search'
+            return None
+        return self.processor.prepare_sample(template, search, self.size.copy(), center,
+                                             search_heading=self.prev_box[6])
+
+    def finish(self, pred_box=None, has_foreground=False):
+        """Turn the network output (search frame) into the world box and update the templates."""
+        points = self._pending_points
+        self._pending_points = None
+        if pred_box is None:
+            box = self.prev_box.copy()
+        elif not has_foreground:
+            self.last_status = 'no_foreground'
+            box = self.prev_box.copy()
+        else:
+            self.last_status = STATUS_OK
+            box = boxes_from_search_frame(pred_box, self.search_center())[0]
+            box[3:6] = self.size
+        crop = self._crop_template(points, box)
+        if len(crop):
+            self._templates.append(crop)
+            self._prev_is_first = False
+        self.prev_box = box
+        return box.copy()
+
+
+@torch.no_grad()
+def track_batch(trackers, points_list):
+    """Advance every tracker by one scan with a single network call; returns their boxes.
+
+    All trackers must share one network and processor.
+    """
+    if len(trackers) != len(points_list):
+        raise ValueError(f'{len(trackers)} trackers but {len(points_list)} scans')
+    if not trackers:
+        return []
+    model, processor = trackers[0].model, trackers[0].processor
+    if any(t.model is not model or t.processor is not processor for t in trackers):
+        raise ValueError('track_batch needs trackers that share one model and processor')
+    samples = [t.prepare(p) for t, p in zip(trackers, points_list)]
+    active = [i for i, s in enumerate(samples) if s is not None]
+    preds = {}
+    if active:
+        batch_dict = processor.collate_batch([samples[i] for i in active])
+        load_data_to_device(batch_dict, trackers[0].device)
+        model.eval()
+        batch_dict = model(batch_dict)
+        boxes = batch_dict['pred_boxes'].detach().float().cpu().numpy()
+        fg = batch_dict['has_foreground'].detach().cpu().numpy().astype(bool)
+        for row, i in enumerate(active):
+            preds[i] = (boxes[row], bool(fg[row]))
+    out = []
+    for i, tracker in enumerate(trackers):
+        if i in preds:
+            out.append(tracker.finish(*preds[i]))
+        else:
+            out.append(tracker.finish(None))
+    return out

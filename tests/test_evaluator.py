@@ -1,0 +1,101 @@
+import numpy as np
+import pytest
+
+from pcdet_sot.tracking import evaluator
+from pcdet_sot.tracking.baselines import ConstantVelocityTracker, PreviousBoxTracker, build_baseline
+from pcdet_sot.tracking.metrics import success_auc
+from pcdet_sot.utils.common_utils import merge_results_dist, shard_indices
+from toy_world import ToyFrames, toy_tracklets
+
+
+@pytest.fixture(scope='module')
+def world():
+    frames = ToyFrames(num_sequences=3, objects_per_sequence=3, num_frames=8, seed=3)
+    return frames, toy_tracklets(frames)
+
+
+def test_one_pass_records_previous_box(world):
+    frames, tracklets = world
+    records = evaluator.track_tracklets(PreviousBoxTracker, frames, tracklets, show_pbar=False)
+    assert len(records) == sum(len(t) for t in tracklets)
+    assert [(r['tracklet'], r['frame_index']) for r in records] == \
+        [(i, k) for i, t in enumerate(tracklets) for k in range(len(t))]
+    for rec in records:
+        t = tracklets[rec['tracklet']]
+        assert rec['frame'] == t.frames[rec['frame_index']]
+        assert rec['category'] == t.category and rec['seq'] == t.seq
+        np.testing.assert_allclose(rec['pred_box'], t.boxes[0])
+        # the box never moves: the error is the object's displacement since the first frame
+        expected = np.linalg.norm(t.boxes[rec['frame_index'], :3] - t.boxes[0, :3])
+        assert rec['distance'] == pytest.approx(expected)
+        if rec['frame_index'] == 0:
+            assert rec['status'] == 'init' and rec['iou'] == pytest.approx(1.0) and rec['distance'] == 0
+
+
+def test_summary_pools_frames_per_class(world):
+    frames, tracklets = world
+    records, summary, timing = evaluator.evaluate(PreviousBoxTracker, frames, tracklets,
+                                                  class_names=['Car', 'Pedestrian', 'Van'], show_pbar=False)
+    for name in ('Car', 'Pedestrian'):
+        ious = [r['iou'] for r in records if r['category'] == name]
+        assert summary['classes'][name]['frames'] == sum(len(t) for t in tracklets if t.category == name)
+        assert summary['classes'][name]['success'] == pytest.approx(success_auc(ious))
+    assert summary['missing'] == ['Van']
+    assert summary['mean_by_frame']['frames'] == len(records)
+    assert timing['track_frames'] == len(records) - len(tracklets)
+
+
+def test_constant_velocity_beats_previous_box_on_moving_objects(world):
+    frames, tracklets = world
+    _, prev, _ = evaluator.evaluate(PreviousBoxTracker, frames, tracklets, show_pbar=False)
+    _, cv, _ = evaluator.evaluate(ConstantVelocityTracker, frames, tracklets, show_pbar=False)
+    assert cv['mean_by_frame']['success'] > prev['mean_by_frame']['success'] + 10
+    assert cv['mean_by_frame']['precision'] > prev['mean_by_frame']['precision'] + 10
+
+
+def test_constant_velocity_keeps_prediction_on_an_empty_scan():
+    frames = ToyFrames(num_sequences=1, objects_per_sequence=1, num_frames=6, seed=1)
+    t = toy_tracklets(frames)[0]
+    tracker = ConstantVelocityTracker()
+    tracker.init(frames.get_points(t.seq, t.frames[0]), t.boxes[0])
+    b1 = tracker.track(frames.get_points(t.seq, t.frames[1]))
+    assert tracker.last_status == 'ok'
+    velocity = tracker.velocity.copy()
+    assert np.linalg.norm(velocity) > 0.01
+    b2 = tracker.track(np.zeros((0, 4), np.float32))
+    assert tracker.last_status == 'empty_search'
+    # extrapolated by the velocity held before the empty scan
+    np.testing.assert_allclose(b2[:2], b1[:2] + velocity)
+    np.testing.assert_allclose(b2[3:], t.boxes[0][3:])
+
+
+def test_shards_cover_each_frame_once_and_merge_to_the_single_run(world):
+    frames, tracklets = world
+    full = evaluator.track_tracklets(ConstantVelocityTracker, frames, tracklets, show_pbar=False)
+    for world_size in (2, 4, 5):  # 9 tracklets: none of these divides evenly
+        shards = [shard_indices(len(tracklets), r, world_size) for r in range(world_size)]
+        assert sorted(i for s in shards for i in s) == list(range(len(tracklets)))
+        parts = [evaluator.track_tracklets(ConstantVelocityTracker, frames, tracklets, s, show_pbar=False)
+                 for s in shards]
+        merged = sorted((r for p in parts for r in p), key=lambda r: (r['tracklet'], r['frame_index']))
+        assert merged == full
+
+
+def test_merge_rejects_duplicates():
+    items = [{'k': (0, 1)}, {'k': (0, 0)}]
+    assert merge_results_dist(items, key=lambda r: r['k']) == [{'k': (0, 0)}, {'k': (0, 1)}]
+    with pytest.raises(RuntimeError, match='more than one rank'):
+        merge_results_dist(items + [{'k': (0, 1)}], key=lambda r: r['k'])
+
+
+def test_batch_size_does_not_change_baseline_results(world):
+    frames, tracklets = world
+    one = evaluator.track_tracklets(ConstantVelocityTracker, frames, tracklets, show_pbar=False)
+    four = evaluator.track_tracklets(ConstantVelocityTracker, frames, tracklets, batch_size=4, show_pbar=False)
+    assert one == four
+
+
+def test_build_baseline_names():
+    assert isinstance(build_baseline('previous'), PreviousBoxTracker)
+    with pytest.raises(ValueError, match='constant_velocity'):
+        build_baseline('kalman')
