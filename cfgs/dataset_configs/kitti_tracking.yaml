@@ -1,0 +1,38 @@
+# KITTI tracking (training folder layout: velodyne/SSSS/FFFFFF.bin, label_02/SSSS.txt, calib/SSSS.txt).
+# Per-class files (kitti_tracking_{car,ped,van,cyc}.yaml) start from this one; the values here are Car's.
+DATASET: KittiTrackingDataset
+DATA_PATH: data/kitti_tracking/training     # relative to the repository root unless absolute
+CATEGORY: Car                               # Car / Pedestrian / Van / Cyclist / All
+
+SPLITS:                                     # split -> sequence numbers
+  train: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16]
+  val: [17, 18]
+  test: [19, 20]
+DATA_SPLIT: {train: train, test: test}      # which split build_dataloader uses per mode
+
+# Search area: x, y relative to the search centre, z absolute (LiDAR frame). The template
+# (box-canonical frame) is pillarized on the same grid.
+POINT_CLOUD_RANGE: [-3.2, -3.2, -3.0, 3.2, 3.2, 1.0]
+NUM_POINT_FEATURES: 4
+
+# Training pairs
+SEARCH_OFFSET: [1.6, 1.6]       # search centre = GT centre + U(+-offset) in x, y (range / 4)
+TEMPLATE_FRAME_RANGE: 5         # template frame drawn within +-5 frames of the search frame
+TEMPLATE_SCALE: 1.0             # template crop box = size * scale + offset
+TEMPLATE_OFFSET: 0.0
+RESAMPLE_POINTS_THRESHOLD: 20   # redraw pairs whose template or search has <= 20 points or pillars
+
+DATA_AUGMENTOR:                 # search area only, training only
+  DISABLE_AUG_LIST: []
+  AUG_CONFIG_LIST:
+    - NAME: random_flip_y
+      PROBABILITY: 0.5
+    - NAME: random_rotation
+      ROT_RANGE: [-0.78539816, 0.78539816]
+    - NAME: random_scaling
+      SCALE_RANGE: [0.95, 1.05]
+
+DATA_PROCESSOR:
+  VOXEL_SIZE: [0.1, 0.1, 4.0]
+  MAX_POINTS_PER_VOXEL: 32
+  MAX_NUMBER_OF_VOXELS: {train: 10240, test: 10240}

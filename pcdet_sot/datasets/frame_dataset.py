@@ -1,0 +1,62 @@
+"""The frame-level interface between a LiDAR dataset and the tracking code.
+
+A detection-style dataset (KITTI tracking, nuScenes, a synthetic world) implements
+:class:`FrameDataset`; tracklets are built from :meth:`FrameDataset.get_annotations` (labels
+only) and points are read per frame on demand.
+"""
+import abc
+
+import numpy as np
+
+
+def empty_annotations():
+    return dict(frames=np.zeros(0, dtype=np.int64), boxes=np.zeros((0, 7), dtype=np.float64),
+                obj_ids=np.zeros(0, dtype=np.int64), names=np.zeros(0, dtype='<U1'))
+
+
+class FrameDataset(abc.ABC):
+    """Frames of the sequences of one split.
+
+    Subclasses set ``CATEGORIES``: tracking category -> tuple of label names it gathers
+    (``'All'`` gathers several), and implement :attr:`sequences`, :meth:`frame_ids`,
+    :meth:`get_annotations` and :meth:`get_points`.
+    """
+    CATEGORIES = {}
+
+    @property
+    @abc.abstractmethod
+    def sequences(self):
+        """List of sequence ids (str) in the split."""
+
+    @abc.abstractmethod
+    def frame_ids(self, seq):
+        """Sorted frame ids (int) of sequence ``seq``."""
+
+    @abc.abstractmethod
+    def get_annotations(self, seq):
+        """All labelled objects of ``seq``, no points: dict of
+        ``frames (L,) int``, ``boxes (L, 7) float`` LiDAR boxes, ``obj_ids (L,) int``,
+        ``names (L,) str``, one row per object and frame."""
+
+    @abc.abstractmethod
+    def get_points(self, seq, frame):
+        """``(N, C>=4)`` float32 points of one frame (``(0, C)`` when the scan is missing)."""
+
+    def get_frame(self, seq, frame):
+        """dict ``points (N, 4) float32``, ``boxes (K, 7)``, ``obj_ids (K,)``, ``names (K,)``."""
+        ann = self.get_annotations(seq)
+        keep = ann['frames'] == frame
+        return dict(points=self.get_points(seq, frame), boxes=ann['boxes'][keep],
+                    obj_ids=ann['obj_ids'][keep], names=ann['names'][keep])
+
+    def filter_tracklets(self, tracklets, training):
+        """The dataset's protocol filter over built tracklets (e.g. nuScenes drops evaluation
+        tracklets with no LiDAR point in the first box); the default keeps all."""
+        return list(tracklets)
+
+    def category_names(self, category):
+        """Label names gathered by ``category``; unknown categories list the valid ones."""
+        if category not in self.CATEGORIES:
+            raise KeyError(f"unknown category '{category}' for {type(self).__name__}; "
+                           f"valid categories: {', '.join(self.CATEGORIES)}")
+        return self.CATEGORIES[category]
