@@ -104,3 +104,28 @@ def test_unwrap_model_handles_data_parallel():
     model = _model()
     assert ck.unwrap_model(torch.nn.DataParallel(model)) is model
     assert ck.unwrap_model(model) is model
+
+
+def test_checkpoint_files_get_normal_permissions(tmp_path):
+    path = ck.save_checkpoint(ck.checkpoint_state(_model()), tmp_path / 'checkpoint_epoch_1.pth')
+    mask = os.umask(0)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def test_export_weights_is_half_size_and_loads_back(tmp_path):
+    model = _model(3)
+    opt = torch.optim.AdamW(model.parameters())
+    model(torch.randn(4, 3)).sum().backward()
+    opt.step()
+    src = ck.save_checkpoint(ck.checkpoint_state(model, opt, 7, 70), tmp_path / 'checkpoint_epoch_7.pth')
+    dst = ck.export_weights(src, tmp_path / 'small.pth')
+    state = ck.load_checkpoint(dst)
+    assert state['epoch'] == 7 and state['optimizer_state'] is None
+    assert state['model_state']['0.weight'].dtype == torch.float16
+    assert state['model_state']['1.num_batches_tracked'].dtype == torch.int64
+    assert dst.stat().st_size < src.stat().st_size
+    fresh = _model(4)
+    fresh.load_state_dict(state['model_state'])
+    assert fresh[0].weight.dtype == torch.float32
+    torch.testing.assert_close(fresh[0].weight, model[0].weight, atol=1e-3, rtol=1e-3)

@@ -101,7 +101,8 @@ def train_one_epoch(model, optimizer, train_loader, lr_scheduler, accumulated_it
             if grad_norm is not None:
                 tb_log.add_scalar('train/grad_norm', float(grad_norm), accumulated_iter)
             for key, val in (tb_dict or {}).items():
-                tb_log.add_scalar(f'train/{key}', float(val), accumulated_iter)
+                if key != 'loss':  # written above
+                    tb_log.add_scalar(f'train/{key}', float(val), accumulated_iter)
     pbar.close()
     return accumulated_iter, loss_meter.avg
 

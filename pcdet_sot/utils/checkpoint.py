@@ -41,6 +41,12 @@ def checkpoint_state(model=None, optimizer=None, epoch=None, it=None, scheduler=
     }
 
 
+def _current_umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def save_checkpoint(state, filename):
     """Write ``state`` to ``filename`` atomically (temp file in the same folder + ``os.replace``)."""
     filename = Path(filename)
@@ -51,6 +57,7 @@ def save_checkpoint(state, filename):
             torch.save(state, f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp_name, 0o666 & ~_current_umask())  # mkstemp creates 0600
         os.replace(tmp_name, filename)
     except BaseException:
         if os.path.exists(tmp_name):
@@ -136,3 +143,14 @@ def restore_training_state(filename, model, optimizer=None, scheduler=None, scal
     if logger is not None:
         logger.info(f'resumed from {filename}: epoch {epoch}, iteration {it}')
     return epoch, it
+
+
+def export_weights(src, dst, dtype=torch.float16):
+    """A small inference checkpoint from a training one: ``model_state`` only, floating-point
+    tensors cast to ``dtype`` (loading casts them back to the model's dtype), plus ``epoch``,
+    ``it``, ``version`` and ``exported_from``. Written atomically; returns ``dst``."""
+    state = load_checkpoint(src)
+    weights = {k: (v.to(dtype) if v.is_floating_point() else v) for k, v in state['model_state'].items()}
+    return save_checkpoint({'epoch': state.get('epoch'), 'it': state.get('it'), 'model_state': weights,
+                            'optimizer_state': None, 'version': state.get('version'),
+                            'exported_from': Path(src).name}, dst)

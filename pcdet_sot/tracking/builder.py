@@ -1,0 +1,85 @@
+"""From a config file and a checkpoint to a ready online tracker.
+
+:func:`build_tracker` is the public entry point (``pcdet_sot.build_tracker``): a robot or
+another repository only needs a model config and a checkpoint, no dataset on disk::
+
+    tracker = pcdet_sot.build_tracker('cfgs/synthetic_models/pillartrack_small_car.yaml', 'ckpt.pth')
+    tracker.init(points, box)
+    box = tracker.track(next_points)
+"""
+import torch
+
+from ..config import cfg_from_list, cfg_from_yaml_file
+from ..datasets.frame_dataset import FrameDataset, empty_annotations
+from ..datasets.processor import data_info_from_config
+from ..datasets.sot_dataset import SOTDatasetTemplate
+from .baselines import BASELINES, build_baseline
+from .online_tracker import OnlineTracker
+
+
+class LiveScans(FrameDataset):
+    """A frame dataset with no recorded frames: scans arrive one by one through
+    ``tracker.track``. It lets the online tracker use the dataset's crop and pillarization
+    settings (``SOTDatasetTemplate``) without data on disk."""
+
+    def __init__(self, category):
+        self.CATEGORIES = {category: (category,)}
+
+    @property
+    def sequences(self):
+        return []
+
+    def frame_ids(self, seq):
+        raise KeyError(f'LiveScans has no recorded sequence {seq!r}')
+
+    def get_annotations(self, seq):
+        return empty_annotations()
+
+    def get_points(self, seq, frame):
+        raise KeyError(f'LiveScans has no recorded frame {frame} of sequence {seq!r}')
+
+
+def default_device():
+    return torch.device('cuda' if torch.cuda.is_available() else 'cpu')
+
+
+def build_processor(data_config):
+    """The test-mode ``SOTDatasetTemplate`` of ``data_config`` over :class:`LiveScans`."""
+    return SOTDatasetTemplate(data_config, LiveScans(data_config.CATEGORY), training=False)
+
+
+def build_model(cfg, ckpt=None, device=None, logger=None):
+    """The network of ``cfg.MODEL`` in eval mode on ``device``, weights from ``ckpt`` if given."""
+    from ..models import build_network
+
+    model = build_network(cfg.MODEL, data_info_from_config(cfg.DATA_CONFIG))
+    if ckpt is not None:
+        model.load_params_from_file(str(ckpt), logger=logger, to_cpu=True, strict=True)
+    return model.to(device or default_device()).eval()
+
+
+def tracker_factory(cfg, model=None, processor=None, template_mode=None, baseline=None):
+    """A function returning a fresh tracker per tracklet, for the evaluator.
+
+    ``baseline``: a name of :data:`~pcdet_sot.tracking.baselines.BASELINES` (then no model is
+    needed); otherwise an :class:`OnlineTracker` over ``model`` / ``processor`` with
+    ``template_mode`` (default ``cfg.TEST.TEMPLATE_MODE``, else ``first_and_previous``).
+    """
+    if baseline is not None:
+        if baseline not in BASELINES:
+            raise ValueError(f"unknown baseline tracker '{baseline}'; valid: {', '.join(BASELINES)}")
+        return lambda: build_baseline(baseline)
+    mode = template_mode or cfg.get('TEST', {}).get('TEMPLATE_MODE', 'first_and_previous')
+    return lambda: OnlineTracker(model, processor, mode)
+
+
+def build_tracker(cfg_file, ckpt, device=None, template_mode=None, set_cfgs=None):
+    """An :class:`OnlineTracker` from a model config file and a checkpoint (``None``: random
+    weights, for testing the plumbing). ``set_cfgs``: ``['KEY.SUB', 'value', ...]`` overrides.
+    """
+    cfg = cfg_from_yaml_file(cfg_file)
+    if set_cfgs:
+        cfg_from_list(list(set_cfgs), cfg)
+    model = build_model(cfg, ckpt, device)
+    return tracker_factory(cfg, model, build_processor(cfg.DATA_CONFIG), template_mode)()
+
