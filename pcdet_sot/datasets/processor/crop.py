@@ -14,7 +14,7 @@ from pcdet_sot.utils.box_utils import points_in_box, world_to_box_points
 def _crop_axis_aligned(points, lo, hi, shift):
     """Rows with ``lo <= p[:3] - shift < hi``, returned shifted (columns past 3 copied)."""
     n, c = points.shape
-    out = np.empty((n, c), dtype=points.dtype)
+    keep = np.zeros(n, dtype=np.bool_)  # a mask, not an (n, c) buffer: no large allocation per scan
     k = 0
     for i in range(n):
         x = points[i, 0] - shift[0]
@@ -24,15 +24,20 @@ def _crop_axis_aligned(points, lo, hi, shift):
         if not (y >= lo[1] and y < hi[1]):
             continue
         z = points[i, 2] - shift[2]
-        if not (z >= lo[2] and z < hi[2]):
-            continue
-        out[k, 0] = x
-        out[k, 1] = y
-        out[k, 2] = z
-        for j in range(3, c):
-            out[k, j] = points[i, j]
-        k += 1
-    return out[:k].copy()
+        if z >= lo[2] and z < hi[2]:
+            keep[i] = True
+            k += 1
+    out = np.empty((k, c), dtype=points.dtype)
+    k = 0
+    for i in range(n):
+        if keep[i]:
+            out[k, 0] = points[i, 0] - shift[0]
+            out[k, 1] = points[i, 1] - shift[1]
+            out[k, 2] = points[i, 2] - shift[2]
+            for j in range(3, c):
+                out[k, j] = points[i, j]
+            k += 1
+    return out
 
 
 def _as_points(points):

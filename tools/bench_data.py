@@ -1,0 +1,149 @@
+"""Per-frame data preparation time on the real 123k-point KITTI scan, one core.
+
+    python tools/bench_data.py [--runs 300] [--no-write]
+
+For each class config (reference box: the frame-0 object of sequence 0000 of that class; the
+Van stands in for Car), one frame is: read the ``.bin`` scan, crop + canonicalize the
+template with the reference box, crop the search area around its centre, pillarize both
+(``prepare_sample``, test mode). Each stage and the whole chain are timed separately; medians
+over ``--runs`` after a warm-up. A training pair (``make_training_pair``: jitter,
+augmentation, random pillar order) is timed as well. Results go to the
+``## Data preparation (tools/bench_data.py)`` section of docs/benchmarks.md.
+"""
+import argparse
+import os
+import platform
+import re
+import subprocess
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
+from pcdet_sot.datasets import KittiTrackingDataset, SOTDatasetTemplate
+from pcdet_sot.datasets.kitti import read_velodyne
+
+SECTION = '## Data preparation (tools/bench_data.py)'
+BENCH_FILE = ROOT_DIR / 'docs' / 'benchmarks.md'
+DATE = '2026-12-13'
+DEFAULT_ROOT = Path(os.environ.get('PCDET_SOT_SHARED_DATA', ROOT_DIR.parent / 'shared' / 'data')) / \
+    'kitti_tracking' / 'training'
+CLASSES = [('car', 'Van'), ('van', 'Van'), ('cyc', 'Cyclist'), ('ped', 'Pedestrian')]  # config, reference
+
+
+def median_ms(fn, runs):
+    """Median (thread CPU time, wall time) in ms of ``runs`` calls after a warm-up call. The CPU
+    time of this (only) thread is what one core spends, even while other processes share it."""
+    fn()  # warm-up (numba cache load, page cache)
+    cpu, wall = [], []
+    for _ in range(runs):
+        c0, w0 = time.thread_time(), time.perf_counter()
+        fn()
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - w0)
+    return 1e3 * float(np.median(cpu)), 1e3 * float(np.median(wall))
+
+
+def bench_class(root, cfg_name, ref_name, runs):
+    cfg = cfg_from_yaml_file(f'cfgs/dataset_configs/kitti_tracking_{cfg_name}.yaml')
+    cfg.SPLITS = {'test': [0], 'train': [0]}
+    frames = KittiTrackingDataset(cfg, 'test', root_path=root)
+    ds = SOTDatasetTemplate(cfg, frames, training=False)
+    ann = frames.get_frame('0000', 0)
+    box = ann['boxes'][list(ann['names']).index(ref_name)]
+    path = frames.velodyne_path('0000', 0)
+    center = [box[0], box[1], 0.0]
+    points = read_velodyne(path)
+    template, search = ds.crop_template(points, box), ds.crop_search(points, box[:3])
+
+    def chain():
+        scan = read_velodyne(path)
+        ds.prepare_sample(ds.crop_template(scan, box), ds.crop_search(scan, box[:3]), box[3:6], center)
+
+    row = dict(config=cfg_name, ref=ref_name, points=points.shape[0], template_points=len(template),
+               search_points=len(search),
+               read=median_ms(lambda: read_velodyne(path), runs),
+               template=median_ms(lambda: ds.crop_template(points, box), runs),
+               search=median_ms(lambda: ds.crop_search(points, box[:3]), runs),
+               pillarize=median_ms(lambda: ds.prepare_sample(template, search, box[3:6], center), runs),
+               total=median_ms(chain, runs))
+    train_cfg = cfg_from_yaml_file(f'cfgs/dataset_configs/kitti_tracking_{cfg_name}.yaml')
+    train_cfg.SPLITS = {'train': [0]}
+    train_cfg.CATEGORY = ref_name
+    train = SOTDatasetTemplate(train_cfg, KittiTrackingDataset(train_cfg, 'train', root_path=root),
+                               training=True, seed=0)
+    ref_id = ann['obj_ids'][list(ann['names']).index(ref_name)]
+    index = next(i for i, t in enumerate(train.tracklets) if t.obj_id == ref_id)
+    row['train_pair'] = median_ms(lambda: train.make_training_pair(index, 0, 0), runs)
+    return row
+
+
+def cpu_model():
+    try:
+        out = subprocess.run(['lscpu'], capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return platform.processor() or platform.machine()
+    names = [l.split(':', 1)[1].strip() for l in out.splitlines() if l.startswith('Model name:')]
+    return names[0] if names else platform.machine()
+
+
+def write_section(body):
+    """Replace (or append) our own section of docs/benchmarks.md; other sections untouched."""
+    text = BENCH_FILE.read_text() if BENCH_FILE.exists() else '# Benchmarks\n'
+    section = f'{SECTION}\n\n{body.strip()}\n'
+    pattern = re.compile(rf'^{re.escape(SECTION)}\n.*?(?=^## |\Z)', re.S | re.M)
+    if pattern.search(text):
+        text = pattern.sub(lambda _: section + '\n', text, count=1).rstrip('\n') + '\n'
+    else:
+        text = text.rstrip('\n') + '\n\n' + section
+    BENCH_FILE.write_text(text)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--runs', type=int, default=300)
+    parser.add_argument('--root', type=Path, default=DEFAULT_ROOT, help='KITTI tracking training folder')
+    parser.add_argument('--no-write', action='store_true', help='print only, leave docs/benchmarks.md alone')
+    args = parser.parse_args()
+    if hasattr(os, 'sched_setaffinity'):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    numba.set_num_threads(1)
+
+    rows = [bench_class(args.root, name, ref, args.runs) for name, ref in CLASSES]
+    stages = ('read', 'template', 'search', 'pillarize', 'total', 'train_pair')
+    lines = ['| config | reference box | template / search points | read .bin | template crop | '
+             'search crop | pillarize both | **whole frame** | training pair |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        cells = [f'{r[k][0]:.2f} ({r[k][1]:.2f})' for k in stages]
+        cells[4] = f'**{cells[4]}**'
+        lines.append(f"| {r['config']} | {r['ref']} | {r['template_points']} / {r['search_points']} | "
+                     + ' | '.join(cells) + ' |')
+    table = '\n'.join(lines)
+    body = f"""Per-frame preparation of the real scan `velodyne/0000/000000.bin` ({rows[0]['points']} points, 2 MB,
+page cache warm) on one core: median of {args.runs} runs after a warm-up, in ms of CPU time of the
+benchmark thread, wall-clock median in brackets (the 2 cores were shared with other jobs).
+
+- whole frame = read `.bin` + template crop (points in the reference box, moved to its canonical
+  frame) + search crop (the range around the box centre) + pillarization of both
+  (`prepare_sample`, test mode), run as one chain; the other columns time each stage alone;
+- reference box: the frame-0 object of that class (the Van for the Car config: frame 0 has no car);
+- training pair = `make_training_pair` on that object, template and search from that frame (one
+  scan read, centre jitter, flip / rotation / scaling of a pre-cropped search, random pillar order).
+
+{table}
+
+Goal: <= 3 ms per frame for the 123k-point scan.
+
+Machine: {cpu_model()}, {os.cpu_count()} cores (1 used), numba {numba.__version__}, numpy {np.__version__}.
+Command: `python tools/bench_data.py --runs {args.runs}`. Date: {DATE}."""
+    print(body)
+    if not args.no_write:
+        write_section(body)
+        print(f'\nwritten to {BENCH_FILE}')
+
+
+if __name__ == '__main__':
+    main()
