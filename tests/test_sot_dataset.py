@@ -166,3 +166,42 @@ def test_search_augmentation_moves_points_and_box_together():
     assert aug.crop_margin() == pytest.approx(np.sqrt(2) / 0.95)
     with pytest.raises(KeyError, match='valid names: random_flip_y, random_rotation, random_scaling'):
         SearchAugmentor({'AUG_CONFIG_LIST': [{'NAME': 'random_world_flip'}]})
+
+
+@pytest.mark.parametrize('name,cached_ids', [('car', [0, 1, 2]), ('ped', [1, 2])])
+def test_crop_cache_gives_the_same_pairs_without_the_scan(kitti_root, tmp_path, name, cached_ids):
+    """Pairs from cached regions equal pairs from the scan (same seed); once cached, the scan is
+    not needed. The Van (4.4 m) is wider than the Pedestrian config's region: it is not cached."""
+    root = make_kitti_tree(tmp_path / 'kitti', kitti_root, first_frame_only=True)
+    plain_cfg = dataset_cfg(name)
+    plain_cfg.CATEGORY = 'All'
+    cached_cfg = dataset_cfg(name)
+    cached_cfg.CATEGORY = 'All'
+    cached_cfg.CROP_CACHE = {'ENABLED': True, 'PATH': str(tmp_path / 'cache')}
+
+    def make(cfg):
+        return SOTDatasetTemplate(cfg, KittiTrackingDataset(cfg, 'train', root_path=root), training=True, seed=5)
+
+    def draw(ds, i):
+        ds.set_seed(100 + i)
+        return ds[i]
+
+    plain, cached = make(plain_cfg), make(cached_cfg)
+    assert plain.crop_cache is None and cached.crop_cache is not None
+    want = [draw(plain, i) for i in range(len(plain))]
+    first = [draw(cached, i) for i in range(len(cached))]
+    files = sorted(cached.crop_cache.dir.rglob('*.npy'))
+    assert [f.name for f in files] == [f'{i}_000000.npy' for i in cached_ids]
+    for f in files:
+        assert 0 < np.load(f).shape[0] < 123397 / 2  # a region, not the scan
+    (root / 'velodyne' / '0000' / '000000.bin').unlink()  # from now on only the cache has the points
+    reread = make(cached_cfg)
+    for i, a in enumerate(want):
+        samples = [first[i]]
+        if reread.tracklets[i].obj_id in cached_ids:
+            samples.append(draw(reread, i))
+        for sample in samples:
+            for branch in ('template', 'search'):
+                for key in a[branch]:
+                    np.testing.assert_array_equal(a[branch][key], sample[branch][key])
+            np.testing.assert_array_equal(a['gt_boxes'], sample['gt_boxes'])

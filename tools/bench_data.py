@@ -15,6 +15,7 @@ import os
 import platform
 import re
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -77,6 +78,10 @@ def bench_class(root, cfg_name, ref_name, runs):
     ref_id = ann['obj_ids'][list(ann['names']).index(ref_name)]
     index = next(i for i, t in enumerate(train.tracklets) if t.obj_id == ref_id)
     row['train_pair'] = median_ms(lambda: train.make_training_pair(index, 0, 0), runs)
+    with tempfile.TemporaryDirectory() as cache_dir:
+        train_cfg.CROP_CACHE = {'ENABLED': True, 'PATH': cache_dir}
+        cached = SOTDatasetTemplate(train_cfg, train.frame_dataset, training=True, seed=0)
+        row['train_pair_cached'] = median_ms(lambda: cached.make_training_pair(index, 0, 0), runs)
     return row
 
 
@@ -112,10 +117,10 @@ def main():
     numba.set_num_threads(1)
 
     rows = [bench_class(args.root, name, ref, args.runs) for name, ref in CLASSES]
-    stages = ('read', 'template', 'search', 'pillarize', 'total', 'train_pair')
+    stages = ('read', 'template', 'search', 'pillarize', 'total', 'train_pair', 'train_pair_cached')
     lines = ['| config | reference box | template / search points | read .bin | template crop | '
-             'search crop | pillarize both | **whole frame** | training pair |',
-             '|---|---|---|---|---|---|---|---|---|']
+             'search crop | pillarize both | **whole frame** | training pair | training pair, crop cache |',
+             '|---|---|---|---|---|---|---|---|---|---|']
     for r in rows:
         cells = [f'{r[k][0]:.2f} ({r[k][1]:.2f})' for k in stages]
         cells[4] = f'**{cells[4]}**'
@@ -131,7 +136,9 @@ benchmark thread, wall-clock median in brackets (the 2 cores were shared with ot
   (`prepare_sample`, test mode), run as one chain; the other columns time each stage alone;
 - reference box: the frame-0 object of that class (the Van for the Car config: frame 0 has no car);
 - training pair = `make_training_pair` on that object, template and search from that frame (one
-  scan read, centre jitter, flip / rotation / scaling of a pre-cropped search, random pillar order).
+  scan read, centre jitter, flip / rotation / scaling of a pre-cropped search, random pillar order);
+  with the crop cache (`CROP_CACHE.ENABLED`) the object's region is read from its small `.npy`
+  file (written on the first call) instead of the scan.
 
 {table}
 

@@ -21,6 +21,9 @@ TEMPLATE_FRAME_RANGE: 5         # template frame drawn within +-5 frames of the 
 TEMPLATE_SCALE: 1.0             # template crop box = size * scale + offset
 TEMPLATE_OFFSET: 0.0
 RESAMPLE_POINTS_THRESHOLD: 20   # redraw pairs whose template or search has <= 20 points or pillars
+CROP_CACHE:                     # training: per-object regions as small .npy files instead of whole scans
+  ENABLED: False
+  PATH: output/crop_cache/kitti_tracking   # relative to the repository root unless absolute
 
 DATA_AUGMENTOR:                 # search area only, training only
   DISABLE_AUG_LIST: []

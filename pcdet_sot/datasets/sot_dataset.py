@@ -18,8 +18,9 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from pcdet_sot.datasets.processor import (Pillarizer, SearchAugmentor, boxes_to_search_frame, crop_axis_aligned,
-                                          crop_search, crop_template, data_info_from_config, search_center_of)
+from pcdet_sot.datasets.processor import (CropCache, Pillarizer, SearchAugmentor, boxes_to_search_frame,
+                                          crop_axis_aligned, crop_search, crop_template, data_info_from_config,
+                                          enlarge_box, search_center_of)
 from pcdet_sot.datasets.tracklets import Tracklet, build_tracklets
 
 BRANCHES = ('template', 'search')
@@ -66,6 +67,10 @@ class SOTDatasetTemplate(Dataset):
         self.resample_threshold = int(dataset_cfg.get('RESAMPLE_POINTS_THRESHOLD', 20))
         self.augmentor = SearchAugmentor(dataset_cfg.get('DATA_AUGMENTOR')) if training else None
 
+        self.crop_cache = None
+        cache_cfg = dataset_cfg.get('CROP_CACHE', {})
+        if training and cache_cfg.get('ENABLED', False):
+            self.crop_cache = CropCache(cache_cfg['PATH'], self._region_half_extent(), frame_dataset)
         self.tracklets = frame_dataset.filter_tracklets(build_tracklets(frame_dataset, self.category), training)
         self.samples = [(t, i) for t, trk in enumerate(self.tracklets) for i in range(len(trk))]
         self.rng = np.random.default_rng(seed)
@@ -100,9 +105,30 @@ class SOTDatasetTemplate(Dataset):
     def crop_search(self, points, center_xyz):
         return crop_search(points, center_xyz, self.point_cloud_range)
 
+    def _search_precrop_half(self):
+        """Half-size of the square cut around the search centre before augmentation."""
+        pcr = self.point_cloud_range.astype(np.float64)
+        margin = self.augmentor.crop_margin() if self.augmentor is not None and self.augmentor.ops else 1.0
+        return np.abs(pcr[[0, 1, 3, 4]]).max() * margin
+
+    def _region_half_extent(self):
+        """Half-size of the region around an object centre that holds every search pre-crop
+        (any jitter) of a pair; templates wider than that use their own extent (see ``_scan_near``)."""
+        return self._search_precrop_half() + np.abs(self.search_offset).max() + 1e-3
+
+    def _scan_near(self, tracklet, pos):
+        """The scan of frame ``pos`` of ``tracklet``, or (crop cache on) its region around the object."""
+        frame = tracklet.frames[pos]
+        if self.crop_cache is None:
+            return self.frame_dataset.get_points(tracklet.seq, frame)
+        box = enlarge_box(tracklet.boxes[pos], self.template_scale, self.template_offset)
+        if 0.5 * np.hypot(box[3], box[4]) >= self.crop_cache.half_extent:
+            return self.frame_dataset.get_points(tracklet.seq, frame)
+        return self.crop_cache.region(tracklet.seq, tracklet.obj_id, frame, tracklet.boxes[pos, :2])
+
     def _augmented_search(self, scan, search_center, gt_search):
         pcr = self.point_cloud_range.astype(np.float64)
-        half = np.abs(pcr[[0, 1, 3, 4]]).max() * self.augmentor.crop_margin()
+        half = self._search_precrop_half()
         pre = crop_axis_aligned(scan, (-half, -half, -np.inf), (half, half, np.inf), search_center)
         points, gt_search = self.augmentor(pre, gt_search, self.rng)
         return crop_axis_aligned(points, pcr[:3], pcr[3:]), gt_search
@@ -114,9 +140,8 @@ class SOTDatasetTemplate(Dataset):
         trk = self.tracklets[tracklet_index]
         search_frame, template_frame = trk.frames[search_pos], trk.frames[template_pos]
         template_box, gt_box = trk.boxes[template_pos], trk.boxes[search_pos]
-        search_scan = self.frame_dataset.get_points(trk.seq, search_frame)
-        template_scan = search_scan if template_frame == search_frame else \
-            self.frame_dataset.get_points(trk.seq, template_frame)
+        search_scan = self._scan_near(trk, search_pos)
+        template_scan = search_scan if template_pos == search_pos else self._scan_near(trk, template_pos)
 
         template_points = self.crop_template(template_scan, template_box)
         jitter = self.rng.uniform(-self.search_offset, self.search_offset)
