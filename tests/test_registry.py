@@ -1,10 +1,10 @@
 import sys
-import textwrap
 
 import pytest
 from easydict import EasyDict
 
 from pcdet_sot import registry
+from plugin_packages import write_distribution
 
 
 @pytest.fixture
@@ -43,9 +43,8 @@ def test_register_decorator_and_override(clean_heads):
 
 
 def test_plugin_distribution_found_through_entry_point(tmp_path, monkeypatch, clean_heads):
-    pkg = tmp_path / 'sot_plugin_demo'
-    pkg.mkdir()
-    (pkg / '__init__.py').write_text(textwrap.dedent("""
+    write_distribution(tmp_path, 'sot-plugin-demo', '0.1', {'pcdet_sot.plugins': {'demo': 'sot_plugin_demo'}},
+                       {'sot_plugin_demo/__init__.py': """
         from pcdet_sot.registry import register
 
         @register('HEAD')
@@ -53,11 +52,7 @@ def test_plugin_distribution_found_through_entry_point(tmp_path, monkeypatch, cl
             def __init__(self, model_cfg, **kwargs):
                 self.model_cfg = model_cfg
                 self.kwargs = kwargs
-    """))
-    dist = tmp_path / 'sot_plugin_demo-0.1.dist-info'
-    dist.mkdir()
-    (dist / 'METADATA').write_text('Metadata-Version: 2.1\nName: sot-plugin-demo\nVersion: 0.1\n')
-    (dist / 'entry_points.txt').write_text('[pcdet_sot.plugins]\ndemo = sot_plugin_demo\n')
+    """})
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setattr(registry, '_plugins_loaded', False)
     monkeypatch.delitem(sys.modules, 'sot_plugin_demo', raising=False)
