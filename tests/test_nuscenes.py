@@ -76,6 +76,10 @@ def test_tracklets_follow_the_instance_chains(world):
     assert ped.frames == [0, 1, 3]  # not annotated in keyframe 2: prev/next skip it
     (trailer,) = tracklets_of(ds, 'trailer')
     assert trailer.frames == [1, 2, 3, 4]
+    frame0 = ds.get_frame('tiny-0002', 0)  # every object of the keyframe (the trailer appears in 1)
+    assert sorted(frame0['names'].tolist()) == ['bus', 'car', 'car', 'human.pedestrian.wheelchair', 'pedestrian',
+                                                'truck']
+    assert frame0['boxes'].shape == (6, 7) and frame0['points'].shape[1] == 4
 
 
 def test_category_mapping():
@@ -239,6 +243,29 @@ def test_training_pairs_from_the_tiny_database(world):
     assert batch['batch_size'] == 2 and batch['gt_boxes'].shape == (2, 7)
     assert np.all(np.abs(batch["gt_boxes"][:, :2]) <= 3.2)  # the object is in the search area
     assert batch['search']['voxels'].shape[0] > 20 and batch['template']['voxels'].shape[-1] == 4
+
+
+def test_training_pairs_through_the_crop_cache(world, tmp_path):
+    from pcdet_sot.datasets import build_dataloader
+    cfg = _sot_cfg(CATEGORY='car', CROP_CACHE={'ENABLED': True, 'PATH': str(tmp_path / 'cache')})
+    dataset, loader, _ = build_dataloader(cfg, batch_size=4, dist=False, workers=0, training=True,
+                                          root_path=world.root, seed=0)
+    batch = next(iter(loader))
+    assert batch['gt_boxes'].shape == (4, 7) and np.all(np.abs(batch['gt_boxes'][:, :2]) <= 3.2)
+    assert list((tmp_path / 'cache').rglob('*.npy'))
+
+
+@pytest.mark.parametrize('cls,tracklets', [('car', 1), ('pedestrian', 1), ('truck', 1), ('trailer', 1), ('bus', 1)])
+def test_nuscenes_model_configs_build_on_the_tiny_database(world, cls, tracklets):
+    """The data side of cfgs/nuscenes_models/pillartrack_<class>.yaml (category names, ranges,
+    pillar grids) on the tiny database."""
+    from pcdet_sot.config import cfg_from_yaml_file
+    from pcdet_sot.datasets import build_dataloader
+    cfg = cfg_from_yaml_file(REPO / 'cfgs' / 'nuscenes_models' / f'pillartrack_{cls}.yaml', EasyDict())
+    cfg.DATA_CONFIG.update(VERSION=VERSION, SCENES=TINY_SCENES)
+    dataset, _, _ = build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=False, root_path=world.root)
+    assert len(dataset) == tracklets and dataset.tracklets[0].category == cls
+    assert np.all(dataset.grid_size[:2] > 0)
 
 
 def test_corrupt_missing_and_nan_scans_name_the_file(devkit, tmp_path):

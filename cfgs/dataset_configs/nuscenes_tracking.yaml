@@ -25,6 +25,9 @@ TEMPLATE_FRAME_RANGE: 5
 TEMPLATE_SCALE: 1.0
 TEMPLATE_OFFSET: 0.0
 RESAMPLE_POINTS_THRESHOLD: 20
+CROP_CACHE:                      # training: per-object regions as small .npy files instead of whole scans
+  ENABLED: False
+  PATH: output/crop_cache/nuscenes_v1.0-trainval_global   # keyed by instance index: one folder per VERSION and COORDINATE_FRAME
 
 DATA_AUGMENTOR:                  # search area only, training only
   DISABLE_AUG_LIST: []

@@ -1,0 +1,111 @@
+"""Per-keyframe cost of NuScenesTrackingDataset through nuscenes-devkit, one process.
+
+    python tools/bench_nuscenes.py [--runs 200] [--write]
+
+No nuScenes data is needed: the tiny test database (tests/nuscenes_tiny.py) is written to a
+temporary folder and its scans are replaced by 34,720-point ones (the size of a real LIDAR_TOP
+keyframe). Timed per COORDINATE_FRAME: ``get_points`` (read the ``.pcd.bin`` through the
+devkit, checks, and for ``global`` the sensor -> ego -> global transform) and the lazy label
+build of a scene (instance chains + devkit ``Box`` conversion), per annotation. ``--write``
+puts the table in the ``## nuScenes data (tools/bench_nuscenes.py)`` section of
+docs/benchmarks.md.
+"""
+import argparse
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from easydict import EasyDict
+
+from pcdet_sot.config import ROOT_DIR
+from pcdet_sot.datasets.nuscenes import NuScenesTrackingDataset
+
+sys.path.insert(0, str(ROOT_DIR / 'tests'))
+from nuscenes_tiny import VERSION, write_tiny_nuscenes  # noqa: E402
+
+SECTION = '## nuScenes data (tools/bench_nuscenes.py)'
+BENCH_FILE = ROOT_DIR / 'docs' / 'benchmarks.md'
+SCAN_POINTS = 34720
+
+
+def bench(runs):
+    world = write_tiny_nuscenes(Path(tempfile.mkdtemp(prefix='bench_nuscenes_')))
+    rng = np.random.default_rng(0)
+    for path in world.lidar_files.values():
+        rng.uniform(-50, 50, (SCAN_POINTS, 5)).astype(np.float32).tofile(path)
+    rows = []
+    for frame in ('global', 'sensor'):
+        cfg = EasyDict(VERSION=VERSION, SCENES={'val': ['tiny-0002']}, COORDINATE_FRAME=frame)
+        ds = NuScenesTrackingDataset(cfg, split='val', root_path=world.root)
+        frames = ds.frame_ids('tiny-0002')
+        ds.get_points('tiny-0002', 0)
+        cpu, wall = [], []
+        for i in range(runs):
+            c0, t0 = time.thread_time(), time.perf_counter()
+            ds.get_points('tiny-0002', frames[i % len(frames)])
+            cpu.append(time.thread_time() - c0)
+            wall.append(time.perf_counter() - t0)
+        label_cpu, label_wall = [], []
+        for _ in range(max(runs // 4, 5)):
+            ds._annotations.clear()
+            c0, t0 = time.thread_time(), time.perf_counter()
+            n = len(ds.get_annotations('tiny-0002')['frames'])
+            label_cpu.append((time.thread_time() - c0) / n)
+            label_wall.append((time.perf_counter() - t0) / n)
+        rows.append((frame, 1e3 * np.median(cpu), 1e3 * np.median(wall),
+                     1e6 * np.median(label_cpu), 1e6 * np.median(label_wall)))
+    return rows
+
+
+def cpu_name():
+    cpuinfo = Path('/proc/cpuinfo')
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith('model name'):
+                return line.split(':', 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
+def section(rows, runs):
+    lines = [SECTION, '',
+             f'`NuScenesTrackingDataset` on the tiny test database with {SCAN_POINTS}-point scans (a real LIDAR_TOP',
+             'keyframe), page cache warm, medians after a warm-up, CPU time of the benchmark thread and',
+             'wall clock in brackets. get_points = read the `.pcd.bin` through the',
+             "devkit's `LidarPointCloud` + size / finiteness checks (+ sensor -> ego -> global for `global`);",
+             'labels = the lazy per-scene build (instance chains, devkit `Box` conversion), per annotation',
+             '(built once per scene and cached; v1.0-trainval has about 1.17 M annotations in 850 scenes).', '',
+             '| COORDINATE_FRAME | get_points (ms / keyframe) | labels (us / annotation) |', '|---|---|---|']
+    lines += [f'| {f} | {pc:.2f} ({pw:.2f}) | {ac:.0f} ({aw:.0f}) |' for f, pc, pw, ac, aw in rows]
+    lines += ['', f'Machine: {cpu_name()}, numpy {np.__version__}, '
+                  f'Python {platform.python_version()} (2 shared cores).',
+              f'Command: `python tools/bench_nuscenes.py --runs {runs} --write`. Date: 2026-12-13.', '']
+    return '\n'.join(lines)
+
+
+def write_section(text):
+    old = BENCH_FILE.read_text() if BENCH_FILE.is_file() else '# Benchmarks\n'
+    start = old.find(SECTION)
+    if start < 0:
+        new = old.rstrip('\n') + '\n\n' + text
+    else:
+        end = old.find('\n## ', start + len(SECTION))
+        new = old[:start] + text + ('' if end < 0 else old[end + 1:])
+    BENCH_FILE.write_text(new)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--runs', type=int, default=200)
+    parser.add_argument('--write', action='store_true', help='update docs/benchmarks.md')
+    args = parser.parse_args()
+    text = section(bench(args.runs), args.runs)
+    print(text)
+    if args.write:
+        write_section(text)
+
+
+if __name__ == '__main__':
+    main()
