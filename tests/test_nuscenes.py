@@ -261,7 +261,10 @@ def test_nuscenes_model_configs_build_on_the_tiny_database(world, cls, tracklets
     pillar grids) on the tiny database."""
     from pcdet_sot.config import cfg_from_yaml_file
     from pcdet_sot.datasets import build_dataloader
-    cfg = cfg_from_yaml_file(REPO / 'cfgs' / 'nuscenes_models' / f'pillartrack_{cls}.yaml', EasyDict())
+    path = REPO / 'cfgs' / 'nuscenes_models' / f'pillartrack_{cls}.yaml'
+    if not path.is_file():
+        pytest.skip(f'{path} not in this checkout')
+    cfg = cfg_from_yaml_file(path, EasyDict())
     cfg.DATA_CONFIG.update(VERSION=VERSION, SCENES=TINY_SCENES)
     dataset, _, _ = build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=False, root_path=world.root)
     assert len(dataset) == tracklets and dataset.tracklets[0].category == cls
