@@ -1,4 +1,12 @@
 """pcdet_sot: OpenPCDet-style LiDAR 3D single-object tracking (PillarTrack, SMAT)."""
 from .version import __version__
 
-__all__ = ['__version__']
+__all__ = ['__version__', 'build_tracker']
+
+
+def build_tracker(cfg_file, ckpt, device=None, template_mode=None, set_cfgs=None):
+    """An online tracker from a model config and a checkpoint: ``tracker.init(points, box)``,
+    then ``box = tracker.track(points)`` per new scan (see pcdet_sot/tracking/builder.py).
+    Imported lazily so that ``import pcdet_sot`` stays light."""
+    from .tracking.builder import build_tracker as _build_tracker
+    return _build_tracker(cfg_file, ckpt, device=device, template_mode=template_mode, set_cfgs=set_cfgs)

@@ -61,3 +61,49 @@ def test_init_dist_pytorch_names_missing_variables(monkeypatch):
         monkeypatch.delenv(key, raising=False)
     with pytest.raises(RuntimeError, match='torchrun'):
         common_utils.init_dist_pytorch()
+
+
+def test_torchrun_train_and_eval_with_two_cpu_processes(tmp_path):
+    """DDP training (gloo) for a few iterations, then a 2-process evaluation of 3 tracklets
+    (uneven shards 2 + 1) equals the single-process evaluation record for record, the
+    network's per-frame foreground scores included."""
+    import subprocess
+    import sys
+
+    from pcdet_sot.config import ROOT_DIR
+    from pcdet_sot.utils import checkpoint as ck
+    from tiny_synthetic import make_tiny_dataset
+
+    _, cfg_file = make_tiny_dataset(tmp_path)
+    out = tmp_path / 'output'
+    env = dict(os.environ, OMP_NUM_THREADS='1')
+    torchrun = [sys.executable, '-m', 'torch.distributed.run', '--nproc_per_node', '2',
+                '--master_addr', '127.0.0.1']
+    common = ['--cfg_file', str(cfg_file), '--output_root', str(out)]
+    subprocess.run(torchrun + ['--master_port', str(_free_port()), str(ROOT_DIR / 'tools' / 'train.py'),
+                               '--launcher', 'pytorch', *common, '--workers', '0', '--epochs', '1',
+                               '--max_iters_per_epoch', '2', '--batch_size', '4', '--fix_random_seed'],
+                   check=True, env=env, cwd=tmp_path, timeout=300)
+    run_dir = out / 'tiny_models' / 'tiny_car' / 'default'
+    ckpt = run_dir / 'ckpt' / 'checkpoint_epoch_1.pth'
+    state = ck.load_checkpoint(ckpt)
+    assert state['it'] == 2 and not any(k.startswith('module.') for k in state['model_state'])
+    log = next(run_dir.glob('train_*.log')).read_text()
+    assert 'processes: 2, batch size per process: 2' in log
+
+    flags = [*common, '--ckpt', str(ckpt), '--max_tracklets', '3']
+    subprocess.run(torchrun + ['--master_port', str(_free_port()), str(ROOT_DIR / 'tools' / 'test.py'),
+                               '--launcher', 'pytorch', *flags, '--eval_tag', 'dist'],
+                   check=True, env=env, cwd=tmp_path, timeout=300)
+    subprocess.run([sys.executable, str(ROOT_DIR / 'tools' / 'test.py'), *flags, '--eval_tag', 'single'],
+                   check=True, env=env, cwd=tmp_path, timeout=300)
+    eval_dir = run_dir / 'eval' / 'epoch_1' / 'test'
+    dist_records = json.loads((eval_dir / 'dist' / 'results.json').read_text())
+    single_records = json.loads((eval_dir / 'single' / 'results.json').read_text())
+    assert len({r['tracklet'] for r in single_records}) == 3
+    assert sum(r['score'] is not None for r in single_records) == len(single_records) - 3
+    assert dist_records == single_records
+    dist_summary = json.loads((eval_dir / 'dist' / 'summary.json').read_text())
+    single_summary = json.loads((eval_dir / 'single' / 'summary.json').read_text())
+    assert dist_summary['world_size'] == 2 and single_summary['world_size'] == 1
+    assert dist_summary['summary'] == single_summary['summary']

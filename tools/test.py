@@ -10,6 +10,7 @@ frame, see ``pcdet_sot/tracking/evaluator.py``) and ``summary.json`` under
 ``output/<EXP_GROUP_PATH>/<TAG>/<extra_tag>/eval/<epoch_N | ckpt name | baseline>/<split>/``.
 """
 import argparse
+import copy
 import datetime
 import json
 import sys
@@ -17,7 +18,8 @@ from pathlib import Path
 
 import torch
 
-from pcdet_sot.config import cfg, cfg_from_list, cfg_from_yaml_file, log_config_to_file, set_experiment_names
+from pcdet_sot.config import cfg as default_cfg
+from pcdet_sot.config import cfg_from_list, cfg_from_yaml_file, log_config_to_file, set_experiment_names
 from pcdet_sot.datasets import build_dataloader
 from pcdet_sot.tracking import evaluator
 from pcdet_sot.tracking.baselines import BASELINES
@@ -51,6 +53,7 @@ def parse_config(argv=None):
     parser.add_argument('--set', dest='set_cfgs', default=None, nargs=argparse.REMAINDER,
                         help='override config keys: --set DATA_CONFIG.DATA_PATH /data/...')
     args = parser.parse_args(argv)
+    cfg = copy.deepcopy(default_cfg)  # a fresh config per call: main() may run twice in one process
     if args.tracker == 'model' and not args.eval_all and args.ckpt is None:
         parser.error('--ckpt is required to evaluate the network (or use --eval_all, or --tracker <baseline>)')
     if args.tracker != 'model' and (args.ckpt or args.eval_all):

@@ -8,13 +8,15 @@ Output: ``output/<EXP_GROUP_PATH>/<TAG>/<extra_tag>/`` with ``ckpt/checkpoint_ep
 resumes from the newest readable one (model, optimizer, LR schedule).
 """
 import argparse
+import copy
 import datetime
 import sys
 from pathlib import Path
 
 import torch
 
-from pcdet_sot.config import cfg, cfg_from_list, cfg_from_yaml_file, log_config_to_file, set_experiment_names
+from pcdet_sot.config import cfg as default_cfg
+from pcdet_sot.config import cfg_from_list, cfg_from_yaml_file, log_config_to_file, set_experiment_names
 from pcdet_sot.datasets import build_dataloader, load_data_to_device
 from pcdet_sot.datasets.processor import data_info_from_config
 from pcdet_sot.models import build_network
@@ -46,6 +48,7 @@ def parse_config(argv=None):
     parser.add_argument('--set', dest='set_cfgs', default=None, nargs=argparse.REMAINDER,
                         help='override config keys: --set OPTIMIZATION.LR 0.001 ...')
     args = parser.parse_args(argv)
+    cfg = copy.deepcopy(default_cfg)  # a fresh config per call: main() may run twice in one process
     cfg_from_yaml_file(args.cfg_file, cfg)
     set_experiment_names(cfg, args.cfg_file)
     if args.set_cfgs is not None:

@@ -7,7 +7,8 @@ gives one record::
     {'tracklet': int (index in the tracklet list), 'seq': str, 'obj_id': int,
      'category': str, 'frame': int, 'frame_index': int (position in the tracklet),
      'pred_box': [7 floats], 'gt_box': [7 floats], 'iou': float, 'distance': float,
-     'status': 'init' | 'ok' | 'empty_search' | 'empty_template' | 'no_foreground'}
+     'status': 'init' | 'ok' | 'empty_search' | 'empty_template' | 'no_foreground',
+     'score': float | None (the network's foreground score; None for baselines / fallbacks)}
 
 Distributed: tracklets are sharded round-robin across ranks, the records are gathered and
 merged by ``(tracklet, frame_index)``, each exactly once (a duplicate raises), so the summary
@@ -35,7 +36,7 @@ class _Run:
     def __init__(self, index, tracklet, tracker):
         self.index, self.tracklet, self.tracker = index, tracklet, tracker
         self.pos = 0
-        self.pred_boxes, self.statuses = [], []
+        self.pred_boxes, self.statuses, self.scores = [], [], []
 
     @property
     def done(self):
@@ -50,7 +51,7 @@ class _Run:
                  'category': str(t.category), 'frame': int(t.frames[k]), 'frame_index': k,
                  'pred_box': [float(v) for v in pred[k]], 'gt_box': [float(v) for v in gt[k]],
                  'iou': float(ious[k]), 'distance': float(distances[k]),
-                 'status': self.statuses[k]} for k in range(len(t))]
+                 'status': self.statuses[k], 'score': self.scores[k]} for k in range(len(t))]
 
 
 def _step(runs, points_list, batched):
@@ -83,6 +84,7 @@ def track_tracklets(make_tracker, frame_dataset, tracklets, indices=None, batch_
             points = frame_dataset.get_points(tracklet.seq, tracklet.frames[0])
             run.pred_boxes.append(np.asarray(run.tracker.init(points, tracklet.boxes[0]), dtype=np.float64))
             run.statuses.append('init')
+            run.scores.append(None)
             run.pos = 1
             pbar.update()
             if run.done:
@@ -100,6 +102,7 @@ def track_tracklets(make_tracker, frame_dataset, tracklets, indices=None, batch_
         for run, box in zip(active, boxes):
             run.pred_boxes.append(np.asarray(box, dtype=np.float64).reshape(7))
             run.statuses.append(getattr(run.tracker, 'last_status', None) or 'ok')
+            run.scores.append(getattr(run.tracker, 'last_score', None))
             run.pos += 1
         pbar.update(len(active))
         still = []

@@ -13,7 +13,8 @@ Per step (docs/architecture.md, SPEC "Tracker step"):
 3. the network predicts a box in the search frame; it is shifted back by the search centre
    and given the first frame's size.
 
-Fallbacks, each recorded in :attr:`OnlineTracker.last_status`: the previous box is kept when
+The head's foreground score of the chosen query is kept in :attr:`OnlineTracker.last_score`
+(None when the network was not run). Fallbacks, each recorded in :attr:`OnlineTracker.last_status`: the previous box is kept when
 the search area has no points (``'empty_search'``), when the template has no points
 (``'empty_template'``) or when the head finds no foreground (``'no_foreground'``). A crop by
 a predicted box that holds no points is not added to the templates: the previous-frame part
@@ -67,6 +68,7 @@ class OnlineTracker:
         self.template_mode = template_mode
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
         self.last_status = None
+        self.last_score = None
         self._first_template = None
         self._templates = []
         self.prev_box = None
@@ -82,6 +84,7 @@ class OnlineTracker:
         self._templates = [self._first_template] if len(self._first_template) else []
         self._prev_is_first = True
         self.last_status = STATUS_OK
+        self.last_score = None
         return box.copy()
 
     def track(self, points):
@@ -118,6 +121,7 @@ class OnlineTracker:
             raise RuntimeError('call tracker.init(points, box) before tracker.track(points)')
         points = _as_points(points)
         self._pending_points = points
+        self.last_score = None
         template = self.template_points()
         if len(template) == 0:
             self.last_status = 'empty_template'
@@ -130,10 +134,11 @@ class OnlineTracker:
         return self.processor.prepare_sample(template, search, self.size.copy(), center,
                                              search_heading=self.prev_box[6])
 
-    def finish(self, pred_box=None, has_foreground=False):
+    def finish(self, pred_box=None, has_foreground=False, score=None):
         """Turn the network output (search frame) into the world box and update the templates."""
         points = self._pending_points
         self._pending_points = None
+        self.last_score = None if score is None else float(score)
         if pred_box is None:
             box = self.prev_box.copy()
         elif not has_foreground:
@@ -174,8 +179,9 @@ def track_batch(trackers, points_list):
         batch_dict = model(batch_dict)
         boxes = batch_dict['pred_boxes'].detach().float().cpu().numpy()
         fg = batch_dict['has_foreground'].detach().cpu().numpy().astype(bool)
+        scores = batch_dict['pred_scores'].detach().float().cpu().numpy()
         for row, i in enumerate(active):
-            preds[i] = (boxes[row], bool(fg[row]))
+            preds[i] = (boxes[row], bool(fg[row]), float(scores[row]))
     out = []
     for i, tracker in enumerate(trackers):
         if i in preds:
