@@ -301,6 +301,8 @@ def test_bad_arguments_raise_clear_errors(tmp_path):
     prims = np.array([[PRIM_BOX, 5, 0, 0, 1, 1, -1.73, 0, 0.5]])
     with pytest.raises(ValueError, match='owner has 2 rows'):
         lidar.scan(prims, np.zeros(2, np.int64), GROUND, 1, np.random.default_rng(0))
+    with pytest.raises(ValueError, match='owner ids'):
+        lidar.scan(prims, np.array([1]), GROUND, 1, np.random.default_rng(0))
     with pytest.raises(ValueError, match='NaN'):
         lidar.scan(prims * np.nan, np.zeros(1, np.int64), GROUND, 1, np.random.default_rng(0))
     with pytest.raises(ValueError, match='num_frames'):

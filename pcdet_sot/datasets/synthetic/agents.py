@@ -12,7 +12,7 @@ NUM_MOVING = {'Car': (8, 14), 'Van': (2, 4), 'Pedestrian': (10, 18), 'Cyclist': 
 
 
 class Lanes:
-    """Shared straight-along-the-road routes, one per (offset, direction)."""
+    """Routes along the main road at a lateral offset, shared per (offset, direction)."""
 
     def __init__(self, road):
         self.road = road
@@ -31,7 +31,7 @@ class Lanes:
 
 
 def ego_agent(lanes, rng, num_steps, dt, u0):
-    """The ego car drives the +u lane: parked (rarely), slow or in normal traffic."""
+    """The ego car drives the +u lane: standing still (rarely), slow or in normal traffic."""
     mode = rng.choice(['still', 'slow', 'normal'], p=[0.15, 0.25, 0.6])
     if mode == 'still':
         speed = np.zeros(num_steps)

@@ -53,10 +53,6 @@ class LidarSpec:
             raise ValueError(f'LidarSpec needs 0 < min_range < max_range, got '
                              f'{self.min_range}, {self.max_range}')
 
-    @property
-    def num_rays(self):
-        return self.elevations_deg.size * self.num_azimuth
-
     def azimuths(self):
         return -np.pi + (np.arange(self.num_azimuth) + 0.5) * (2 * np.pi / self.num_azimuth)
 
@@ -233,15 +229,26 @@ class Lidar:
         self.azimuths = self.spec.azimuths()
 
     def scan(self, prims, owner, ground, num_objects, rng):
-        """Returns ``points (N, 4)`` float32 ``[x, y, z, intensity]``, ``potential`` and
-        ``visible`` per-object ray counts (before dropout), ``point_owner (N,)`` (-1: ground
-        or clutter)."""
+        """One sweep.
+
+        Args:
+            prims (M, 9), owner (M,): the primitives (module docstring), owner ids in
+                ``[0, num_objects)`` or -1. ground (3,): the ground plane. rng: a numpy
+                Generator for the noise and dropout.
+        Returns:
+            points (N, 4) float32 ``[x, y, z, intensity]``; potential, visible (num_objects,)
+            ray counts per object (before dropout, see :func:`cast_rays`); point_owner (N,)
+            (-1: ground or clutter).
+        """
         prims = np.ascontiguousarray(prims, dtype=np.float64).reshape(-1, 9)
         owner = np.ascontiguousarray(owner, dtype=np.int64).reshape(-1)
         if owner.shape[0] != prims.shape[0]:
             raise ValueError(f'owner has {owner.shape[0]} rows, prims has {prims.shape[0]}')
         if not np.isfinite(prims).all():
             raise ValueError('primitive table contains NaN or inf')
+        if owner.size and not -1 <= owner.min() <= owner.max() < num_objects:
+            raise ValueError(f'owner ids must be -1 or in [0, num_objects={num_objects}), '
+                             f'got {owner.min()}..{owner.max()}')
         t, hit, cos_inc, potential, visible = cast_rays(
             self.tan_el, self.azimuths, prims, owner, np.asarray(ground, dtype=np.float64),
             self.spec.max_range, self.spec.min_range, int(num_objects))
