@@ -287,10 +287,11 @@ def test_bad_arguments_raise_clear_errors(tmp_path):
     not_dir.write_text('')
     with pytest.raises(NotADirectoryError, match='file'):
         generate_dataset(not_dir, 1, 1)
-    generate_dataset(tmp_path / 'done', 1, 1)
+    generate_dataset(tmp_path / 'done', 1, 2)
     with pytest.raises(FileExistsError, match='0000.txt'):
         generate_dataset(tmp_path / 'done', 1, 1)
     generate_dataset(tmp_path / 'done', 1, 1, overwrite=True)
+    assert [p.name for p in (tmp_path / 'done' / 'training' / 'velodyne' / '0000').iterdir()] == ['000000.bin']
     with pytest.raises(ValueError, match='dropout'):
         LidarSpec(dropout=1.0)
     with pytest.raises(ValueError, match='min_range'):

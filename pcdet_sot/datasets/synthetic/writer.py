@@ -42,6 +42,8 @@ def write_sequence(root, seq, num_frames, seed, lidar, on_frame=None):
     scene, calib, noise = sequence_inputs(seed, seq, num_frames, lidar)
     velo_dir, label_file, calib_file = sequence_paths(root, seq)
     velo_dir.mkdir(parents=True, exist_ok=True)
+    for stale in velo_dir.glob('*.bin'):  # a longer earlier run must not leave scans behind
+        stale.unlink()
     label_file.parent.mkdir(parents=True, exist_ok=True)
     calib_file.parent.mkdir(parents=True, exist_ok=True)
     calib_file.write_text(format_calibration(calib))
