@@ -24,6 +24,7 @@ setup(
         'easydict',
         'pyyaml',
         'numba',
+        'scipy',            # linear_sum_assignment (Hungarian matching of the set-prediction head)
         'scikit-learn',
         'tqdm',
     ],

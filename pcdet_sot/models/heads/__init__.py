@@ -1,1 +1,5 @@
-__all__ = {}
+from .set_prediction_head import SetPredictionHead
+
+__all__ = {
+    'SetPredictionHead': SetPredictionHead,
+}

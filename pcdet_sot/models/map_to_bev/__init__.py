@@ -1,1 +1,5 @@
-__all__ = {}
+from .pointpillar_scatter import PointPillarScatter
+
+__all__ = {
+    'PointPillarScatter': PointPillarScatter,
+}

@@ -1,1 +1,5 @@
-__all__ = {}
+from .cross_fpn import CrossFPN
+
+__all__ = {
+    'CrossFPN': CrossFPN,
+}

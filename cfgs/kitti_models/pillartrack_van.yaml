@@ -1,0 +1,8 @@
+_BASE_CONFIG_: pillartrack_base.yaml
+DATA_CONFIG:
+  _BASE_CONFIG_: cfgs/dataset_configs/kitti_tracking_van.yaml
+MODEL:
+  HEAD:
+    NUM_PROPOSALS: 48
+    MATCHER:
+      ANGLE_COST: 1.0

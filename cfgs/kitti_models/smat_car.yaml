@@ -1,0 +1,4 @@
+_BASE_CONFIG_: smat_base.yaml
+DATA_CONFIG:
+  _BASE_CONFIG_: cfgs/dataset_configs/kitti_tracking_car.yaml
+# The head's defaults (64 proposals, angle cost 2, code weights [1, 1, 1.5, 1, 1]) are Car's.

@@ -1,0 +1,208 @@
+"""Two-stage set-prediction head ("FusionDetr" of SMAT / PillarTrack).
+
+1. The fused levels 2..L are resized (bilinear) to level 1, concatenated, reduced by a 1x1
+   conv to ``HIDDEN_DIM`` and flattened to tokens (row-major, token = row * W1 + col).
+2. Encoder: ``NUM_ENCODER_LAYERS`` self-attention blocks with a sine embedding of the cell
+   position. Per token a proposal ``[x, y, z, sin, cos]`` (x, y = cell centre + offset, z = the
+   middle of the z range + offset) and 2-class logits ``[background, foreground]``.
+3. The ``NUM_PROPOSALS`` tokens with the highest foreground logit become the decoder queries:
+   ``MLP([sine embedding of the 5 proposal values, token feature])``, both detached, with
+   ``MLP(sine(x, y, z))`` as query position.
+4. Decoder: ``NUM_DECODER_LAYERS`` blocks (self-attention, cross-attention to the encoder
+   memory, FFN). Output: xyz offsets to the proposal, sin, cos, and 2-class logits.
+
+Training adds ``loss`` and ``tb_dict`` (decoder loss + the same loss on all encoder proposals,
+the latter times ``LOSS_CONFIG.ENCODER_AUX_WEIGHT``). Inference decodes the best-scoring
+foreground query into ``(x, y, z, template size, atan2(sin, cos))``: a query is foreground when
+its foreground probability exceeds its background probability and ``SCORE_THRESH``; when no
+query is, ``has_foreground`` is False (the tracker then keeps the previous box) and the box of
+the highest foreground score is still given.
+"""
+import math
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ..model_utils.transformer import CrossAttentionBlock, SelfAttentionBlock, grid_sine_embedding, sine_embedding
+from .set_matching import HungarianMatcher, SetLoss, box_to_target, cells_in_footprint
+
+
+def mlp(in_dim, hidden_dim, out_dim, num_layers):
+    layers = []
+    dims = [in_dim] + [hidden_dim] * (num_layers - 1) + [out_dim]
+    for i in range(num_layers):
+        layers.append(nn.Linear(dims[i], dims[i + 1]))
+        if i < num_layers - 1:
+            layers.append(nn.ReLU(inplace=True))
+    return nn.Sequential(*layers)
+
+
+class SetPredictionHead(nn.Module):
+    """Config: ``HIDDEN_DIM`` (256), ``NUM_HEADS`` (8), ``FFN_DIM`` (2048), ``NUM_ENCODER_LAYERS``
+    (8), ``NUM_DECODER_LAYERS`` (8), ``DROPOUT`` (0.1), ``NUM_PROPOSALS`` (64), ``SCORE_THRESH``
+    (0), ``MATCHER`` (see :class:`HungarianMatcher`), ``LOSS_CONFIG`` (see :class:`SetLoss`,
+    plus ``ENCODER_AUX_WEIGHT``, default 1).
+
+    batch_dict in: ``fused_features`` (list of (B, C, H_i, W_i)); training: ``gt_boxes`` (B, 7);
+    inference: ``template_size`` (B, 3). Out (training): ``loss``, ``tb_dict``; (inference):
+    ``pred_boxes`` (B, 7) search frame, ``pred_scores`` (B,), ``has_foreground`` (B,) bool.
+    Both: ``head_outputs`` with ``enc_coords`` (B, N, 5), ``enc_logits`` (B, N, 2),
+    ``dec_coords`` (B, K, 5), ``dec_logits`` (B, K, 2), ``proposal_index`` (B, K).
+    """
+
+    def __init__(self, model_cfg, input_channels, feature_strides, point_cloud_range, voxel_size, **kwargs):
+        super().__init__()
+        self.model_cfg = model_cfg
+        dim = int(model_cfg.get('HIDDEN_DIM', 256))
+        heads = int(model_cfg.get('NUM_HEADS', 8))
+        ffn = int(model_cfg.get('FFN_DIM', 2048))
+        dropout = float(model_cfg.get('DROPOUT', 0.1))
+        self.num_proposals = int(model_cfg.get('NUM_PROPOSALS', 64))
+        self.score_thresh = float(model_cfg.get('SCORE_THRESH', 0.0))
+        self.hidden_dim = dim
+        self.register_buffer('pc_range', torch.as_tensor(point_cloud_range, dtype=torch.float32).reshape(6),
+                             persistent=False)
+        voxel_size = torch.as_tensor(voxel_size, dtype=torch.float32).reshape(3)
+        self.register_buffer('cell_size', voxel_size[:2] * float(feature_strides[0]), persistent=False)
+
+        self.input_proj = nn.Conv2d(int(input_channels) * len(feature_strides), dim, 1)
+        self.encoder = nn.ModuleList([SelfAttentionBlock(dim, heads, ffn, dropout)
+                                      for _ in range(int(model_cfg.get('NUM_ENCODER_LAYERS', 8)))])
+        self.enc_norm = nn.LayerNorm(dim)
+        self.enc_reg = mlp(dim, dim, 5, 3)
+        self.enc_cls = nn.Linear(dim, 2)
+        self.sine_feats = 2 * max(dim // 8, 2)
+        self.query_content = mlp(5 * self.sine_feats + dim, dim, dim, 2)
+        self.query_pos = mlp(3 * self.sine_feats, dim, dim, 2)
+        self.decoder = nn.ModuleList([CrossAttentionBlock(dim, heads, ffn, dropout, with_self_attn=True)
+                                      for _ in range(int(model_cfg.get('NUM_DECODER_LAYERS', 8)))])
+        self.dec_norm = nn.LayerNorm(dim)
+        self.dec_reg = mlp(dim, dim, 5, 3)
+        self.dec_cls = nn.Linear(dim, 2)
+
+        loss_cfg = model_cfg.get('LOSS_CONFIG', {})
+        match_cfg = model_cfg.get('MATCHER', {})
+        alpha, gamma = float(loss_cfg.get('FOCAL_ALPHA', 0.25)), float(loss_cfg.get('FOCAL_GAMMA', 2.0))
+        self.set_loss = SetLoss(loss_cfg.get('CLS_WEIGHT', 2.0), loss_cfg.get('REG_WEIGHT', 5.0),
+                                loss_cfg.get('CODE_WEIGHTS', [1.0, 1.0, 1.5, 1.0, 1.0]), alpha, gamma)
+        self.encoder_aux_weight = float(loss_cfg.get('ENCODER_AUX_WEIGHT', 1.0))
+        self.matcher = HungarianMatcher(match_cfg.get('CLS_COST', 2.0), match_cfg.get('CENTER_COST', 5.0),
+                                        match_cfg.get('ANGLE_COST', 2.0), alpha, gamma)
+        self._init_weights()
+
+    def _init_weights(self):
+        prior = -math.log((1 - 0.01) / 0.01)  # foreground logit starts at p = 0.01
+        for cls in (self.enc_cls, self.dec_cls):
+            nn.init.zeros_(cls.weight)
+            nn.init.constant_(cls.bias, 0.0)
+            nn.init.constant_(cls.bias[1:], prior)
+        for reg in (self.enc_reg, self.dec_reg):
+            nn.init.zeros_(reg[-1].weight)
+            nn.init.zeros_(reg[-1].bias)
+
+    # -- geometry ---------------------------------------------------------------------------
+    def cell_centers(self, height, width):
+        """(H*W, 2) level-1 cell centres (x, y), row-major, in the search frame."""
+        rng, size = self.pc_range, self.cell_size
+        xs = rng[0] + (torch.arange(width, device=rng.device, dtype=rng.dtype) + 0.5) * size[0]
+        ys = rng[1] + (torch.arange(height, device=rng.device, dtype=rng.dtype) + 0.5) * size[1]
+        grid_y, grid_x = torch.meshgrid(ys, xs, indexing='ij')
+        return torch.stack([grid_x, grid_y], dim=-1).reshape(-1, 2)
+
+    def normalize_coords(self, coords):
+        """``[x, y, z, sin, cos]`` -> values in [0, 2*pi] for the sine embedding."""
+        lo, hi = self.pc_range[:3], self.pc_range[3:]
+        xyz = (coords[..., :3] - lo) / (hi - lo)
+        return torch.cat([xyz, (coords[..., 3:] + 1) / 2], dim=-1) * (2 * math.pi)
+
+    # -- network ----------------------------------------------------------------------------
+    def forward_network(self, fused_features):
+        level1 = fused_features[0]
+        size = level1.shape[-2:]
+        maps = [level1] + [F.interpolate(f, size=size, mode='bilinear', align_corners=False)
+                           for f in fused_features[1:]]
+        x = self.input_proj(torch.cat(maps, dim=1))
+        bsz, dim, height, width = x.shape
+        tokens = x.flatten(2).transpose(1, 2)
+        pos = grid_sine_embedding(height, width, dim, x.device, x.dtype)[None]
+        for blk in self.encoder:
+            tokens = blk(tokens, pos)
+        memory = self.enc_norm(tokens)
+
+        centers = self.cell_centers(height, width).to(x.dtype)
+        z_ref = (self.pc_range[2] + self.pc_range[5]) / 2
+        raw = self.enc_reg(memory)
+        enc_coords = torch.cat([centers[None] + raw[..., :2], z_ref + raw[..., 2:3], raw[..., 3:]], dim=-1)
+        enc_logits = self.enc_cls(memory)
+
+        k = min(self.num_proposals, memory.shape[1])
+        index = enc_logits[..., 1].topk(k, dim=1)[1]
+        proposals = torch.gather(enc_coords, 1, index[..., None].expand(-1, -1, 5)).detach()
+        feats = torch.gather(memory, 1, index[..., None].expand(-1, -1, dim)).detach()
+        norm = self.normalize_coords(proposals)
+        query = self.query_content(torch.cat([sine_embedding(norm, self.sine_feats).to(x.dtype), feats], dim=-1))
+        query_pos = self.query_pos(sine_embedding(norm[..., :3], self.sine_feats).to(x.dtype))
+        for blk in self.decoder:
+            query = blk(query, memory, query_pos, pos)
+        query = self.dec_norm(query)
+        delta = self.dec_reg(query)
+        dec_coords = torch.cat([proposals[..., :3] + delta[..., :3], delta[..., 3:]], dim=-1)
+        return {'enc_coords': enc_coords, 'enc_logits': enc_logits, 'dec_coords': dec_coords,
+                'dec_logits': self.dec_cls(query), 'proposal_index': index, 'grid_hw': (height, width)}
+
+    def forward(self, batch_dict):
+        out = self.forward_network(batch_dict['fused_features'])
+        batch_dict['head_outputs'] = out
+        if self.training:
+            if 'gt_boxes' not in batch_dict:
+                raise KeyError("the head is in training mode but batch_dict has no 'gt_boxes' (B, 7)")
+            batch_dict['loss'], batch_dict['tb_dict'] = self.get_loss(out, batch_dict['gt_boxes'])
+        else:
+            if 'template_size' not in batch_dict:
+                raise KeyError("inference needs batch_dict['template_size'] (B, 3) to decode the box size")
+            batch_dict.update(self.decode(out, batch_dict['template_size']))
+        return batch_dict
+
+    # -- training ---------------------------------------------------------------------------
+    def target_cells(self, gt_boxes, grid_hw):
+        """Per sample the (T_b,) cells that carry a copy of its ground-truth box."""
+        centers = self.cell_centers(*grid_hw).cpu().numpy()
+        size = self.cell_size.cpu().numpy()
+        boxes = gt_boxes.detach().float().cpu().numpy()
+        return [cells_in_footprint(box, centers, size) for box in boxes]
+
+    def get_loss(self, out, gt_boxes):
+        if gt_boxes.dim() != 2 or gt_boxes.shape[1] < 7:
+            raise ValueError(f"gt_boxes must be (B, 7) search-frame boxes, got {tuple(gt_boxes.shape)}")
+        gt_boxes = gt_boxes[:, :7].to(out['enc_coords'])
+        targets = box_to_target(gt_boxes)
+        copies = [len(c) for c in self.target_cells(gt_boxes, out['grid_hw'])]
+        tb_dict = {}
+        total = 0.0
+        for stage, weight in (('dec', 1.0), ('enc', self.encoder_aux_weight)):
+            logits, coords = out[f'{stage}_logits'], out[f'{stage}_coords']
+            matched = [self.matcher(logits[b], coords[b], gt_boxes[b], copies[b]) for b in range(len(copies))]
+            loss, loss_cls, loss_reg, num = self.set_loss(logits, coords, matched, targets)
+            total = total + weight * loss
+            tb_dict.update({f'{stage}_loss': loss.item(), f'{stage}_loss_cls': loss_cls.item(),
+                            f'{stage}_loss_reg': loss_reg.item(), f'{stage}_num_matched': num})
+        tb_dict['num_target_copies'] = float(np.mean(copies))
+        tb_dict['loss'] = total.item()
+        return total, tb_dict
+
+    # -- inference --------------------------------------------------------------------------
+    @torch.no_grad()
+    def decode(self, out, template_size):
+        coords, probs = out['dec_coords'], out['dec_logits'].sigmoid()
+        fg_score = probs[..., 1]
+        is_fg = (fg_score > probs[..., 0]) & (fg_score > self.score_thresh)
+        has_fg = is_fg.any(dim=1)
+        ranked = torch.where(is_fg, fg_score, fg_score - 2.0)  # any foreground query beats all others
+        best = ranked.argmax(dim=1)
+        rows = torch.arange(coords.shape[0], device=coords.device)
+        sel = coords[rows, best]
+        heading = torch.atan2(sel[:, 3], sel[:, 4])
+        boxes = torch.cat([sel[:, :3], template_size.to(sel)[:, :3], heading[:, None]], dim=1)
+        return {'pred_boxes': boxes, 'pred_scores': fg_score[rows, best], 'has_foreground': has_fg}

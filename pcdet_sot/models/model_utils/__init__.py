@@ -1,0 +1,1 @@
+"""Building blocks shared by several model families (attention, embeddings, dummy inputs)."""

@@ -1,0 +1,179 @@
+"""Tracker3DTemplate: builds the network from the MODEL config and runs it on a pair batch.
+
+``module_topology`` is built in order; each module is looked up by its section's ``NAME``
+through :func:`pcdet_sot.registry.get_module`, and ``model_info_dict`` carries what the next
+module needs:
+
+==================== ================================================================
+key                  set by
+==================== ================================================================
+num_rawpoint_features, num_point_features, grid_size, point_cloud_range, voxel_size  data_info
+num_point_features   vfe (``get_output_feature_dim()``)
+num_bev_features     map_to_bev
+backbone_channels, backbone_strides   backbone_2d (one entry per scale)
+num_fused_features, fused_strides     neck
+==================== ================================================================
+
+``vfe``, ``map_to_bev`` and ``backbone_2d`` run on the ``template`` and the ``search`` branch
+dicts with the same weights; ``neck`` and ``head`` run on the top-level batch_dict.
+"""
+import logging
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from ...registry import get_module
+from ...utils.checkpoint import load_checkpoint
+
+DATA_INFO_KEYS = ('point_cloud_range', 'voxel_size', 'grid_size', 'num_point_features')
+BRANCHES = ('template', 'search')
+
+
+class Tracker3DTemplate(nn.Module):
+    module_topology = ['vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head']
+    branch_modules = ('vfe', 'map_to_bev', 'backbone_2d')
+    _sections = {'vfe': ('VFE', 'VFE'), 'map_to_bev': ('MAP_TO_BEV', 'MAP_TO_BEV'),
+                 'backbone_2d': ('BACKBONE_2D', 'BACKBONE_2D'), 'neck': ('NECK', 'NECK'), 'head': ('HEAD', 'HEAD')}
+
+    def __init__(self, model_cfg, data_info):
+        super().__init__()
+        self.model_cfg = model_cfg
+        missing = [k for k in DATA_INFO_KEYS if k not in data_info]
+        if missing:
+            raise KeyError(f"data_info lacks {missing}; it needs {list(DATA_INFO_KEYS)} "
+                           f"(see pcdet_sot.datasets.processor.pillarize.data_info_from_config)")
+        self.data_info = data_info
+        self.module_list = self.build_networks()
+
+    def build_networks(self):
+        grid_size = np.asarray(self.data_info['grid_size']).astype(np.int64)
+        model_info_dict = {
+            'module_list': [],
+            'num_rawpoint_features': int(self.data_info['num_point_features']),
+            'num_point_features': int(self.data_info['num_point_features']),
+            'grid_size': grid_size,
+            'point_cloud_range': np.asarray(self.data_info['point_cloud_range'], dtype=np.float32),
+            'voxel_size': np.asarray(self.data_info['voxel_size'], dtype=np.float32),
+        }
+        for name in self.module_topology:
+            section = self._sections[name][0]
+            if self.model_cfg.get(section) is None:
+                raise KeyError(f"MODEL config ({self.model_cfg.get('NAME')}) needs a {section} section "
+                               f"with a NAME; required sections: {[v[0] for v in self._sections.values()]}")
+            if 'NAME' not in self.model_cfg[section]:
+                raise KeyError(f"MODEL.{section} has no NAME")
+            module, model_info_dict = getattr(self, f'build_{name}')(model_info_dict)
+            self.add_module(name, module)
+            model_info_dict['module_list'].append(module)
+        return model_info_dict['module_list']
+
+    def _get(self, name):
+        section, family = self._sections[name]
+        cfg = self.model_cfg[section]
+        return cfg, get_module(family, cfg.NAME)
+
+    def build_vfe(self, info):
+        cfg, cls = self._get('vfe')
+        module = cls(model_cfg=cfg, num_point_features=info['num_rawpoint_features'],
+                     voxel_size=info['voxel_size'], point_cloud_range=info['point_cloud_range'],
+                     grid_size=info['grid_size'])
+        info['num_point_features'] = module.get_output_feature_dim()
+        return module, info
+
+    def build_map_to_bev(self, info):
+        cfg, cls = self._get('map_to_bev')
+        module = cls(model_cfg=cfg, grid_size=info['grid_size'])
+        if module.num_bev_features != info['num_point_features']:
+            raise ValueError(f"MAP_TO_BEV.NUM_BEV_FEATURES={module.num_bev_features} but the VFE outputs "
+                             f"{info['num_point_features']} features")
+        info['num_bev_features'] = module.num_bev_features
+        return module, info
+
+    def build_backbone_2d(self, info):
+        cfg, cls = self._get('backbone_2d')
+        module = cls(model_cfg=cfg, input_channels=info['num_bev_features'])
+        info['backbone_channels'] = list(module.num_channels_per_level)
+        info['backbone_strides'] = list(module.feature_strides)
+        return module, info
+
+    def build_neck(self, info):
+        cfg, cls = self._get('neck')
+        module = cls(model_cfg=cfg, input_channels=info['backbone_channels'],
+                     feature_strides=info['backbone_strides'])
+        info['num_fused_features'] = module.num_channels
+        info['fused_strides'] = list(info['backbone_strides'])
+        return module, info
+
+    def build_head(self, info):
+        cfg, cls = self._get('head')
+        module = cls(model_cfg=cfg, input_channels=info['num_fused_features'], feature_strides=info['fused_strides'],
+                     point_cloud_range=info['point_cloud_range'], voxel_size=info['voxel_size'],
+                     grid_size=info['grid_size'])
+        return module, info
+
+    def forward(self, batch_dict):
+        """Run the network on a pair batch (keys in docs/architecture.md).
+
+        Training: returns ``(loss, tb_dict, disp_dict)``. Evaluation: returns the batch_dict
+        with ``pred_boxes`` (B, 7) in the search frame (size = ``template_size``),
+        ``pred_scores`` (B,) and ``has_foreground`` (B,) bool.
+        """
+        missing = [k for k in ('batch_size',) + BRANCHES if k not in batch_dict]
+        if missing:
+            raise KeyError(f"batch_dict lacks {missing}; a pair batch needs batch_size, template, search "
+                           f"(+ template_size, search_center, and gt_boxes when training)")
+        for name in self.module_topology:
+            module = getattr(self, name)
+            if name in self.branch_modules:
+                for branch in BRANCHES:
+                    batch_dict[branch] = module(batch_dict[branch])
+            else:
+                batch_dict = module(batch_dict)
+        if self.training:
+            tb_dict = dict(batch_dict['tb_dict'])
+            return batch_dict['loss'], tb_dict, {'loss': tb_dict['loss']}
+        return batch_dict
+
+    # -- checkpoints --------------------------------------------------------------------------
+    def load_state_report(self, state_dict, strict=False):
+        """Load the tensors whose name and shape match; returns ``{'missing', 'unexpected', 'shape_mismatch'}``."""
+        own = self.state_dict()
+        usable = {k: v for k, v in state_dict.items() if k in own and own[k].shape == v.shape}
+        report = {
+            'missing': sorted(k for k in own if k not in state_dict),
+            'unexpected': sorted(k for k in state_dict if k not in own),
+            'shape_mismatch': sorted(f'{k}: checkpoint {tuple(state_dict[k].shape)} vs model {tuple(own[k].shape)}'
+                                     for k in state_dict if k in own and own[k].shape != state_dict[k].shape),
+        }
+        if strict and any(report.values()):
+            raise RuntimeError(f"checkpoint does not match the model: {report}")
+        own.update(usable)
+        self.load_state_dict(own)
+        report['loaded'] = len(usable)
+        return report
+
+    def load_params_from_file(self, filename, logger=None, to_cpu=False, strict=False):
+        """Load weights from an OpenPCDet-layout checkpoint (``model_state``); logs and returns the report."""
+        logger = logger or logging.getLogger(__name__)
+        device = 'cpu' if to_cpu or not torch.cuda.is_available() else None
+        state = load_checkpoint(filename, map_location=device)
+        report = self.load_state_report(state['model_state'], strict=strict)
+        logger.info(f"loaded {report['loaded']}/{len(self.state_dict())} tensors from {filename} "
+                    f"(checkpoint version {state.get('version')})")
+        for kind in ('missing', 'unexpected', 'shape_mismatch'):
+            if report[kind]:
+                logger.warning(f"{len(report[kind])} {kind} keys: " + ', '.join(report[kind]))
+        return report
+
+    def load_params_with_optimizer(self, filename, to_cpu=False, optimizer=None, logger=None):
+        """Resume: weights (strict), optimizer state; returns ``(epoch, it)`` of the checkpoint."""
+        logger = logger or logging.getLogger(__name__)
+        device = 'cpu' if to_cpu or not torch.cuda.is_available() else None
+        state = load_checkpoint(filename, map_location=device)
+        self.load_state_report(state['model_state'], strict=True)
+        if optimizer is not None and state.get('optimizer_state') is not None:
+            optimizer.load_state_dict(state['optimizer_state'])
+        epoch, it = state.get('epoch'), state.get('it')
+        logger.info(f"resumed from {filename}: epoch {epoch}, iteration {it}")
+        return epoch, it

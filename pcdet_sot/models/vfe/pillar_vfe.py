@@ -1,0 +1,123 @@
+"""PointPillars' pillar feature net (PFE), OpenPCDet-compatible.
+
+Per point of a pillar: ``[x, y, z, r, ...]`` (the raw columns), the offset to the mean of the
+pillar's points (3) and the offset to the pillar centre (3; centre = index * size + size / 2 +
+range min), optionally its distance to the origin. Padded point slots are zeroed, and excluded
+from the BatchNorm statistics and from the max over points, so they can never win the max.
+"""
+import torch
+import torch.nn as nn
+
+from .vfe_template import VFETemplate
+
+_ABS_XYZ_KEYS = ('USE_ABSLOTE_XYZ', 'USE_ABSOLUTE_XYZ')  # OpenPCDet's spelling, and the correct one
+
+
+def use_absolute_xyz(model_cfg):
+    """``USE_ABSLOTE_XYZ`` (OpenPCDet's key) or its alias ``USE_ABSOLUTE_XYZ``; default True."""
+    given = {k: model_cfg[k] for k in _ABS_XYZ_KEYS if k in model_cfg}
+    if len(set(bool(v) for v in given.values())) > 1:
+        raise ValueError(f"VFE config sets both {_ABS_XYZ_KEYS[0]} and {_ABS_XYZ_KEYS[1]} to different values: {given}")
+    return bool(next(iter(given.values()))) if given else True
+
+
+class PFNLayer(nn.Module):
+    """Linear (no bias with BN) -> BatchNorm1d(eps 1e-3, momentum 0.01) -> LeakyReLU(0.01) -> max.
+
+    A non-last layer outputs ``out_channels`` per point: half per-point, half the pillar max.
+    """
+
+    def __init__(self, in_channels, out_channels, use_norm=True, last_layer=False):
+        super().__init__()
+        self.last_vfe = last_layer
+        if not last_layer:
+            if out_channels % 2:
+                raise ValueError(f"a non-last PFN layer needs an even width, got {out_channels}")
+            out_channels //= 2
+        self.linear = nn.Linear(in_channels, out_channels, bias=not use_norm)
+        self.norm = nn.BatchNorm1d(out_channels, eps=1e-3, momentum=0.01) if use_norm else None
+        self.act = nn.LeakyReLU(0.01)
+
+    def forward(self, inputs, mask):
+        """inputs (M, P, Cin), mask (M, P) bool -> (M, 1, C) if last else (M, P, 2C)."""
+        x = self.linear(inputs)
+        valid = x[mask]                                   # (N_valid, C)
+        if self.norm is not None and valid.shape[0] > 0:
+            valid = self.norm(valid)
+        valid = self.act(valid)
+        x = x.new_full(x.shape, float('-inf'))
+        x[mask] = valid
+        x_max = x.max(dim=1, keepdim=True)[0]
+        x_max = torch.where(torch.isfinite(x_max), x_max, torch.zeros_like(x_max))  # empty pillars
+        if self.last_vfe:
+            return x_max
+        x = torch.where(mask[..., None], x, torch.zeros_like(x))
+        return torch.cat([x, x_max.expand_as(x)], dim=2)
+
+
+class PillarVFE(VFETemplate):
+    """Config: ``NUM_FILTERS`` (list), ``USE_NORM`` (True), ``WITH_DISTANCE`` (False),
+    ``USE_ABSLOTE_XYZ`` / ``USE_ABSOLUTE_XYZ`` (True).
+
+    batch_dict in: ``voxels`` (M, P, C) float, ``voxel_num_points`` (M,), ``voxel_coords``
+    (M, 4) ``[sample, z, y, x]``. Out: ``pillar_features`` (M, NUM_FILTERS[-1]).
+    """
+
+    def __init__(self, model_cfg, num_point_features, voxel_size, point_cloud_range, grid_size=None, **kwargs):
+        super().__init__(model_cfg=model_cfg)
+        if 'NUM_FILTERS' not in model_cfg or not model_cfg.NUM_FILTERS:
+            raise ValueError(f"VFE config {model_cfg.get('NAME')} needs a non-empty NUM_FILTERS list")
+        self.use_norm = bool(model_cfg.get('USE_NORM', True))
+        self.with_distance = bool(model_cfg.get('WITH_DISTANCE', False))
+        self.use_absolute_xyz = use_absolute_xyz(model_cfg)
+        self.num_raw_features = int(num_point_features)
+        self.num_point_channels = self.num_raw_features + 6 - (0 if self.use_absolute_xyz else 3) \
+            + (1 if self.with_distance else 0)
+        num_filters = [self.num_encoded_features(self.num_point_channels)] + list(model_cfg.NUM_FILTERS)
+        self.pfn_layers = nn.ModuleList([
+            PFNLayer(num_filters[i], num_filters[i + 1], self.use_norm, last_layer=(i == len(num_filters) - 2))
+            for i in range(len(num_filters) - 1)])
+        self.register_buffer('voxel_size', torch.as_tensor(voxel_size, dtype=torch.float32).reshape(3),
+                             persistent=False)
+        self.register_buffer('range_min', torch.as_tensor(point_cloud_range, dtype=torch.float32)[:3],
+                             persistent=False)
+        self.num_out_features = num_filters[-1]
+
+    def num_encoded_features(self, num_point_channels):
+        """Width of the per-point features that enter the PFN (identity encoding here)."""
+        return num_point_channels
+
+    def encode(self, features):
+        """Hook for an encoding of the (M, P, C) point features before the PFN (identity)."""
+        return features
+
+    def get_output_feature_dim(self):
+        return self.num_out_features
+
+    def point_features(self, batch_dict):
+        """The encoded per-point features ``(M, P, C_in)`` and the valid-point mask ``(M, P)``."""
+        voxels = batch_dict['voxels']
+        num_points = batch_dict['voxel_num_points'].to(voxels.device)
+        coords = batch_dict['voxel_coords'].to(voxels.device)
+        if voxels.dim() != 3 or voxels.shape[2] != self.num_raw_features:
+            raise ValueError(f"voxels must be (M, P, {self.num_raw_features}), got {tuple(voxels.shape)}")
+        mask = torch.arange(voxels.shape[1], device=voxels.device)[None] < num_points[:, None]
+        pts = voxels * mask[..., None].to(voxels.dtype)
+        xyz = pts[..., :3]
+        mean = xyz.sum(dim=1, keepdim=True) / num_points.clamp(min=1).to(voxels.dtype)[:, None, None]
+        f_cluster = xyz - mean
+        centre = coords[:, [3, 2, 1]].to(voxels.dtype) * self.voxel_size + self.voxel_size / 2 + self.range_min
+        f_center = xyz - centre[:, None, :]
+        parts = [pts if self.use_absolute_xyz else pts[..., 3:], f_cluster, f_center]
+        if self.with_distance:
+            parts.append(xyz.norm(dim=2, keepdim=True))
+        features = self.encode(torch.cat(parts, dim=-1))
+        features = features * mask[..., None].to(features.dtype)
+        return features, mask
+
+    def forward(self, batch_dict, **kwargs):
+        features, mask = self.point_features(batch_dict)
+        for pfn in self.pfn_layers:
+            features = pfn(features, mask)
+        batch_dict['pillar_features'] = features.squeeze(1)
+        return batch_dict

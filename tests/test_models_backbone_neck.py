@@ -1,0 +1,108 @@
+"""Attention head merging, the PVTv2 backbone and the CrossFPN neck."""
+import pytest
+import torch
+from easydict import EasyDict
+
+from pcdet_sot.models.backbones_2d import PVTv2Siamese
+from pcdet_sot.models.model_utils.transformer import DropPath, multi_head_attention
+from pcdet_sot.models.necks import CrossFPN
+
+
+def test_heads_are_merged_head_major_per_token():
+    torch.manual_seed(0)
+    bsz, n_q, n_k, heads, d = 2, 5, 7, 4, 3
+    q, k, v = torch.randn(bsz, n_q, heads * d), torch.randn(bsz, n_k, heads * d), torch.randn(bsz, n_k, heads * d)
+    out = multi_head_attention(q, k, v, heads)
+    # reference: each head attends on its own channel slice; outputs concatenated per token
+    for h in range(heads):
+        sl = slice(h * d, (h + 1) * d)
+        w = torch.softmax(q[..., sl] @ k[..., sl].transpose(1, 2) / d ** 0.5, dim=-1)
+        torch.testing.assert_close(out[..., sl], w @ v[..., sl], rtol=1e-5, atol=1e-5)
+    # and it agrees with torch's own multi-head attention given identity projections
+    mha = torch.nn.MultiheadAttention(heads * d, heads, bias=False, batch_first=True)
+    with torch.no_grad():
+        mha.in_proj_weight.copy_(torch.eye(heads * d).repeat(3, 1))
+        mha.out_proj.weight.copy_(torch.eye(heads * d))
+    torch.testing.assert_close(out, mha(q, k, v, need_weights=False)[0], rtol=1e-5, atol=1e-5)
+
+
+def pvt_cfg(**kw):
+    cfg = dict(NAME='PVTv2Siamese', DEPTHS=[2, 1, 1, 1], EMBED_DIMS=[16, 32, 40, 64], NUM_HEADS=[1, 2, 5, 8],
+               MLP_RATIOS=[2, 2, 2, 2], SR_RATIOS=[8, 4, 2, 1], DROP_PATH_RATE=0.1)
+    cfg.update(kw)
+    return EasyDict(cfg)
+
+
+@pytest.mark.parametrize('size', [64, 85])
+def test_pvt_scales_and_strides(size):
+    net = PVTv2Siamese(pvt_cfg(), input_channels=8)
+    feats = net({'spatial_features': torch.randn(2, 8, size, size)})['multi_scale_features']
+    expect = [size]
+    for _ in range(4):
+        expect.append((expect[-1] - 1) // (4 if len(expect) == 1 else 2) + 1)
+    assert [tuple(f.shape) for f in feats] == [(2, c, s, s) for c, s in zip([16, 32, 40, 64], expect[1:])]
+    assert net.feature_strides == [4, 8, 16, 32] and net.num_channels_per_level == [16, 32, 40, 64]
+    # patch embeds: stage 1 conv k7 s4 p3, later k3 s2 p1
+    convs = [pe.proj for pe in net.patch_embeds]
+    assert [(c.kernel_size[0], c.stride[0], c.padding[0]) for c in convs] == [(7, 4, 3)] + [(3, 2, 1)] * 3
+    # sr convs use kernel = stride = sr ratio; drop path grows 0 -> 0.1 over the 5 blocks
+    assert net.stages[0][0].attn.sr.kernel_size == (8, 8) and not hasattr(net.stages[3][0].attn, 'sr')
+    rates = [blk.drop_path.p for stage in net.stages for blk in stage]
+    assert rates[0] == 0.0 and rates[-1] == pytest.approx(0.1) and rates == sorted(rates)
+    assert net.stages[0][0].mlp.dwconv.groups == 32
+
+
+def test_pvt_config_errors():
+    with pytest.raises(ValueError, match='one per stage'):
+        PVTv2Siamese(pvt_cfg(SR_RATIOS=[8, 4, 2]), input_channels=8)
+    with pytest.raises(ValueError, match='NUM_HEADS'):
+        PVTv2Siamese(pvt_cfg(EMBED_DIMS=[16, 32, 42, 64]), input_channels=8)
+    cfg = pvt_cfg()
+    del cfg['MLP_RATIOS']
+    with pytest.raises(ValueError, match='MLP_RATIOS'):
+        PVTv2Siamese(cfg, input_channels=8)
+
+
+def test_drop_path_train_and_eval():
+    dp = DropPath(0.5)
+    x = torch.ones(1000, 3)
+    dp.train()
+    y = dp(x)
+    kept = (y[:, 0] > 0).float().mean().item()
+    assert 0.4 < kept < 0.6 and torch.all((y == 0) | (y == 2))
+    dp.eval()
+    assert torch.equal(dp(x), x)
+
+
+def neck_inputs(bsz=2, sizes=(16, 8, 4, 2), chans=(16, 32, 40, 64), seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return [torch.randn(bsz, c, s, s, generator=g) for c, s in zip(chans, sizes)]
+
+
+def test_cross_fpn_shapes_and_dependence_on_template():
+    neck = CrossFPN(EasyDict(NAME='CrossFPN', NUM_CHANNELS=32, NUM_HEADS=8, FFN_DIM=64), [16, 32, 40, 64]).eval()
+    search, template = neck_inputs(seed=0), neck_inputs(seed=1)
+    out = neck({'template': {'multi_scale_features': template}, 'search': {'multi_scale_features': search}})
+    fused = out['fused_features']
+    assert [tuple(f.shape) for f in fused] == [(2, 32, s, s) for s in (16, 8, 4, 2)]
+    other = neck({'template': {'multi_scale_features': neck_inputs(seed=2)},
+                  'search': {'multi_scale_features': search}})['fused_features']
+    assert not torch.allclose(fused[0], other[0]), 'fused features must depend on the template'
+    # the top-down path carries level 4 into level 1: perturbing the coarsest search map moves level 1
+    search2 = [f.clone() for f in search]
+    search2[3] += 1.0
+    moved = neck({'template': {'multi_scale_features': template},
+                  'search': {'multi_scale_features': search2}})['fused_features']
+    assert not torch.allclose(moved[0], fused[0])
+    assert not torch.allclose(moved[3], fused[3])
+    assert len(neck.lateral_convs) == 4 and all(c.kernel_size == (1, 1) for c in neck.lateral_convs)
+    assert all(c.kernel_size == (3, 3) for c in neck.output_convs)
+
+
+def test_cross_fpn_odd_sizes():
+    neck = CrossFPN(EasyDict(NAME='CrossFPN', NUM_CHANNELS=16, NUM_HEADS=4, FFN_DIM=32), [8, 8, 8, 8])
+    feats = neck_inputs(1, sizes=(22, 11, 6, 3), chans=(8, 8, 8, 8))
+    fused = neck({'template': {'multi_scale_features': feats}, 'search': {'multi_scale_features': feats}})
+    assert [f.shape[-1] for f in fused['fused_features']] == [22, 11, 6, 3]
+    with pytest.raises(ValueError, match='4 levels'):
+        neck({'template': {'multi_scale_features': feats[:3]}, 'search': {'multi_scale_features': feats}})

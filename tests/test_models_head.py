@@ -1,0 +1,167 @@
+"""Set-prediction head: footprint targets, Hungarian matching, losses, decoding."""
+import math
+
+import numpy as np
+import pytest
+import torch
+from easydict import EasyDict
+
+from pcdet_sot.models.heads import SetPredictionHead
+from pcdet_sot.models.heads.set_matching import HungarianMatcher, SetLoss, cells_in_footprint
+
+RANGE = [-2.0, -2.0, -3.0, 2.0, 2.0, 1.0]
+VOXEL = [0.25, 0.25, 4.0]   # 16 x 16 pillars; level 1 (stride 4) = 4 x 4 cells of 1 m
+
+
+def make_head(**cfg):
+    base = dict(NAME='SetPredictionHead', HIDDEN_DIM=32, NUM_HEADS=4, FFN_DIM=64, NUM_ENCODER_LAYERS=1,
+                NUM_DECODER_LAYERS=1, DROPOUT=0.0, NUM_PROPOSALS=6)
+    base.update(cfg)
+    return SetPredictionHead(EasyDict(base), input_channels=16, feature_strides=[4, 8, 16, 32],
+                             point_cloud_range=np.array(RANGE), voxel_size=np.array(VOXEL))
+
+
+def test_cell_centres_row_major():
+    centres = make_head().cell_centers(4, 4).numpy()
+    assert centres.shape == (16, 2)
+    np.testing.assert_allclose(centres[0], [-1.5, -1.5])
+    np.testing.assert_allclose(centres[1], [-0.5, -1.5])   # next column = next x
+    np.testing.assert_allclose(centres[4], [-1.5, -0.5])   # next row = next y
+
+
+@pytest.mark.parametrize('box, cells', [
+    # axis aligned: x in [-0.6, 1.6] -> columns 1..3, y in [-1.1, 0.1] -> row 1
+    ([0.5, -0.5, -1.0, 2.2, 1.2, 1.5, 0.0], [5, 6, 7]),
+    # the same box turned 90 deg: x in [-0.1, 1.1] -> column 2, y in [-1.6, 0.6] -> rows 0..2
+    ([0.5, -0.5, -1.0, 2.2, 1.2, 1.5, math.pi / 2], [2, 6, 10]),
+    # a thin box along the diagonal covers (-0.5, -0.5) and (0.5, 0.5), not (1.5, 1.5) or (0.5, -0.5)
+    ([0.0, 0.0, -1.0, 3.0, 0.8, 1.5, math.pi / 4], [5, 10]),
+    # smaller than a cell: no centre inside, the cell nearest to the box centre (0.5, 0.5) carries it
+    ([0.9, 0.1, -1.0, 0.1, 0.1, 0.1, 0.3], [10]),
+    # centre off the map: no target
+    ([5.0, 5.0, -1.0, 1.0, 1.0, 1.0, 0.0], []),
+])
+def test_footprint_targets_hand_built(box, cells):
+    head = make_head()
+    centres = head.cell_centers(4, 4).numpy()
+    assert cells_in_footprint(np.array(box), centres, np.array([1.0, 1.0])).tolist() == cells
+    assert [c.tolist() for c in head.target_cells(torch.tensor([box]), (4, 4))] == [cells]
+
+
+def matcher_case():
+    gt = torch.tensor([0.5, -0.5, -1.0, 2.2, 1.2, 1.5, 0.0])
+    at_gt = [0.5, -0.5, -1.0, 0.0, 1.0]
+    coords = torch.tensor([at_gt,                              # q0: right place, confident
+                           at_gt,                              # q1: right place, background logits
+                           [2.5, -0.5, -1.0, 0.0, 1.0],        # q2: 2 m off, confident
+                           [0.5, -0.5, -1.0, 1.0, 0.0]])       # q3: heading off by pi/2, confident
+    logits = torch.tensor([[-3.0, 3.0], [3.0, -3.0], [-3.0, 3.0], [-3.0, 3.0]])
+    return logits, coords, gt
+
+
+def test_hungarian_assigns_cheapest_queries():
+    logits, coords, gt = matcher_case()
+    matcher = HungarianMatcher(cls_cost=2.0, center_cost=5.0, angle_cost=2.0)
+    cost = matcher.cost_matrix(logits, coords, gt, 1)[:, 0]
+    # same logits: the differences are the centre (5 x 2 m) and angle (2 x pi/2) terms
+    assert (cost[2] - cost[0]).item() == pytest.approx(10.0, abs=1e-5)
+    assert (cost[3] - cost[0]).item() == pytest.approx(math.pi, abs=1e-5)
+    # hand-computed focal cost of q0: fg (p = sigmoid(3)) pos - neg, plus bg (p = sigmoid(-3)) neg - pos
+    p, a = torch.sigmoid(torch.tensor(3.0)).item(), 0.25
+    fg = a * (1 - p) ** 2 * -math.log(p) - (1 - a) * p ** 2 * -math.log(1 - p)
+    bg = (1 - a) * (1 - p) ** 2 * -math.log(p) - a * p ** 2 * -math.log(1 - p)
+    assert cost[0].item() == pytest.approx(2 * (fg + bg), abs=1e-4)
+    assert cost[1].item() == pytest.approx(-2 * (fg + bg), abs=1e-4)
+    # costs: q0 -5.5 < q3 -2.4 < q2 4.5 < q1 5.5
+    assert matcher(logits, coords, gt, 1).tolist() == [0]
+    assert matcher(logits, coords, gt, 2).tolist() == [0, 3]
+    assert matcher(logits, coords, gt, 3).tolist() == [0, 2, 3]
+    assert matcher(logits, coords, gt, 6).tolist() == [0, 1, 2, 3]   # more copies than queries
+    assert matcher(logits, coords, gt, 0).tolist() == []
+    # Cyclist / Van angle weight 1: the heading error now costs pi/2, still less than 10
+    assert HungarianMatcher(angle_cost=1.0)(logits, coords, gt, 2).tolist() == [0, 3]
+
+
+def test_set_loss_hand_computed():
+    loss_fn = SetLoss(cls_weight=2.0, reg_weight=5.0, code_weights=[1, 1, 1.5, 1, 1])
+    logits = torch.zeros(1, 2, 2)                                   # every probability 0.5
+    target = torch.tensor([[1.0, 2.0, -1.0, 0.0, 1.0]])
+    coords = torch.stack([target[0] + torch.tensor([0.1, 0.0, 0.2, 0.0, 0.0]), target[0] + 3.0])[None]
+    loss, cls, reg, num = loss_fn(logits, coords, [torch.tensor([0])], target)
+    # focal at p = 0.5: (1 - 0.5)^2 ln 2 times alpha (positives) or 1 - alpha (negatives);
+    # q0 (matched): fg positive, bg negative; q1: fg negative, bg positive
+    assert cls.item() == pytest.approx(0.25 * math.log(2) * (0.25 + 0.75 + 0.75 + 0.25), abs=1e-6)
+    assert reg.item() == pytest.approx(0.1 + 1.5 * 0.2, abs=1e-6)   # only the matched query, z weighted 1.5
+    assert num == 1 and loss.item() == pytest.approx(2 * cls.item() + 5 * reg.item(), abs=1e-6)
+    # Pedestrian weights [1.5, 1.5, 1.5, 1, 1]
+    _, _, reg_ped, _ = SetLoss(code_weights=[1.5, 1.5, 1.5, 1, 1])(logits, coords, [torch.tensor([0])], target)
+    assert reg_ped.item() == pytest.approx(1.5 * 0.1 + 1.5 * 0.2, abs=1e-6)
+    with pytest.raises(ValueError, match='CODE_WEIGHTS'):
+        SetLoss(code_weights=[1, 1, 1])
+
+
+def test_decode_best_foreground_and_no_foreground():
+    head = make_head().eval()
+    def logit(p):
+        return math.log(p / (1 - p))
+    coords = torch.tensor([[[0.1, 0.2, -1.0, 1.0, 0.0], [9.0, 9.0, 9.0, 0.0, 1.0], [0.3, 0.3, -1.0, 0.0, -1.0]],
+                           [[0.1, 0.2, -1.0, 1.0, 0.0], [0.5, 0.6, -0.9, 0.0, 1.0], [0.3, 0.3, -1.0, 0.0, -1.0]]])
+    probs = torch.tensor([[[0.1, 0.9], [0.99, 0.95], [0.2, 0.6]],      # best foreground: q0 (q1 is background)
+                          [[0.9, 0.1], [0.99, 0.5], [0.7, 0.2]]])      # nothing foreground
+    out = head.decode({'dec_coords': coords, 'dec_logits': probs.clone().apply_(logit)},
+                      torch.tensor([[4.0, 1.8, 1.5], [0.8, 0.6, 1.7]]))
+    assert out['has_foreground'].tolist() == [True, False]
+    np.testing.assert_allclose(out['pred_scores'].numpy(), [0.9, 0.5], atol=1e-5)
+    np.testing.assert_allclose(out['pred_boxes'][0].numpy(), [0.1, 0.2, -1.0, 4.0, 1.8, 1.5, math.pi / 2], atol=1e-5)
+    np.testing.assert_allclose(out['pred_boxes'][1].numpy(), [0.5, 0.6, -0.9, 0.8, 0.6, 1.7, 0.0], atol=1e-5)
+    thresh = make_head(SCORE_THRESH=0.95).eval()
+    strict = thresh.decode({'dec_coords': coords, 'dec_logits': probs.clone().apply_(logit)}, torch.ones(2, 3))
+    assert strict['has_foreground'].tolist() == [False, False]
+
+
+def fused(bsz=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return [torch.randn(bsz, 16, s, s, generator=g) for s in (4, 2, 1, 1)]
+
+
+def test_head_training_losses_and_inference_outputs():
+    head = make_head(LOSS_CONFIG={'ENCODER_AUX_WEIGHT': 1.0}).train()
+    gt = torch.tensor([[0.5, -0.5, -1.0, 2.2, 1.2, 1.5, 0.0], [0.0, 0.0, -1.0, 3.0, 0.8, 1.5, math.pi / 4]])
+    out = head({'fused_features': fused(), 'gt_boxes': gt})
+    tb = out['tb_dict']
+    assert out['loss'].item() == pytest.approx(tb['dec_loss'] + tb['enc_loss'], rel=1e-5)
+    assert tb['num_target_copies'] == pytest.approx(2.5)   # 3 cells and 2 cells
+    assert tb['enc_num_matched'] == 5 and tb['dec_num_matched'] == 5
+    hout = out['head_outputs']
+    assert hout['enc_coords'].shape == (2, 16, 5) and hout['dec_coords'].shape == (2, 6, 5)
+    out['loss'].backward()
+    assert head.input_proj.weight.grad is not None and head.dec_cls.weight.grad.abs().sum() > 0
+    no_aux = make_head(LOSS_CONFIG={'ENCODER_AUX_WEIGHT': 0.0}).train()
+    no_aux.load_state_dict(head.state_dict())
+    out2 = no_aux({'fused_features': fused(), 'gt_boxes': gt})
+    assert out2['loss'].item() == pytest.approx(out2['tb_dict']['dec_loss'], rel=1e-5)
+    head.eval()
+    with torch.no_grad():
+        pred = head({'fused_features': fused(), 'template_size': gt[:, 3:6]})
+    assert pred['pred_boxes'].shape == (2, 7) and pred['has_foreground'].dtype == torch.bool
+    torch.testing.assert_close(pred['pred_boxes'][:, 3:6], gt[:, 3:6])
+    with pytest.raises(KeyError, match='template_size'):
+        head({'fused_features': fused()})
+    with pytest.raises(KeyError, match='gt_boxes'):
+        head.train()({'fused_features': fused()})
+
+
+def test_proposals_take_top_foreground_cells():
+    head = make_head(NUM_PROPOSALS=3).eval()
+    with torch.no_grad():
+        head.enc_cls.bias.zero_()
+        head.enc_cls.weight.zero_()
+        head.enc_reg[-1].bias.copy_(torch.tensor([0.1, -0.1, 0.2, 0.0, 1.0]))
+        out = head.forward_network(fused(1))
+    logits = out['enc_logits'][0, :, 1]
+    assert set(out['proposal_index'][0].tolist()) == set(logits.topk(3)[1].tolist())
+    # proposals: cell centre + offset in xy, z from the middle of the z range (-1) + offset
+    centres = head.cell_centers(4, 4)
+    np.testing.assert_allclose(out['enc_coords'][0, :, :2].numpy(), (centres + torch.tensor([0.1, -0.1])).numpy(),
+                               atol=1e-6)
+    np.testing.assert_allclose(out['enc_coords'][0, :, 2].numpy(), -0.8, atol=1e-6)
