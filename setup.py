@@ -27,6 +27,7 @@ setup(
         'scipy',            # linear_sum_assignment (Hungarian matching of the set-prediction head)
         'scikit-learn',
         'tqdm',
+        'matplotlib',       # tools/demo.py (the README's main command) saves bird's-eye-view PNGs
     ],
     extras_require={
         'dev': ['pytest', 'shapely', 'matplotlib', 'tensorboard'],
