@@ -45,7 +45,7 @@ class PFNLayer(nn.Module):
         if self.norm is not None and valid.shape[0] > 0:
             valid = self.norm(valid)
         valid = self.act(valid)
-        x = x.new_full(x.shape, float('-inf'))
+        x = x.new_full(x.shape, float('-inf'), dtype=valid.dtype)  # BatchNorm may run in fp32 under autocast
         x[mask] = valid
         x_max = x.max(dim=1, keepdim=True)[0]
         x_max = torch.where(torch.isfinite(x_max), x_max, torch.zeros_like(x_max))  # empty pillars
