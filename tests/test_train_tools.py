@@ -132,3 +132,17 @@ def test_bad_flags_fail_clearly(run, capsys):
     assert 'takes no --ckpt' in capsys.readouterr().err
     with pytest.raises(ValueError, match='valid: adamw, adam, sgd'):
         train_tool.main(run['common'] + ['--extra_tag', 'bad', '--set', 'OPTIMIZATION.OPTIMIZER', 'lamb'])
+
+
+def test_readme_tracker_example_runs(run, tmp_path, capsys):
+    """The README's build_tracker example, pointed at the tiny config and a tiny checkpoint."""
+    text = (ROOT_DIR / 'README.md').read_text()
+    block = text.split('### The tracker in your own code')[1].split('```python\n')[1].split('```')[0]
+    cfg_literal = "'cfgs/synthetic_models/pillartrack_small_car.yaml'"
+    ckpt_literal = "'checkpoints/synthetic/pillartrack_small_car.pth'"
+    assert cfg_literal in block and ckpt_literal in block
+    small = ck.export_weights(ck.find_latest_checkpoint(run['run_dir'] / 'ckpt'), tmp_path / 'readme.pth')
+    code = block.replace(cfg_literal, repr(str(run['cfg_file']))).replace(ckpt_literal, repr(str(small)))
+    exec(compile(code, 'README.md', 'exec'), {})
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) >= 1 and all(len(line.split()) >= 3 for line in lines)
