@@ -37,6 +37,7 @@ TRACKERS = ('PillarTrack', 'previous', 'constant_velocity')
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--data_path', default='data/synthetic_kitti', help='holds training/ (made when absent)')
+    parser.add_argument('--frames', type=int, default=100, help='frames per sequence when making the data')
     parser.add_argument('--classes', nargs='+', default=list(CLASS_CFGS), choices=list(CLASS_CFGS))
     parser.add_argument('--train', action='store_true', help='train even when a shipped checkpoint exists')
     parser.add_argument('--epochs', type=int, default=2, help='short training budget (no shipped checkpoint)')
@@ -48,7 +49,7 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
-def ensure_dataset(data_path, logger):
+def ensure_dataset(data_path, num_frames, logger):
     training = data_path / 'training'
     if (training / 'label_02').is_dir():
         logger.info(f'synthetic dataset found: {training}')
@@ -57,7 +58,8 @@ def ensure_dataset(data_path, logger):
 
     logger.info(f'making the synthetic KITTI-format dataset in {data_path} (first run only) ...')
     t0 = time.time()
-    generate_dataset(str(data_path))
+    # 21 sequences: the standard splits (train 0-16, val 17-18, test 19-20) of the configs
+    generate_dataset(str(data_path), num_sequences=21, num_frames=num_frames, seed=0, progress=True)
     logger.info(f'dataset ready in {time.time() - t0:.0f} s')
 
 
@@ -139,7 +141,7 @@ def main(argv=None):
     logger = create_logger(output_dir / 'demo_log.txt')
     data_path = (ROOT_DIR / args.data_path).resolve()
     t_start = time.time()
-    ensure_dataset(data_path, logger)
+    ensure_dataset(data_path, args.frames, logger)
 
     per_class, plots, ckpts = {}, [], {}
     for category in args.classes:

@@ -29,30 +29,36 @@ def plot_tracklet_bev(out_path, scans, gt_boxes, predictions, frame_positions, t
         gt_boxes: ``(T, 7)`` ground-truth boxes.
         predictions: ``{name: (T, 7) boxes}`` (e.g. the network and the baselines).
         frame_positions: which tracklet frames get a panel.
-        half_extent: half size (m) of each panel around the ground truth (default: 2.5 x the
-            box's larger side, at least 3 m).
+        half_extent: smallest half size (m) of a panel (default: 2.5 x the box's larger side,
+            at least 3 m); panels grow to show every prediction, up to 25 m.
     """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
     gt_boxes = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 7)
-    if half_extent is None:
-        half_extent = max(3.0, 2.5 * float(gt_boxes[0, 3:5].max()))
+    predictions = {name: np.asarray(b, dtype=np.float64).reshape(-1, 7) for name, b in predictions.items()}
+    min_half = max(3.0, 2.5 * float(gt_boxes[0, 3:5].max())) if half_extent is None else half_extent
     fig, axes = plt.subplots(1, len(frame_positions), figsize=(4.2 * len(frame_positions), 4.4), squeeze=False)
     for ax, pos in zip(axes[0], frame_positions):
-        cx, cy = gt_boxes[pos, :2]
+        # the panel holds the ground truth and every prediction (at most 25 m around the truth)
+        centres = np.vstack([gt_boxes[pos, :2]] + [b[pos, :2] for b in predictions.values()])
+        lo, hi = centres.min(axis=0), centres.max(axis=0)
+        cx, cy = (lo + hi) / 2
+        half = min(max(min_half, float((hi - lo).max()) / 2 + min_half / 2), 25.0)
         pts = np.asarray(scans[pos])
-        near = (np.abs(pts[:, 0] - cx) < half_extent) & (np.abs(pts[:, 1] - cy) < half_extent)
-        ax.scatter(pts[near, 0], pts[near, 1], s=1.5, c=pts[near, 2], cmap='viridis', linewidths=0)
+        near = (np.abs(pts[:, 0] - cx) < half) & (np.abs(pts[:, 1] - cy) < half)
+        # returns below the box bottom + 0.2 m are drawn faint (ground)
+        low = pts[:, 2] < gt_boxes[pos, 2] - gt_boxes[pos, 5] / 2 + 0.2
+        ax.scatter(pts[near & low, 0], pts[near & low, 1], s=0.5, c='0.85', linewidths=0)
+        ax.scatter(pts[near & ~low, 0], pts[near & ~low, 1], s=1.5, c='0.15', linewidths=0)
         ax.plot(gt_boxes[:pos + 1, 0], gt_boxes[:pos + 1, 1], color=GT_STYLE['color'], lw=0.8, alpha=0.6)
         _box_outline(ax, gt_boxes[pos], label='ground truth', **GT_STYLE)
         for (name, boxes), style in zip(predictions.items(), PRED_STYLES):
-            boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
             ax.plot(boxes[:pos + 1, 0], boxes[:pos + 1, 1], color=style['color'], lw=0.8, alpha=0.6)
             _box_outline(ax, boxes[pos], label=name, **style)
-        ax.set_xlim(cx - half_extent, cx + half_extent)
-        ax.set_ylim(cy - half_extent, cy + half_extent)
+        ax.set_xlim(cx - half, cx + half)
+        ax.set_ylim(cy - half, cy + half)
         ax.set_aspect('equal')
         ax.set_title(f'frame {pos}', fontsize=9)
         ax.tick_params(labelsize=7)
