@@ -40,8 +40,9 @@ def parse_args(argv=None):
     parser.add_argument('--frames', type=int, default=100, help='frames per sequence when making the data')
     parser.add_argument('--classes', nargs='+', default=list(CLASS_CFGS), choices=list(CLASS_CFGS))
     parser.add_argument('--train', action='store_true', help='train even when a shipped checkpoint exists')
-    parser.add_argument('--epochs', type=int, default=2, help='short training budget (no shipped checkpoint)')
-    parser.add_argument('--max_iters_per_epoch', type=int, default=40)
+    parser.add_argument('--epochs', type=int, default=4, help='short training budget (no shipped checkpoint)')
+    parser.add_argument('--max_iters_per_epoch', type=int, default=200,
+                        help='4 x 200 iterations of batch 8: about 2.5 min per class on 2 idle cores')
     parser.add_argument('--batch_size', type=int, default=8, help='tracklets advanced together when tracking')
     parser.add_argument('--max_tracklets', type=int, default=None, help='only the first N test tracklets')
     parser.add_argument('--num_plots', type=int, default=2, help='BEV figures per class')
@@ -71,7 +72,7 @@ def train_short(cfg_file, data_path, args, output_dir, logger):
     """Train with tools/train.py for the demo budget; returns the exported weights."""
     root = output_dir / 'train'
     cmd = [sys.executable, str(ROOT_DIR / 'tools' / 'train.py'), '--cfg_file', cfg_file, '--epochs', str(args.epochs),
-           '--max_iters_per_epoch', str(args.max_iters_per_epoch), '--fix_random_seed', '--workers', '1',
+           '--max_iters_per_epoch', str(args.max_iters_per_epoch), '--fix_random_seed',
            '--extra_tag', 'demo', '--output_root', str(root),
            '--set', 'DATA_CONFIG.DATA_PATH', str(data_path / 'training')]
     logger.info('training: ' + ' '.join(cmd))

@@ -10,6 +10,7 @@ resumes from the newest readable one (model, optimizer, LR schedule).
 import argparse
 import copy
 import datetime
+import os
 import sys
 from pathlib import Path
 
@@ -32,7 +33,9 @@ def parse_config(argv=None):
     parser.add_argument('--batch_size', type=int, default=None,
                         help='total batch size over all processes (default: BATCH_SIZE_PER_GPU x processes)')
     parser.add_argument('--epochs', type=int, default=None, help='default: OPTIMIZATION.NUM_EPOCHS')
-    parser.add_argument('--workers', type=int, default=2, help='dataloader workers per process')
+    parser.add_argument('--workers', type=int, default=min(4, max((os.cpu_count() or 1) - 2, 0)),
+                        help='dataloader workers per process (default: cores - 2, at most 4; 0 on a 2-core '
+                             'machine, where a worker would take a core from the network)')
     parser.add_argument('--extra_tag', type=str, default='default', help='sub-folder of the run')
     parser.add_argument('--ckpt', type=str, default=None, help='resume from this checkpoint')
     parser.add_argument('--pretrained_model', type=str, default=None, help='initial weights only')
