@@ -1,5 +1,4 @@
 """Scatter pillar features onto the dense BEV grid (OpenPCDet's PointPillarScatter interface)."""
-import torch
 import torch.nn as nn
 
 
