@@ -62,10 +62,11 @@ def test_list_latest_and_prune(tmp_path):
     assert ck.find_latest_checkpoint(tmp_path / 'missing') is None
 
 
-def test_latest_skips_an_unreadable_newest_file(tmp_path):
+def test_latest_skips_an_unreadable_newest_file(tmp_path, caplog):
     ck.save_checkpoint(ck.checkpoint_state(_model(), epoch=4, it=4), tmp_path / 'checkpoint_epoch_4.pth')
     (tmp_path / 'checkpoint_epoch_5.pth').write_bytes(b'\x80\x02truncated')
     assert ck.find_latest_checkpoint(tmp_path).name == 'checkpoint_epoch_4.pth'
+    assert 'checkpoint_epoch_5.pth' in caplog.text
     with pytest.raises(RuntimeError, match='checkpoint_epoch_5.pth'):
         ck.load_checkpoint(tmp_path / 'checkpoint_epoch_5.pth')
 
@@ -129,3 +130,14 @@ def test_export_weights_is_half_size_and_loads_back(tmp_path):
     fresh.load_state_dict(state['model_state'])
     assert fresh[0].weight.dtype == torch.float32
     torch.testing.assert_close(fresh[0].weight, model[0].weight, atol=1e-3, rtol=1e-3)
+
+
+def test_resume_without_scheduler_state_fast_forwards_the_schedule(tmp_path):
+    model = _model()
+    opt = torch.optim.SGD(model.parameters(), lr=1.0)
+    path = ck.save_checkpoint(ck.checkpoint_state(model, opt, epoch=2, it=6), tmp_path / 'checkpoint_epoch_2.pth')
+    fresh = _model(1)
+    opt2 = torch.optim.SGD(fresh.parameters(), lr=1.0)
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt2, milestones=[3, 5], gamma=0.1)
+    assert ck.restore_training_state(path, fresh, opt2, sched) == (2, 6)
+    assert sched.last_epoch == 6 and opt2.param_groups[0]['lr'] == pytest.approx(0.01)

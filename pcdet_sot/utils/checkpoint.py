@@ -5,10 +5,12 @@ A checkpoint is ``<ckpt_dir>/checkpoint_epoch_N.pth`` holding a dict with ``epoc
 It is written to a temporary file in the same folder and moved into place with
 ``os.replace``, so a crash mid-write never leaves a truncated checkpoint under the final name.
 """
+import logging
 import os
 import pickle
 import re
 import tempfile
+import warnings
 from pathlib import Path
 
 import torch
@@ -98,12 +100,14 @@ def list_checkpoints(ckpt_dir):
 def find_latest_checkpoint(ckpt_dir):
     """The checkpoint with the highest epoch in ``ckpt_dir`` that can be read, or None.
 
-    Files that fail to load (for example cut off by a full disk) are skipped, newest first.
+    Files that fail to load (for example cut off by a full disk) are skipped, newest first,
+    with a warning naming them.
     """
     for path in reversed(list_checkpoints(ckpt_dir)):
         try:
             load_checkpoint(path)
-        except RuntimeError:
+        except RuntimeError as err:
+            logging.getLogger(__name__).warning(f'skipping unreadable checkpoint: {err}')
             continue
         return path
     return None
@@ -138,8 +142,12 @@ def restore_training_state(filename, model, optimizer=None, scheduler=None, scal
         scaler.load_state_dict(state['scaler_state'])
     epoch, it = int(state.get('epoch') or 0), int(state.get('it') or 0)
     if scheduler is not None and not restored_scheduler:
-        for _ in range(it):
-            scheduler.step()
+        if logger is not None:
+            logger.info(f'{filename} has no scheduler state: stepping the LR schedule {it} times')
+        with warnings.catch_warnings():  # "step() before optimizer.step()" is intended here
+            warnings.filterwarnings('ignore', message='Detected call of `lr_scheduler.step()`')
+            for _ in range(it):
+                scheduler.step()
     if logger is not None:
         logger.info(f'resumed from {filename}: epoch {epoch}, iteration {it}')
     return epoch, it
