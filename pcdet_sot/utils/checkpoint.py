@@ -9,6 +9,7 @@ import logging
 import os
 import pickle
 import re
+import re
 import tempfile
 import warnings
 from pathlib import Path
@@ -145,7 +146,7 @@ def restore_training_state(filename, model, optimizer=None, scheduler=None, scal
         if logger is not None:
             logger.info(f'{filename} has no scheduler state: stepping the LR schedule {it} times')
         with warnings.catch_warnings():  # "step() before optimizer.step()" is intended here
-            warnings.filterwarnings('ignore', message='Detected call of `lr_scheduler.step()`')
+            warnings.filterwarnings('ignore', message=re.escape('Detected call of `lr_scheduler.step()`'))
             for _ in range(it):
                 scheduler.step()
     if logger is not None:
