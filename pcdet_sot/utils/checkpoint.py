@@ -9,7 +9,6 @@ import logging
 import os
 import pickle
 import re
-import re
 import tempfile
 import warnings
 from pathlib import Path
