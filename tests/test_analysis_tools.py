@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from pcdet_sot.config import ROOT_DIR
+from pcdet_sot.datasets import build_dataloader
 from pcdet_sot.utils import checkpoint as ck
 import tiny_synthetic
 
@@ -117,6 +118,13 @@ def test_robustness_table(run, tmp_path):
     assert saved['settings']['seed'] == 0 and set(saved['rows']['PFE']) >= {'none', 'rotation', 'scale'}
     with pytest.raises(SystemExit):
         robustness.main(['--cfg_file', 'a.yaml', 'b.yaml', 'c.yaml', '--ckpt', 'x.pth', 'y.pth'])
+    # --tracklet_stride: every k-th test tracklet
+    cfg = robustness.load_cfg(run['cfgs']['d1111_pfe'])
+    strided = robustness.evaluate_checkpoint(cfg, _ckpt(run, 'd1111_pfe'), ['translation'], tracklet_stride=3,
+                                             max_tracklets=2, batch_size=2)
+    tracklets = build_dataloader(cfg.DATA_CONFIG, 1, False, training=False)[0].tracklets
+    assert strided['translation']['tracklets'] == 2
+    assert strided['translation']['frames'] == len(tracklets[0]) + len(tracklets[3])
 
 
 def test_vfe_histograms(run, tmp_path):

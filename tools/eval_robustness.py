@@ -43,6 +43,8 @@ def parse_args(argv=None):
     parser.add_argument('--translation_axes', default='xyz', help="axes translated, letters of 'xyz'")
     parser.add_argument('--split', default=None, help='default: DATA_SPLIT.test of each config')
     parser.add_argument('--max_tracklets', type=int, default=None, help='only the first N tracklets')
+    parser.add_argument('--tracklet_stride', type=int, default=1,
+                        help='every k-th test tracklet (a subset spread over the sequences), before --max_tracklets')
     parser.add_argument('--batch_size', type=int, default=1, help='tracklets advanced together per network call')
     parser.add_argument('--template_mode', default=None, help='default: TEST.TEMPLATE_MODE of the config')
     parser.add_argument('--output_dir', default=None, help='default: <repo>/output/robustness')
@@ -67,11 +69,14 @@ def load_cfg(cfg_file, set_cfgs=None):
 
 
 def evaluate_checkpoint(cfg, ckpt, perturbations, seed=0, strength=1.0, translation_axes='xyz', split=None,
-                        max_tracklets=None, batch_size=1, template_mode=None, logger=None):
+                        max_tracklets=None, tracklet_stride=1, batch_size=1, template_mode=None, logger=None):
     """``{perturbation: {'success', 'precision', 'frames', 'summary'}}`` of one checkpoint."""
+    if tracklet_stride < 1:
+        raise ValueError(f'tracklet_stride must be >= 1, got {tracklet_stride}')
     test_set = build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=False, split=split,
                                 logger=logger)[0]
-    tracklets = test_set.tracklets[:max_tracklets] if max_tracklets else test_set.tracklets
+    tracklets = test_set.tracklets[::tracklet_stride]
+    tracklets = tracklets[:max_tracklets] if max_tracklets else tracklets
     if not tracklets:
         raise ValueError(f'no {test_set.category} test tracklets in {cfg.DATA_CONFIG.DATA_PATH} '
                          f'(split {split or "default"})')
@@ -118,13 +123,15 @@ def main(argv=None):
         cfg = load_cfg(cfg_file, args.set_cfgs)
         results = evaluate_checkpoint(cfg, ckpt, args.perturbations, seed=args.seed, strength=args.strength,
                                       translation_axes=args.translation_axes, split=args.split,
-                                      max_tracklets=args.max_tracklets, batch_size=args.batch_size,
+                                      max_tracklets=args.max_tracklets, tracklet_stride=args.tracklet_stride,
+                                      batch_size=args.batch_size,
                                       template_mode=args.template_mode, logger=logger)
         rows[name] = dict(results, cfg_file=str(cfg_file), ckpt=str(ckpt),
                           category=cfg.DATA_CONFIG.CATEGORY)
     table = format_markdown(rows, args.perturbations)
     settings = {'seed': args.seed, 'strength': args.strength, 'translation_axes': args.translation_axes,
-                'split': args.split, 'max_tracklets': args.max_tracklets, 'perturbations': args.perturbations}
+                'split': args.split, 'max_tracklets': args.max_tracklets, 'tracklet_stride': args.tracklet_stride,
+                'perturbations': args.perturbations}
     (output_dir / 'robustness.json').write_text(json.dumps({'settings': settings, 'rows': rows}, indent=2))
     (output_dir / 'robustness.md').write_text(table + '\n')
     logger.info('robustness (Success / Precision, mean by frame):\n' + table)
