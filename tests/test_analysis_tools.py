@@ -2,12 +2,11 @@
 (trains two variants for one iteration each), robustness table, VFE histograms, t-SNE."""
 import importlib.util
 import json
-import textwrap
 
 import numpy as np
 import pytest
 
-from pcdet_sot.config import ROOT_DIR
+from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
 from pcdet_sot.datasets import build_dataloader
 from pcdet_sot.utils import checkpoint as ck
 import tiny_synthetic
@@ -38,14 +37,9 @@ def run(tmp_path_factory):
     rows = ablate.main(['--cfg_file', str(cfg_file), '--variants', *[v[0] for v in VARIANTS.values()],
                         '--epochs', '1', '--iters', '1', '--batch_size', '2', '--max_tracklets', '2',
                         '--eval_batch_size', '2', '--output_root', str(out)])
-    cfgs = {}
-    for name, (_, vfe, depths) in VARIANTS.items():  # the variants as config files, for the other tools
-        cfgs[name] = cfg_file.parent / f'{name}.yaml'
-        cfgs[name].write_text(textwrap.dedent(f"""\
-            _BASE_CONFIG_: {cfg_file.name}
-            MODEL: {{VFE: {{NAME: {vfe}}}, BACKBONE_2D: {{DEPTHS: {depths}}}}}
-            """))
-    return dict(root=root, cfg_file=cfg_file, out=out, rows={r['variant']: r for r in rows}, cfgs=cfgs)
+    rows = {r['variant']: r for r in rows}
+    cfgs = {name: row['cfg_file'] for name, row in rows.items()}  # variant.yaml of each run, for the other tools
+    return dict(root=root, cfg_file=cfg_file, out=out, rows=rows, cfgs=cfgs)
 
 
 def _ckpt(run, name):
@@ -82,6 +76,10 @@ def test_ablation_trains_each_variant_and_tabulates(run):
         summary = json.loads((run['out'] / 'tiny_models' / 'tiny_car' / f'ablate_{name}' / 'eval' / 'epoch_1' /
                               'test' / 'default' / 'summary.json').read_text())
         assert summary['summary']['mean_by_frame']['success'] == pytest.approx(row['success'])
+        # the run's variant.yaml is the config plus the overrides
+        variant_cfg = cfg_from_yaml_file(row['cfg_file'])
+        assert variant_cfg.MODEL.VFE.NAME == vfe and variant_cfg.MODEL.BACKBONE_2D.DEPTHS == depths
+        assert variant_cfg.DATA_CONFIG.DATA_PATH == cfg_from_yaml_file(run['cfg_file']).DATA_CONFIG.DATA_PATH
     assert rows['d2111_pepfe']['backbone_gmacs_per_map'] > rows['d1111_pfe']['backbone_gmacs_per_map'] > 0
     table = (run['out'] / 'ablation' / 'tiny_car' / 'ablation.md').read_text()
     assert table.count('\n') == 4 and '| d2111_pepfe | [2, 1, 1, 1] | PE-PFE |' in table

@@ -15,14 +15,17 @@ paper's: depths [1,1,1,1], [2,1,1,1], [3,1,1,1], [4,1,1,1], [3,4,6,3] with PFE, 
 Per variant: backbone MACs of one BEV map (``tools/count_flops.py``'s ``model_cost``), training
 with ``tools/train.py`` (``--epochs`` x at most ``--iters`` iterations, seed fixed; run folder
 ``<output_root>/<cfg group>/<cfg name>/<prefix>_<variant>``, so a rerun resumes or reuses it),
-then one-pass evaluation of the last checkpoint with ``tools/test.py``. Writes
-``ablation.md`` and ``ablation.json`` under ``--output_dir``.
+then one-pass evaluation of the last checkpoint with ``tools/test.py``. The run folder gets
+``variant.yaml`` (the config plus the variant's overrides) for using its checkpoints with the
+other tools. Writes ``ablation.md`` and ``ablation.json`` under ``--output_dir``.
 """
 import argparse
 import importlib.util
 import json
 import sys
 from pathlib import Path
+
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -92,6 +95,20 @@ def variant_cfg(cfg_file, common, overrides):
     return cfg
 
 
+def write_variant_cfg(path, cfg_file, overrides):
+    """A config file for a variant: ``_BASE_CONFIG_`` (absolute) plus the ``--set`` overrides as
+    nested sections, so the other tools (test.py, eval_robustness.py, ...) can load its checkpoint."""
+    tree = {'_BASE_CONFIG_': str(Path(cfg_file).resolve())}
+    for key, value in zip(overrides[0::2], overrides[1::2]):
+        node = tree
+        *parents, leaf = key.split('.')
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = yaml.safe_load(value)
+    Path(path).write_text(yaml.safe_dump(tree, sort_keys=False))
+    return Path(path)
+
+
 def run_variant(args, spec, tools):
     """Cost, then (unless ``--macs_only``) training and evaluation of one variant: its table row."""
     common = list(args.set_cfgs or [])
@@ -117,6 +134,7 @@ def run_variant(args, spec, tools):
     ckpt = ckpt_utils.find_latest_checkpoint(Path(run_dir) / 'ckpt')
     if ckpt is None:
         raise FileNotFoundError(f"variant {spec['name']}: training left no checkpoint in {run_dir}/ckpt")
+    row['cfg_file'] = str(write_variant_cfg(Path(run_dir) / 'variant.yaml', args.cfg_file, overrides))
     test_flags = ['--cfg_file', str(args.cfg_file), '--extra_tag', tag, '--ckpt', str(ckpt),
                   '--batch_size', str(args.eval_batch_size)]
     if args.output_root:

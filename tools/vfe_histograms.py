@@ -159,6 +159,7 @@ def plot_channels(values, names, ncols, path, title, dpi):
         ax.set_xlim(bins[0], bins[-1])
         ax.set_title(names[c], fontsize=8)
         ax.tick_params(labelsize=6)
+        ax.locator_params(axis='x', nbins=4)
         ax.set_yticks([])
     axes.flat[0].legend(fontsize=6)
     fig.suptitle(title, fontsize=10)
