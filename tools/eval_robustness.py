@@ -21,10 +21,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pcdet_sot.config import ROOT_DIR, cfg_from_list, cfg_from_yaml_file  # noqa: E402
+from pcdet_sot.config import ROOT_DIR  # noqa: E402
 from pcdet_sot.datasets import build_dataloader  # noqa: E402
 from pcdet_sot.tracking import evaluator  # noqa: E402
-from pcdet_sot.tracking.analysis import checkpoint_labels  # noqa: E402
+from pcdet_sot.tracking.analysis import check_checkpoint_args, checkpoint_labels, load_cfg  # noqa: E402
 from pcdet_sot.tracking.builder import build_model, tracker_factory  # noqa: E402
 from pcdet_sot.tracking.perturbation import PERTURBATIONS, PerturbedTracklets  # noqa: E402
 from pcdet_sot.utils import common_utils  # noqa: E402
@@ -51,21 +51,8 @@ def parse_args(argv=None):
     parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None,
                         help='config overrides applied to every config: KEY VALUE ...')
     args = parser.parse_args(argv)
-    if len(args.cfg_file) not in (1, len(args.ckpt)):
-        parser.error(f'give one --cfg_file for all checkpoints or one per checkpoint '
-                     f'({len(args.cfg_file)} configs, {len(args.ckpt)} checkpoints)')
-    if args.names is not None and len(args.names) != len(args.ckpt):
-        parser.error(f'--names needs one name per checkpoint ({len(args.names)} names, {len(args.ckpt)} checkpoints)')
-    if args.names is not None and len(set(args.names)) != len(args.names):
-        parser.error(f'--names must be distinct, got {args.names}')
+    check_checkpoint_args(parser, args)
     return args
-
-
-def load_cfg(cfg_file, set_cfgs=None):
-    cfg = cfg_from_yaml_file(cfg_file)
-    if set_cfgs:
-        cfg_from_list(list(set_cfgs), cfg)
-    return cfg
 
 
 def evaluate_checkpoint(cfg, ckpt, perturbations, seed=0, strength=1.0, translation_axes='xyz', split=None,

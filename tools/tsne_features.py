@@ -33,9 +33,8 @@ import matplotlib  # noqa: E402
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 
-from pcdet_sot.config import cfg_from_list, cfg_from_yaml_file  # noqa: E402
 from pcdet_sot.datasets import build_dataloader  # noqa: E402
-from pcdet_sot.tracking.analysis import (background_samples, checkpoint_labels, object_samples,  # noqa: E402
+from pcdet_sot.tracking.analysis import (background_samples, check_checkpoint_args, load_cfg, checkpoint_labels, object_samples,  # noqa: E402
                                          pillar_branch, run_branch, search_area)
 from pcdet_sot.tracking.builder import build_model  # noqa: E402
 
@@ -59,21 +58,8 @@ def parse_args(argv=None):
     parser.add_argument('--dpi', type=int, default=70)
     parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None)
     args = parser.parse_args(argv)
-    if len(args.cfg_file) not in (1, len(args.ckpt)):
-        parser.error(f'give one --cfg_file for all checkpoints or one per checkpoint '
-                     f'({len(args.cfg_file)} configs, {len(args.ckpt)} checkpoints)')
-    if args.names is not None and len(args.names) != len(args.ckpt):
-        parser.error(f'--names needs one name per checkpoint ({len(args.names)} names, {len(args.ckpt)} checkpoints)')
-    if args.names is not None and len(set(args.names)) != len(args.names):
-        parser.error(f'--names must be distinct, got {args.names}')
+    check_checkpoint_args(parser, args)
     return args
-
-
-def load_cfg(cfg_file, set_cfgs):
-    cfg = cfg_from_yaml_file(cfg_file)
-    if set_cfgs:
-        cfg_from_list(list(set_cfgs), cfg)
-    return cfg
 
 
 def test_processor(cfg, split, category=None):

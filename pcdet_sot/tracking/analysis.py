@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..config import cfg_from_list, cfg_from_yaml_file
 from ..datasets.processor import crop_axis_aligned, search_center_of
 from ..datasets.sot_dataset import SOTDatasetTemplate, load_data_to_device
 from ..utils.box_utils import points_in_box
@@ -123,3 +124,22 @@ def checkpoint_labels(ckpts):
         if len(set(labels)) == len(labels):
             return labels
     return [str(p) for p in paths]
+
+
+def load_cfg(cfg_file, set_cfgs=None):
+    """A config file with ``--set KEY VALUE ...`` overrides applied."""
+    cfg = cfg_from_yaml_file(cfg_file)
+    if set_cfgs:
+        cfg_from_list(list(set_cfgs), cfg)
+    return cfg
+
+
+def check_checkpoint_args(parser, args):
+    """Shared ``--cfg_file`` / ``--ckpt`` / ``--names`` checks of the multi-checkpoint tools."""
+    if len(args.cfg_file) not in (1, len(args.ckpt)):
+        parser.error(f'give one --cfg_file for all checkpoints or one per checkpoint '
+                     f'({len(args.cfg_file)} configs, {len(args.ckpt)} checkpoints)')
+    if args.names is not None and len(args.names) != len(args.ckpt):
+        parser.error(f'--names needs one name per checkpoint ({len(args.names)} names, {len(args.ckpt)} checkpoints)')
+    if args.names is not None and len(set(args.names)) != len(args.names):
+        parser.error(f'--names must be distinct, got {args.names}')
