@@ -12,9 +12,6 @@ augmentation, random pillar order) is timed as well. Results go to the
 """
 import argparse
 import os
-import platform
-import re
-import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -25,10 +22,9 @@ import numpy as np
 from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
 from pcdet_sot.datasets import KittiTrackingDataset, SOTDatasetTemplate
 from pcdet_sot.datasets.kitti import read_velodyne
+from pcdet_sot.utils.bench_report import BENCH_FILE, DATE, cpu_model, write_section
 
 SECTION = '## Data preparation (tools/bench_data.py)'
-BENCH_FILE = ROOT_DIR / 'docs' / 'benchmarks.md'
-DATE = '2026-12-13'
 DEFAULT_ROOT = Path(os.environ.get('PCDET_SOT_SHARED_DATA', ROOT_DIR.parent / 'shared' / 'data')) / \
     'kitti_tracking' / 'training'
 CLASSES = [('car', 'Van'), ('van', 'Van'), ('cyc', 'Cyclist'), ('ped', 'Pedestrian')]  # config, reference
@@ -85,27 +81,6 @@ def bench_class(root, cfg_name, ref_name, runs):
     return row
 
 
-def cpu_model():
-    try:
-        out = subprocess.run(['lscpu'], capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return platform.processor() or platform.machine()
-    names = [l.split(':', 1)[1].strip() for l in out.splitlines() if l.startswith('Model name:')]
-    return names[0] if names else platform.machine()
-
-
-def write_section(body):
-    """Replace (or append) our own section of docs/benchmarks.md; other sections untouched."""
-    text = BENCH_FILE.read_text() if BENCH_FILE.exists() else '# Benchmarks\n'
-    section = f'{SECTION}\n\n{body.strip()}\n'
-    pattern = re.compile(rf'^{re.escape(SECTION)}\n.*?(?=^## |\Z)', re.S | re.M)
-    if pattern.search(text):
-        text = pattern.sub(lambda _: section + '\n', text, count=1).rstrip('\n') + '\n'
-    else:
-        text = text.rstrip('\n') + '\n\n' + section
-    BENCH_FILE.write_text(text)
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--runs', type=int, default=300)
@@ -148,7 +123,7 @@ Machine: {cpu_model()}, {os.cpu_count()} cores (1 used), numba {numba.__version_
 Command: `python tools/bench_data.py --runs {args.runs}`. Date: {DATE}."""
     print(body)
     if not args.no_write:
-        write_section(body)
+        write_section(SECTION, body)
         print(f'\nwritten to {BENCH_FILE}')
 
 

@@ -9,20 +9,15 @@ timed calls is reported and written to the ``## 3D IoU (tools/bench_iou.py)`` se
 docs/benchmarks.md.
 """
 import argparse
-import platform
-import re
-import subprocess
 import time
-from pathlib import Path
 
 import numba
 import numpy as np
 
+from pcdet_sot.utils.bench_report import BENCH_FILE, DATE, cpu_model, write_section
 from pcdet_sot.utils.iou3d import boxes_iou3d
 
 SECTION = '## 3D IoU (tools/bench_iou.py)'
-BENCH_FILE = Path(__file__).resolve().parent.parent / 'docs' / 'benchmarks.md'
-DATE = '2026-12-13'
 
 
 def make_pairs(rng, n, overlapping):
@@ -49,30 +44,6 @@ def time_pairs(a, b, runs):
         boxes_iou3d(a, b)
         times.append(time.perf_counter() - start)
     return float(np.median(times))
-
-
-def cpu_model():
-    try:
-        out = subprocess.run(['lscpu'], capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return platform.processor() or platform.machine()
-    for line in out.splitlines():
-        if line.startswith('Model name:'):
-            return line.split(':', 1)[1].strip()
-    return platform.machine()
-
-
-def write_section(body):
-    text = BENCH_FILE.read_text() if BENCH_FILE.exists() else '# Benchmarks\n'
-    section = f'{SECTION}\n\n{body.strip()}\n'
-    # Replace our own section (up to the next "## " heading) or append it; other sections untouched.
-    pattern = re.compile(rf'^{re.escape(SECTION)}\n.*?(?=^## |\Z)', re.S | re.M)
-    if pattern.search(text):
-        text = pattern.sub(lambda _: section + '\n', text, count=1).rstrip('\n') + '\n'
-    else:
-        text = text.rstrip('\n') + '\n\n' + section
-    BENCH_FILE.parent.mkdir(parents=True, exist_ok=True)
-    BENCH_FILE.write_text(text)
 
 
 def main():
@@ -111,7 +82,7 @@ always); "uniform": independent boxes in a 20 m x 20 m area (most pairs rejected
 Machine: {cpu_model()}, 2 cores (1 thread used), numba {numba.__version__}, numpy {np.__version__}.
 Command: `{command}`. Date: {DATE}.
 """
-    write_section(body)
+    write_section(SECTION, body)
     print(f'updated {BENCH_FILE}')
 
 

@@ -22,12 +22,12 @@ from easydict import EasyDict
 
 from pcdet_sot.config import ROOT_DIR
 from pcdet_sot.datasets.nuscenes import NuScenesTrackingDataset
+from pcdet_sot.utils.bench_report import DATE, cpu_model, write_section
 
 sys.path.insert(0, str(ROOT_DIR / 'tests'))
 from nuscenes_tiny import VERSION, write_tiny_nuscenes  # noqa: E402
 
 SECTION = '## nuScenes data (tools/bench_nuscenes.py)'
-BENCH_FILE = ROOT_DIR / 'docs' / 'benchmarks.md'
 SCAN_POINTS = 34720
 
 
@@ -60,18 +60,8 @@ def bench(runs):
     return rows
 
 
-def cpu_name():
-    cpuinfo = Path('/proc/cpuinfo')
-    if cpuinfo.is_file():
-        for line in cpuinfo.read_text().splitlines():
-            if line.startswith('model name'):
-                return line.split(':', 1)[1].strip()
-    return platform.processor() or platform.machine()
-
-
 def section(rows, runs):
-    lines = [SECTION, '',
-             f'`NuScenesTrackingDataset` on the tiny test database with {SCAN_POINTS}-point scans (a real LIDAR_TOP',
+    lines = [f'`NuScenesTrackingDataset` on the tiny test database with {SCAN_POINTS}-point scans (a real LIDAR_TOP',
              'keyframe), page cache warm, medians after a warm-up, CPU time of the benchmark thread and',
              'wall clock in brackets. get_points = read the `.pcd.bin` through the',
              "devkit's `LidarPointCloud` + size / finiteness checks (+ sensor -> ego -> global for `global`);",
@@ -79,21 +69,10 @@ def section(rows, runs):
              '(built once per scene and cached; v1.0-trainval has about 1.17 M annotations in 850 scenes).', '',
              '| COORDINATE_FRAME | get_points (ms / keyframe) | labels (us / annotation) |', '|---|---|---|']
     lines += [f'| {f} | {pc:.2f} ({pw:.2f}) | {ac:.0f} ({aw:.0f}) |' for f, pc, pw, ac, aw in rows]
-    lines += ['', f'Machine: {cpu_name()}, numpy {np.__version__}, '
+    lines += ['', f'Machine: {cpu_model()}, numpy {np.__version__}, '
                   f'Python {platform.python_version()} (2 shared cores).',
-              f'Command: `python tools/bench_nuscenes.py --runs {runs} --write`. Date: 2026-12-13.', '']
+              f'Command: `python tools/bench_nuscenes.py --runs {runs} --write`. Date: {DATE}.', '']
     return '\n'.join(lines)
-
-
-def write_section(text):
-    old = BENCH_FILE.read_text() if BENCH_FILE.is_file() else '# Benchmarks\n'
-    start = old.find(SECTION)
-    if start < 0:
-        new = old.rstrip('\n') + '\n\n' + text
-    else:
-        end = old.find('\n## ', start + len(SECTION))
-        new = old[:start] + text + ('' if end < 0 else old[end + 1:])
-    BENCH_FILE.write_text(new)
 
 
 def main():
@@ -102,9 +81,9 @@ def main():
     parser.add_argument('--write', action='store_true', help='update docs/benchmarks.md')
     args = parser.parse_args()
     text = section(bench(args.runs), args.runs)
-    print(text)
+    print(f'{SECTION}\n\n{text}')
     if args.write:
-        write_section(text)
+        write_section(SECTION, text)
 
 
 if __name__ == '__main__':

@@ -12,9 +12,6 @@ section of docs/benchmarks.md.
 """
 import argparse
 import os
-import platform
-import re
-import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -22,13 +19,11 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from pcdet_sot.config import ROOT_DIR
 from pcdet_sot.datasets.synthetic import Lidar, generate_dataset, sequence_inputs
 from pcdet_sot.datasets.synthetic.labels import label_lines
+from pcdet_sot.utils.bench_report import BENCH_FILE, DATE, cpu_model, write_section
 
 SECTION = '## Synthetic data generation (tools/bench_synthetic.py)'
-BENCH_FILE = ROOT_DIR / 'docs' / 'benchmarks.md'
-DATE = '2026-12-13'
 STAGES = ('frame', 'scan', 'labels', 'write')
 
 
@@ -60,27 +55,6 @@ def bench(num_sequences, num_frames, out_dir):
     med['simulation'] = 1e3 * float(np.median(sim)) / num_frames
     med['total'] = sum(med.values())
     return med, points
-
-
-def cpu_model():
-    try:
-        out = subprocess.run(['lscpu'], capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return platform.processor() or platform.machine()
-    names = [line.split(':', 1)[1].strip() for line in out.splitlines() if line.startswith('Model name:')]
-    return names[0] if names else platform.machine()
-
-
-def write_section(body):
-    """Replace (or append) this benchmark's own section of docs/benchmarks.md."""
-    text = BENCH_FILE.read_text() if BENCH_FILE.exists() else '# Benchmarks\n'
-    section = f'{SECTION}\n\n{body.strip()}\n'
-    pattern = re.compile(rf'^{re.escape(SECTION)}\n.*?(?=^## |\Z)', re.S | re.M)
-    if pattern.search(text):
-        text = pattern.sub(lambda _: section + '\n', text, count=1).rstrip('\n') + '\n'
-    else:
-        text = text.rstrip('\n') + '\n\n' + section
-    BENCH_FILE.write_text(text)
 
 
 def main():
@@ -119,7 +93,7 @@ Machine: {cpu_model()}, {os.cpu_count()} cores (1 used), numba {numba.__version_
 Command: `python tools/bench_synthetic.py --sequences {args.sequences} --frames {args.frames}`. Date: {DATE}."""
     print(body)
     if not args.no_write:
-        write_section(body)
+        write_section(SECTION, body)
         print(f'\nwritten to {BENCH_FILE}')
 
 

@@ -68,3 +68,12 @@ OPTIMIZATION:
 
 TEST:
   TEMPLATE_MODE: first_and_previous
+  BACKEND: torch                  # torch, or onnx (ONNX Runtime; see pcdet_sot/inference/__init__.py)
+  ONNX_FILE: null                 # tools/export_onnx.py output; null: export in memory when the tracker is built
+  ONNX_THREADS: null              # ONNX Runtime intra-op threads (null: its default)
+  FAST_PATH:                      # pcdet_sot/inference/runner.py; docs/benchmarks.md has each step's gain
+    INFERENCE_MODE: True          # exact
+    SPARSE_VFE: True              # PFN on the valid points only, not the padded slots (float rounding)
+    CACHE_TEMPLATE: True          # exact; reuses template features while the template is unchanged
+    BF16: False                   # bfloat16 autocast of BF16_MODULES: faster, not exact
+    BF16_MODULES: [neck, head]    # the backbone's convolutions are slower in bf16 on CPUs without AMX

@@ -13,6 +13,7 @@ from ..config import cfg_from_list, cfg_from_yaml_file
 from ..datasets.frame_dataset import FrameDataset, empty_annotations
 from ..datasets.processor import data_info_from_config
 from ..datasets.sot_dataset import SOTDatasetTemplate
+from ..inference import build_runner
 from .baselines import BASELINES, build_baseline
 from .online_tracker import OnlineTracker
 
@@ -58,28 +59,32 @@ def build_model(cfg, ckpt=None, device=None, logger=None):
     return model.to(device or default_device()).eval()
 
 
-def tracker_factory(cfg, model=None, processor=None, template_mode=None, baseline=None):
+def tracker_factory(cfg, model=None, processor=None, template_mode=None, baseline=None, backend=None):
     """A function returning a fresh tracker per tracklet, for the evaluator.
 
     ``baseline``: a name of :data:`~pcdet_sot.tracking.baselines.BASELINES` (then no model is
     needed); otherwise an :class:`OnlineTracker` over ``model`` / ``processor`` with
-    ``template_mode`` (default ``cfg.TEST.TEMPLATE_MODE``, else ``first_and_previous``).
+    ``template_mode`` (default ``cfg.TEST.TEMPLATE_MODE``, else ``first_and_previous``). The
+    trackers share one network runner: ``backend`` (default ``cfg.TEST.BACKEND``, else
+    ``torch``) and the ``TEST.FAST_PATH`` options (see :func:`pcdet_sot.inference.build_runner`).
     """
     if baseline is not None:
         if baseline not in BASELINES:
             raise ValueError(f"unknown baseline tracker '{baseline}'; valid: {', '.join(BASELINES)}")
         return lambda: build_baseline(baseline)
     mode = template_mode or cfg.get('TEST', {}).get('TEMPLATE_MODE', 'first_and_previous')
-    return lambda: OnlineTracker(model, processor, mode)
+    runner = build_runner(cfg, model, backend=backend)
+    return lambda: OnlineTracker(model, processor, mode, runner=runner)
 
 
-def build_tracker(cfg_file, ckpt, device=None, template_mode=None, set_cfgs=None):
+def build_tracker(cfg_file, ckpt, device=None, template_mode=None, set_cfgs=None, backend=None):
     """An :class:`OnlineTracker` from a model config file and a checkpoint (``None``: random
     weights, for testing the plumbing). ``set_cfgs``: ``['KEY.SUB', 'value', ...]`` overrides.
+    ``backend``: ``'torch'`` or ``'onnx'`` (ONNX Runtime; default ``TEST.BACKEND``).
     """
     cfg = cfg_from_yaml_file(cfg_file)
     if set_cfgs:
         cfg_from_list(list(set_cfgs), cfg)
     model = build_model(cfg, ckpt, device)
-    return tracker_factory(cfg, model, build_processor(cfg.DATA_CONFIG), template_mode)()
+    return tracker_factory(cfg, model, build_processor(cfg.DATA_CONFIG), template_mode, backend=backend)()
 

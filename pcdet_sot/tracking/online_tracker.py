@@ -22,12 +22,15 @@ of the template then stays the latest crop that had points.
 
 :func:`track_batch` advances several trackers with one network call; ``tracker.track`` is
 ``track_batch([tracker], [points])[0]``.
+
+The network runs through a runner (:class:`pcdet_sot.inference.runner.TorchRunner` with the
+``TEST.FAST_PATH`` options by default, or the ONNX Runtime one); a tracker keeps the template
+features the runner returns while :meth:`OnlineTracker.template_key` stays the same.
 """
 import numpy as np
-import torch
 
 from ..datasets.processor.crop import boxes_from_search_frame, search_center_of
-from ..datasets.sot_dataset import load_data_to_device
+from ..inference.runner import TorchRunner
 
 TEMPLATE_MODES = ('first', 'previous', 'first_and_previous', 'all')
 STATUS_OK = 'ok'
@@ -58,15 +61,22 @@ class OnlineTracker:
             ``prepare_sample`` and ``collate_batch``.
         template_mode: one of :data:`TEMPLATE_MODES`.
         device: torch device of the network (default: the device of its parameters).
+        runner: what runs the network (``predict(samples, template_keys, template_caches)``,
+            see :class:`~pcdet_sot.inference.runner.TorchRunner`); default a TorchRunner of
+            ``model`` with the default fast path. With a runner, ``model`` may be None.
     """
 
-    def __init__(self, model, processor, template_mode='first_and_previous', device=None):
+    def __init__(self, model, processor, template_mode='first_and_previous', device=None, runner=None):
         if template_mode not in TEMPLATE_MODES:
             raise ValueError(f"unknown template mode '{template_mode}'; valid: {', '.join(TEMPLATE_MODES)}")
-        self.model = model.eval()
+        if model is None and runner is None:
+            raise ValueError('OnlineTracker needs a model or a runner')
+        self.runner = runner if runner is not None else TorchRunner(model, device=device)
+        self.model = model.eval() if model is not None else None
         self.processor = processor
         self.template_mode = template_mode
-        self.device = torch.device(device) if device is not None else next(model.parameters()).device
+        self.device = getattr(self.runner, 'device', None)
+        self.template_cache = None
         self.last_status = None
         self.last_score = None
         self._first_template = None
@@ -82,7 +92,10 @@ class OnlineTracker:
         self.prev_box = box.copy()
         self._first_template = self._crop_template(points, box)
         self._templates = [self._first_template] if len(self._first_template) else []
+        self._serials = [0] if len(self._first_template) else []  # crop ids, for template_key
+        self._next_serial = 1
         self._prev_is_first = True
+        self.template_cache = None
         self.last_status = STATUS_OK
         self.last_score = None
         return box.copy()
@@ -95,21 +108,32 @@ class OnlineTracker:
     def _crop_template(self, points, box):
         return self.processor.crop_template(points, box)
 
-    def template_points(self):
-        """The stacked canonical template points for the next step ``(M, C)``."""
-        first = self._first_template
+    def _template_parts(self):
+        """``[(crop id, points)]`` of the crops the template mode stacks for the next step."""
+        first = (0, self._first_template)
+        latest = list(zip(self._serials, self._templates))[-1:]
         if self.template_mode == 'first':
             parts = [first]
         elif self.template_mode == 'previous':
-            parts = self._templates[-1:]
+            parts = latest
         elif self.template_mode == 'first_and_previous':
-            parts = [first] if self._prev_is_first else [first] + self._templates[-1:]
+            parts = [first] if self._prev_is_first else [first] + latest
         else:
-            parts = self._templates
-        parts = [p for p in parts if len(p)]
+            parts = list(zip(self._serials, self._templates))
+        return [(i, p) for i, p in parts if len(p)]
+
+    def template_points(self):
+        """The stacked canonical template points for the next step ``(M, C)``."""
+        parts = self._template_parts()
         if not parts:
+            first = self._first_template
             return np.zeros((0, first.shape[1]), dtype=first.dtype)
-        return np.concatenate(parts, axis=0)
+        return np.concatenate([p for _, p in parts], axis=0)
+
+    def template_key(self):
+        """Which crops make up the next template: equal keys mean equal template points (always
+        in mode ``first``; in ``first_and_previous`` until a previous crop has points)."""
+        return tuple(i for i, _ in self._template_parts())
 
     def search_center(self):
         """World offset of the search frame: previous predicted (x, y), z kept absolute."""
@@ -151,36 +175,37 @@ class OnlineTracker:
         crop = self._crop_template(points, box)
         if len(crop):
             self._templates.append(crop)
+            self._serials.append(self._next_serial)
+            self._next_serial += 1
             self._prev_is_first = False
         self.prev_box = box
         return box.copy()
 
 
-@torch.no_grad()
 def track_batch(trackers, points_list):
     """Advance every tracker by one scan with a single network call; returns their boxes.
 
-    All trackers must share one network and processor.
+    All trackers must share one network (and runner settings) and processor.
     """
     if len(trackers) != len(points_list):
         raise ValueError(f'{len(trackers)} trackers but {len(points_list)} scans')
     if not trackers:
         return []
-    model, processor = trackers[0].model, trackers[0].processor
-    if any(t.model is not model or t.processor is not processor for t in trackers):
-        raise ValueError('track_batch needs trackers that share one model and processor')
+    model, processor, runner = trackers[0].model, trackers[0].processor, trackers[0].runner
+    if any(t.model is not model or t.processor is not processor
+           or t.runner.signature() != runner.signature() for t in trackers):
+        raise ValueError('track_batch needs trackers that share one model and processor (and runner settings)')
     samples = [t.prepare(p) for t, p in zip(trackers, points_list)]
     active = [i for i, s in enumerate(samples) if s is not None]
     preds = {}
     if active:
-        batch_dict = processor.collate_batch([samples[i] for i in active])
-        load_data_to_device(batch_dict, trackers[0].device)
-        model.eval()
-        batch_dict = model(batch_dict)
-        boxes = batch_dict['pred_boxes'].detach().float().cpu().numpy()
-        fg = batch_dict['has_foreground'].detach().cpu().numpy().astype(bool)
-        scores = batch_dict['pred_scores'].detach().float().cpu().numpy()
-        for row, i in enumerate(active):
+        stepping = [trackers[i] for i in active]
+        boxes, fg, scores, caches = runner.predict([samples[i] for i in active],
+                                                   [t.template_key() for t in stepping],
+                                                   [t.template_cache for t in stepping],
+                                                   collate=processor.collate_batch)
+        for row, (i, tracker) in enumerate(zip(active, stepping)):
+            tracker.template_cache = caches[row]
             preds[i] = (boxes[row], bool(fg[row]), float(scores[row]))
     out = []
     for i, tracker in enumerate(trackers):

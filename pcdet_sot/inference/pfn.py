@@ -1,0 +1,90 @@
+"""The PFN of :class:`~pcdet_sot.models.vfe.pillar_vfe.PillarVFE` at inference (eval mode).
+
+A PFN layer's own forward multiplies every one of the ``MAX_POINTS_PER_VOXEL`` slots of every
+pillar, most of them padding (a KITTI Car search area: about 3 points per pillar in 32 slots),
+then gathers the valid rows for the BatchNorm and scatters them back for the max. Two
+inference forms of the same layers:
+
+- :func:`pfn_valid_points`: Linear, BatchNorm and LeakyReLU on the valid points only, then a
+  per-pillar max: the same arithmetic on the same rows as the layer's forward. Only the GEMM's
+  blocking can differ with the row count, so the values agree to float rounding (bit for bit on
+  most frames measured, see docs/benchmarks.md);
+- :func:`pfn_dense`: all slots with a mask and fixed shapes, the BatchNorm folded into the
+  Linear (one affine map): the form the ONNX export uses (equal up to float rounding).
+"""
+import torch
+import torch.nn.functional as F
+
+
+def _check_eval(layer):
+    if layer.training:
+        raise RuntimeError('the inference PFN needs the VFE in eval mode (BatchNorm with running statistics)')
+
+
+def folded_affine(layer):
+    """``(weight (C, Cin), bias (C,))`` of a PFN layer's Linear followed by its eval BatchNorm."""
+    _check_eval(layer)
+    weight = layer.linear.weight
+    bias = layer.linear.bias if layer.linear.bias is not None else weight.new_zeros(weight.shape[0])
+    norm = layer.norm
+    if norm is None:
+        return weight, bias
+    if norm.running_mean is None or norm.running_var is None:
+        raise ValueError('the PFN BatchNorm keeps no running statistics (track_running_stats=False): '
+                         'it cannot be folded for inference')
+    scale = torch.rsqrt(norm.running_var + norm.eps)
+    if norm.weight is not None:
+        scale = scale * norm.weight
+    shift = -norm.running_mean * scale
+    if norm.bias is not None:
+        shift = shift + norm.bias
+    return weight * scale[:, None], bias * scale + shift
+
+
+def _pillar_max(values, pillar_index, num_pillars):
+    """Per pillar the max of its rows of ``values`` (N, C); 0 for a pillar with no row."""
+    out = values.new_full((num_pillars, values.shape[1]), float('-inf'))
+    out.scatter_reduce_(0, pillar_index[:, None].expand_as(values), values, 'amax')
+    return torch.where(torch.isfinite(out), out, torch.zeros_like(out))
+
+
+def pfn_valid_points(layers, features, mask):
+    """The PFN layers (eval) on the valid points only.
+
+    Args:
+        layers: the ``PFNLayer`` list of a PillarVFE (``vfe.pfn_layers``).
+        features: (M, P, Cin) per-slot point features; mask: (M, P) bool, the valid slots.
+    Returns:
+        (M, C) pillar features (0 for a pillar without points).
+    """
+    pillar_index = mask.nonzero()[:, 0]
+    x = features[mask]
+    num_pillars = features.shape[0]
+    for layer in layers:
+        _check_eval(layer)
+        y = layer.linear(x)
+        if layer.norm is not None and y.shape[0] > 0:
+            y = layer.norm(y)
+        y = layer.act(y)
+        pillar_max = _pillar_max(y, pillar_index, num_pillars)
+        if layer.last_vfe:
+            return pillar_max
+        x = torch.cat([y, pillar_max[pillar_index]], dim=1)
+    raise ValueError('the PFN has no last layer')
+
+
+def pfn_dense(layers, features, mask):
+    """The PFN layers (eval) on all slots, padding masked, BatchNorm folded: the result of
+    :func:`pfn_valid_points` with fixed shapes (no data-dependent indexing), for export."""
+    x = features
+    valid = mask[..., None]
+    for layer in layers:
+        weight, bias = folded_affine(layer)
+        y = layer.act(F.linear(x, weight, bias))
+        pillar_max = y.masked_fill(~valid, float('-inf')).max(dim=1)[0]
+        pillar_max = torch.where(torch.isfinite(pillar_max), pillar_max, torch.zeros_like(pillar_max))
+        if layer.last_vfe:
+            return pillar_max
+        y = y.masked_fill(~valid, 0.0)
+        x = torch.cat([y, pillar_max[:, None, :].expand_as(y)], dim=2)
+    raise ValueError('the PFN has no last layer')

@@ -1,0 +1,198 @@
+"""How the online tracker runs its network on a batch of samples: the PyTorch runner and its
+inference fast path.
+
+``TEST.FAST_PATH`` of a model config (all keys optional; ``FAST_PATH: False`` turns every
+step off: the model's modules run one by one as in its ``forward``, under ``torch.no_grad``):
+
+================== ======= =================================================================
+key                default what it does
+================== ======= =================================================================
+INFERENCE_MODE     True    ``torch.inference_mode`` instead of ``no_grad`` (exact)
+SPARSE_VFE         True    the PFN on the valid points only, not on every padded slot
+                           (:func:`pcdet_sot.inference.pfn.pfn_valid_points`; equal to float
+                           rounding: <= 1e-5 m on boxes)
+CACHE_TEMPLATE     True    keep a tracker's template features while its template is unchanged
+                           (template mode ``first``: computed once per tracklet; see
+                           :meth:`pcdet_sot.tracking.online_tracker.OnlineTracker.template_key`)
+                           (exact)
+BF16               False   ``torch.autocast`` to bfloat16 of the modules in BF16_MODULES
+                           (approximate: see docs/benchmarks.md)
+BF16_MODULES       neck,   which modules BF16 applies to; the backbone is left out by default
+                   head    because its convolutions run slower in bf16 on CPUs without AMX
+================== ======= =================================================================
+
+A runner's :meth:`TorchRunner.predict` takes ``prepare_sample`` dicts and returns numpy boxes,
+so the ONNX Runtime runner (:mod:`pcdet_sot.inference.onnx_runner`) can stand in for it.
+"""
+import contextlib
+from dataclasses import dataclass, fields
+
+import torch
+
+from ..datasets.sot_dataset import SOTDatasetTemplate, load_data_to_device
+from ..models.vfe.pillar_vfe import PillarVFE
+from .pfn import pfn_valid_points
+
+TEMPLATE_FEATURES = 'multi_scale_features'  # the last branch module's output (docs/architecture.md)
+
+
+@dataclass(frozen=True)
+class FastPathOptions:
+    inference_mode: bool = True
+    sparse_vfe: bool = True
+    cache_template: bool = True
+    bf16: bool = False
+    bf16_modules: tuple = ('neck', 'head')
+
+    @classmethod
+    def from_config(cls, test_cfg=None):
+        """From a config's ``TEST`` section (``TEST.FAST_PATH``: a dict, ``True`` or ``False``)."""
+        value = (test_cfg or {}).get('FAST_PATH', True)
+        if isinstance(value, bool):
+            return cls() if value else cls.reference()
+        keys = {f.name.upper(): f.name for f in fields(cls)}
+        unknown = sorted(set(value) - set(keys))
+        if unknown:
+            raise KeyError(f"unknown TEST.FAST_PATH keys {unknown}; valid: {', '.join(keys)}")
+        kwargs = {keys[k]: (tuple(v) if k == 'BF16_MODULES' else bool(v)) for k, v in value.items()}
+        return cls(**kwargs)
+
+    @classmethod
+    def reference(cls):
+        """Every step off: the model's own modules under ``torch.no_grad``."""
+        return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False)
+
+
+def sparse_vfe_applies(vfe):
+    """The valid-points PFN reproduces ``vfe.forward`` only for PillarVFE and subclasses that keep its
+    forward (PyramidPillarVFE changes only the encoding)."""
+    return isinstance(vfe, PillarVFE) and type(vfe).forward is PillarVFE.forward
+
+
+def sparse_vfe_forward(vfe, branch):
+    """``vfe(branch)`` in eval mode with the PFN on the valid points only: writes ``pillar_features`` (M, C)."""
+    features, mask = vfe.point_features(branch)
+    branch['pillar_features'] = pfn_valid_points(vfe.pfn_layers, features, mask)
+    return branch
+
+
+def stage(around, name):
+    """``around(name)``: a context manager entered around the module ``name`` (timing, autocast)."""
+    return around(name) if around is not None else contextlib.nullcontext()
+
+
+def run_branch_modules(model, branch, replace=None, around=None):
+    """A Tracker3DTemplate's branch modules (``model.branch_modules``, in topology order) on one
+    branch dict; ``replace``: ``{name: fn(module, branch) -> branch}`` to run instead of a module."""
+    replace = replace or {}
+    for name in model.module_topology:
+        if name in model.branch_modules:
+            module = getattr(model, name)
+            with stage(around, name):
+                branch = replace[name](module, branch) if name in replace else module(branch)
+    return branch
+
+
+def run_pair_modules(model, batch_dict, around=None):
+    """The modules after the branches (neck, head) on the pair batch_dict."""
+    for name in model.module_topology:
+        if name not in model.branch_modules:
+            with stage(around, name):
+                batch_dict = getattr(model, name)(batch_dict)
+    return batch_dict
+
+
+class TorchRunner:
+    """Runs a tracker network (eval mode) for the online tracker.
+
+    ``model``: a ``Tracker3DTemplate`` (its ``module_topology`` / ``branch_modules`` are run
+    step by step so that the template branch can be skipped and the sparse VFE used), or any module
+    mapping a collated batch_dict to ``pred_boxes`` / ``pred_scores`` / ``has_foreground``
+    (then only INFERENCE_MODE and BF16 apply, BF16 to the whole model). ``timer``: optional
+    ``timer(stage name)`` context manager, entered around each module call (CPU timings: no
+    CUDA synchronisation), ``'network'`` for a whole-model call.
+    """
+
+    def __init__(self, model, options=None, device=None):
+        self.model = model.eval()
+        self.options = options if options is not None else FastPathOptions()
+        self.device = torch.device(device) if device is not None else next(model.parameters()).device
+        self.stepwise = hasattr(model, 'module_topology') and hasattr(model, 'branch_modules')
+        self.use_sparse_vfe = self.options.sparse_vfe and self.stepwise and sparse_vfe_applies(model.vfe)
+        self.caches_template = self.options.cache_template and self.stepwise
+        self.timer = None
+
+    def signature(self):
+        """Runners with equal signatures can advance trackers together (``track_batch``)."""
+        return type(self), id(self.model), self.options, self.device
+
+    def _around(self, name):
+        """Timer and (for the BF16 modules) autocast around one module call."""
+        stack = contextlib.ExitStack()
+        if self.timer is not None:
+            stack.enter_context(self.timer(name))
+        if self.options.bf16 and (name in self.options.bf16_modules or name == 'network'):
+            stack.enter_context(torch.autocast(self.device.type, dtype=torch.bfloat16))
+        return stack
+
+    # -- the network, step by step ------------------------------------------------------------
+    def encode_branch(self, branch):
+        """The branch modules (VFE, scatter, backbone) on one branch dict."""
+        return run_branch_modules(self.model, branch, {'vfe': sparse_vfe_forward} if self.use_sparse_vfe else None,
+                                  self._around)
+
+    def _template_branch(self, batch_dict, samples, keys, caches, collate):
+        """The template branch of ``batch_dict`` encoded, reusing the cached features of the
+        samples whose template key is unchanged; returns it and the per-sample cache entries."""
+        hits = [c is not None and k is not None and c[0] == k for k, c in zip(keys, caches)]
+        if not any(hits):
+            encoded = self.encode_branch(batch_dict['template'])
+            feats = encoded[TEMPLATE_FEATURES]
+            entries = [(k, [f[i:i + 1] for f in feats]) for i, k in enumerate(keys)]
+            return encoded, entries
+        entries = list(caches)
+        missing = [i for i, hit in enumerate(hits) if not hit]
+        if missing:
+            sub = collate([samples[i] for i in missing])['template']
+            feats = self.encode_branch(load_data_to_device(sub, self.device))[TEMPLATE_FEATURES]
+            for row, i in enumerate(missing):
+                entries[i] = (keys[i], [f[row:row + 1] for f in feats])
+        levels = len(entries[0][1])
+        merged = [torch.cat([e[1][level] for e in entries]) for level in range(levels)]
+        return {TEMPLATE_FEATURES: merged, 'batch_size': len(samples)}, entries
+
+    # -- the runner API -----------------------------------------------------------------------
+    def predict(self, samples, template_keys=None, template_caches=None, collate=None):
+        """Run the network on ``samples`` (``prepare_sample`` dicts, one per tracker), collated by
+        ``collate`` (the processor's ``collate_batch``; default SOTDatasetTemplate's).
+
+        ``template_keys``: per sample a hashable id of its template's content, or None when it
+        may not be reused; ``template_caches``: per sample the entry this method returned for
+        it last time (None at first). Returns ``(boxes (B, 7), has_foreground (B,) bool,
+        scores (B,), caches)``, boxes in the search frame; ``caches``: the new entries (all
+        None when template caching is off).
+        """
+        num = len(samples)
+        keys = list(template_keys) if template_keys is not None else [None] * num
+        caches = list(template_caches) if template_caches is not None else [None] * num
+        collate = collate or SOTDatasetTemplate.collate_batch
+        batch_dict = load_data_to_device(collate(samples), self.device)
+        entries = [None] * num
+        self.model.eval()
+        with torch.inference_mode() if self.options.inference_mode else torch.no_grad():
+            if not self.stepwise:
+                with self._around('network'):
+                    batch_dict = self.model(batch_dict)
+            else:
+                if self.caches_template:
+                    batch_dict['template'], entries = self._template_branch(batch_dict, samples, keys, caches,
+                                                                                collate)
+                else:
+                    batch_dict['template'] = self.encode_branch(batch_dict['template'])
+                batch_dict['search'] = self.encode_branch(batch_dict['search'])
+                batch_dict = run_pair_modules(self.model, batch_dict, self._around)
+            boxes = batch_dict['pred_boxes'].detach().float().cpu().numpy()
+            fg = batch_dict['has_foreground'].detach().cpu().numpy().astype(bool)
+            scores = batch_dict['pred_scores'].detach().float().cpu().numpy()
+        return boxes, fg, scores, entries
+

@@ -1,0 +1,65 @@
+"""What every ``tools/bench_*.py`` shares: the machine's name and its own section of docs/benchmarks.md.
+
+Each benchmark owns one ``## <title>`` section; :func:`write_section` replaces that section
+(up to the next ``## `` heading) or appends it, and leaves every other section as it was.
+"""
+import platform
+import re
+import subprocess
+
+from ..config import ROOT_DIR
+
+BENCH_FILE = ROOT_DIR / 'docs' / 'benchmarks.md'
+DATE = '2026-12-13'
+
+
+def cpu_model():
+    """The CPU model name (``lscpu``'s "Model name", else /proc/cpuinfo, else the platform's)."""
+    try:
+        out = subprocess.run(['lscpu'], capture_output=True, text=True, check=True).stdout
+        names = [line.split(':', 1)[1].strip() for line in out.splitlines() if line.startswith('Model name:')]
+        if names:
+            return names[0]
+    except (OSError, subprocess.CalledProcessError):
+        pass
+    try:
+        with open('/proc/cpuinfo') as f:
+            for line in f:
+                if line.startswith('model name'):
+                    return line.split(':', 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def cpu_flags(wanted=('avx2', 'avx512f', 'avx512_bf16', 'amx_bf16', 'amx_tile')):
+    """Which of the ``wanted`` instruction-set flags the CPU reports (Linux /proc/cpuinfo)."""
+    try:
+        with open('/proc/cpuinfo') as f:
+            flags = next((set(line.split(':', 1)[1].split()) for line in f if line.startswith('flags')), set())
+    except OSError:
+        return []
+    return [w for w in wanted if w in flags]
+
+
+def replace_section(text, heading, body):
+    """``text`` with the section ``heading`` (a ``## ...`` line) set to ``body``.
+
+    The old section runs from its heading to the next ``## `` heading (or the end); a missing
+    section is appended. Other sections are kept byte for byte.
+    """
+    if not heading.startswith('## ') or '\n' in heading:
+        raise ValueError(f"a benchmark section heading is one '## ...' line, got {heading!r}")
+    section = f'{heading}\n\n{body.strip()}\n'
+    pattern = re.compile(rf'^{re.escape(heading)}\n.*?(?=^## |\Z)', re.S | re.M)
+    if pattern.search(text):
+        return pattern.sub(lambda _: section + '\n', text, count=1).rstrip('\n') + '\n'
+    return text.rstrip('\n') + '\n\n' + section
+
+
+def write_section(heading, body, bench_file=BENCH_FILE):
+    """Replace (or append) the section ``heading`` of ``bench_file`` (docs/benchmarks.md)."""
+    text = bench_file.read_text() if bench_file.exists() else '# Benchmarks\n'
+    bench_file.parent.mkdir(parents=True, exist_ok=True)
+    bench_file.write_text(replace_section(text, heading, body))
+    return bench_file

@@ -1,0 +1,414 @@
+"""End-to-end tracking speed of two configs, batch 1, on a real KITTI frame, measured alternating.
+
+    python tools/bench_tracker.py [--configs A.yaml B.yaml] [--frames 30] [--warmup 5]
+                                  [--threads 1 2] [--variants reference fast ...] [--no-write]
+
+Each (config, variant) is an :class:`~pcdet_sot.tracking.online_tracker.OnlineTracker` started
+on the Van of ``velodyne/0000/000000.bin`` (frame 0 of sequence 0000 has no car) and fed that
+scan every frame: one frame = template / search crop + pillarization + network + decode, as
+``tracker.track(points)`` does it. After ``--warmup`` frames each, the trackers take turns, one
+frame each per round (in a new random order every round), for ``--frames`` rounds; medians are
+reported. Per frame the stages are timed too (crop, pillarize, VFE, scatter, backbone, neck,
+head with decode; "other" = collate, tensor conversion, tracker bookkeeping).
+
+Variants (cumulative fast-path steps, see pcdet_sot/inference/runner.py): ``reference`` (no
+fast path), ``+inference_mode``, ``+sparse_vfe``, ``fast`` (the default: + template cache),
+``fast+bf16``, ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first``
+``first:no_cache`` / ``first:fast`` (the template branch is then computed once per tracklet);
+not by default: ``fast+bf16_all`` (bf16 autocast of every module, the backbone included).
+
+Also measured: torch.matmul throughput (fp32 / bf16, 1024 and 2048 square) at each thread
+count, so that each variant's executed FLOP/s (``torch.utils.flop_counter`` on one frame, as
+tools/count_flops.py counts) is a fraction of what this machine's GEMM reaches. Weights are
+random (timing does not depend on them: the head finds no foreground, so every frame runs
+the network and the box stays). Results go to the ``## Tracker speed (tools/bench_tracker.py)``
+section of docs/benchmarks.md.
+"""
+import argparse
+import contextlib
+import copy
+import io
+import os
+import sys
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
+from pcdet_sot.datasets import KittiTrackingDataset
+from pcdet_sot.inference.onnx_export import INPUT_NAMES, ExportableTracker, export_onnx, onnx_feeds
+from pcdet_sot.inference.onnx_runner import OnnxRunner
+from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers, runner_parity
+from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
+from pcdet_sot.models.model_utils import flops as _flops  # noqa: F401  (registers the CPU attention formula)
+from pcdet_sot.tracking.builder import build_model, build_processor
+from pcdet_sot.tracking.online_tracker import OnlineTracker
+from pcdet_sot.utils.bench_report import DATE, cpu_flags, cpu_model, write_section
+
+SECTION = '## Tracker speed (tools/bench_tracker.py)'
+DEFAULT_CONFIGS = ('cfgs/kitti_models/pillartrack_car.yaml', 'cfgs/kitti_models/smat_car.yaml')
+DEFAULT_ROOT = Path(os.environ.get('PCDET_SOT_SHARED_DATA', ROOT_DIR.parent / 'shared' / 'data')) / \
+    'kitti_tracking' / 'training'
+FP, FIRST = 'first_and_previous', 'first'
+OFF = dict(inference_mode=False, sparse_vfe=False, cache_template=False)
+VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
+    'reference': ('torch', OFF, FP),
+    '+inference_mode': ('torch', dict(OFF, inference_mode=True), FP),
+    '+sparse_vfe': ('torch', dict(OFF, inference_mode=True, sparse_vfe=True), FP),
+    'fast': ('torch', {}, FP),
+    'fast+bf16': ('torch', dict(bf16=True), FP),
+    'onnx': ('onnx', None, FP),
+    'first:no_cache': ('torch', dict(cache_template=False), FIRST),
+    'first:fast': ('torch', {}, FIRST),
+    'fast+bf16_all': ('torch', dict(bf16=True, bf16_modules=('vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head')), FP),
+}
+DEFAULT_VARIANTS = [v for v in VARIANTS if v != 'fast+bf16_all']
+STAGES = ('crop', 'pillarize', 'vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head', 'network', 'other')
+STAGE_TITLES = ('crop', 'pillarize', 'VFE', 'scatter', 'backbone', 'neck', 'head + decode', 'ORT network',
+                'other')
+
+
+class StageTimer:
+    """``with timer(name):`` adds the block's wall time to ``timer.frame[name]``."""
+
+    def __init__(self):
+        self.frame = defaultdict(float)
+
+    @contextlib.contextmanager
+    def __call__(self, name):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.frame[name] += time.perf_counter() - start
+
+    def wrap(self, fn, name):
+        def timed(*args, **kwargs):
+            with self(name):
+                return fn(*args, **kwargs)
+        return timed
+
+
+def gemm_throughput(threads, sizes=(1024, 2048), repeats=7):
+    """``{(dtype name, threads): GFLOP/s}``: median of ``repeats`` square matmuls, best size."""
+    out = {}
+    for num in threads:
+        torch.set_num_threads(num)
+        for dtype in (torch.float32, torch.bfloat16):
+            best = 0.0
+            for n in sizes:
+                a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
+                for _ in range(2):
+                    torch.matmul(a, b)
+                times = []
+                for _ in range(repeats):
+                    start = time.perf_counter()
+                    torch.matmul(a, b)
+                    times.append(time.perf_counter() - start)
+                best = max(best, 2 * n ** 3 / float(np.median(times)) / 1e9)
+            out[(str(dtype).split('.')[-1], num)] = best
+    return out
+
+
+def load_frame(root, data_config, seq, frame, obj):
+    """The scan and the box of the first ``obj`` object (a class name) of one KITTI-layout frame."""
+    cfg = copy.deepcopy(data_config)
+    cfg.SPLITS = {'test': [int(seq)]}
+    frames = KittiTrackingDataset(cfg, 'test', root_path=root)
+    ann = frames.get_frame(seq, frame)
+    names = list(ann['names'])
+    if obj not in names:
+        raise ValueError(f'no {obj} in frame {frame} of sequence {seq} under {root}; there are {sorted(set(names))}')
+    return frames.get_points(seq, frame), ann['boxes'][names.index(obj)]
+
+
+class Entry:
+    """One (config, variant) tracker and its measurements."""
+
+    def __init__(self, config, variant, tracker, runner, flop_fn):
+        self.config, self.variant, self.tracker, self.runner, self.flop_fn = config, variant, tracker, runner, flop_fn
+        self.times, self.stages, self.status = [], [], Counter()
+
+
+def sample_of(tracker, points):
+    """The network input the tracker's next step would build (read-only)."""
+    proc, center = tracker.processor, tracker.search_center()
+    return proc.prepare_sample(tracker.template_points(), proc.crop_search(points, center), tracker.size.copy(),
+                               center, search_heading=tracker.prev_box[6])
+
+
+def build_entries(configs, variants, threads, points_box_of, timer, device, onnx_cache):
+    entries = []
+    for cfg_file, (cfg, model, processor) in configs.items():
+        points, box = points_box_of[cfg_file]
+        for name in variants:
+            backend, overrides, mode = VARIANTS[name]
+            if backend == 'onnx':
+                if cfg_file not in onnx_cache:
+                    buffer = io.BytesIO()
+                    export_onnx(model, cfg.DATA_CONFIG, buffer)
+                    onnx_cache[cfg_file] = buffer.getvalue()
+                runner = OnnxRunner(onnx_cache[cfg_file], num_threads=threads, spinning=False)
+                wrapper = ExportableTracker(model)
+
+                def flop_fn(tracker, budget=runner.pillar_budget, wrapper=wrapper):
+                    feeds = onnx_feeds(sample_of(tracker, points), budget)
+                    with torch.no_grad():
+                        wrapper(*(torch.as_tensor(feeds[k]) for k in INPUT_NAMES))
+            else:
+                runner = TorchRunner(model, FastPathOptions(**overrides), device=device)
+                flop_fn = None
+            runner.timer = timer
+            tracker = OnlineTracker(model, processor, mode, runner=runner)
+            tracker.init(points, box)
+            entries.append(Entry(cfg_file, name, tracker, runner, flop_fn))
+    return entries
+
+
+def executed_gflop(entry, points):
+    with FlopCounterMode(display=False) as counter:
+        if entry.flop_fn is not None:
+            entry.flop_fn(entry.tracker)
+        else:
+            entry.tracker.track(points)
+    return counter.get_total_flops() / 1e9
+
+
+def warm_up(entries, points_of, frames):
+    for e in entries:
+        for _ in range(frames):
+            e.tracker.track(points_of[e.config])
+
+
+def run_block(entries, points_of, frames, timer, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(frames):
+        for i in rng.permutation(len(entries)):  # a new order every round: no fixed predecessor
+            e = entries[i]
+            timer.frame = defaultdict(float)
+            start = time.perf_counter()
+            e.tracker.track(points_of[e.config])
+            total = time.perf_counter() - start
+            stages = dict(timer.frame)
+            stages['other'] = total - sum(stages.values())
+            e.times.append(total)
+            e.stages.append(stages)
+            e.status[e.tracker.last_status] += 1
+
+
+def parity_table(configs, variants, points_box_of, count):
+    """Per config and variant the max output differences to the model's own forward, on
+    ``count`` pairs of the frame, with a copy of the model whose zero-initialised output layers
+    are filled with noise (else every box is a cell centre and nothing can differ)."""
+    lines = ['| config | variant | max abs d centre (m) | d heading (rad) | d score | has_foreground agrees |',
+             '|---|---|---|---|---|---|']
+    for cfg_file, (cfg, model, processor) in configs.items():
+        twin = randomize_untrained_layers(copy.deepcopy(model), seed=0)
+        samples = jittered_samples(processor, *points_box_of[cfg_file], count)
+        for name in variants:
+            backend, overrides, mode = VARIANTS[name]
+            if name == 'reference' or mode != FP:  # template modes change no single network call
+                continue
+            if backend == 'onnx':
+                buffer = io.BytesIO()
+                export_onnx(twin, cfg.DATA_CONFIG, buffer)
+                runner = OnnxRunner(buffer.getvalue())
+            else:
+                runner = TorchRunner(twin, FastPathOptions(**overrides))
+            d = runner_parity(twin, runner, samples)
+            lines.append(f"| {short(cfg_file)} | {name} | {d['centre']:.1e} | {d['heading']:.1e} | {d['score']:.1e} | "
+                         f"{100 * d['foreground_agree']:.0f}% |")
+    return '\n'.join(lines)
+
+
+def profile_table(entry, points, frames, rows=12):
+    """The ops with the most self CPU time over ``frames`` frames of one entry (torch.profiler)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(frames):
+            entry.tracker.track(points)
+    events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+    total = sum(e.self_cpu_time_total for e in events)
+    lines = ['| op | self CPU | calls / frame |', '|---|---|---|']
+    lines += [f'| `{e.key}` | {100 * e.self_cpu_time_total / total:.1f}% | {e.count / frames:.0f} |' for e in events[:rows]]
+    return '\n'.join(lines)
+
+
+def short(cfg_file):
+    return Path(cfg_file).stem
+
+
+def block_tables(entries, gemm, threads, gflops, device):
+    ms = {(e.config, e.variant): 1e3 * float(np.median(e.times)) for e in entries}
+    lines = ['| config | variant | template mode | ms / frame | FPS | speed-up vs reference | '
+             'GFLOP / frame | GFLOP/s | % of GEMM peak |', '|---|---|---|---|---|---|---|---|---|']
+    for e in entries:
+        t = ms[(e.config, e.variant)]
+        ref = ms.get((e.config, 'reference'))
+        gf = gflops[(e.config, e.variant)]
+        peak = gemm[('bfloat16' if 'bf16' in e.variant else 'float32', threads)]
+        rate = gf / (t / 1e3)
+        lines.append(f"| {short(e.config)} | {e.variant} | {VARIANTS[e.variant][2]} | {t:.1f} | {1e3 / t:.1f} | "
+                     f"{ref / t:.2f}x | {gf:.2f} | {rate:.1f} | {100 * rate / peak:.0f}% |" if ref else
+                     f"| {short(e.config)} | {e.variant} | {VARIANTS[e.variant][2]} | {t:.1f} | {1e3 / t:.1f} | - | "
+                     f"{gf:.2f} | {rate:.1f} | {100 * rate / peak:.0f}% |")
+    cfgs = list(dict.fromkeys(e.config for e in entries))
+    ratio_lines = []
+    if len(cfgs) == 2:
+        a, b = cfgs
+        for v in dict.fromkeys(e.variant for e in entries):
+            if (a, v) in ms and (b, v) in ms:
+                ratio_lines.append(f'{v}: {ms[(b, v)] / ms[(a, v)]:.2f}x')
+    stage_lines = []
+    if device.type == 'cpu':
+        stage_lines = ['| config | variant | ' + ' | '.join(STAGE_TITLES) + ' | total |',
+                       '|---|---|' + '---|' * (len(STAGES) + 1)]
+        for e in entries:
+            med = [1e3 * float(np.median([s.get(k, 0.0) for s in e.stages])) for k in STAGES]
+            stage_lines.append(f'| {short(e.config)} | {e.variant} | ' + ' | '.join(
+                f'{v:.1f}' if v >= 0.05 else '-' for v in med) + f' | {ms[(e.config, e.variant)]:.1f} |')
+    return '\n'.join(lines), ratio_lines, '\n'.join(stage_lines), ms
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--configs', nargs=2, default=list(DEFAULT_CONFIGS))
+    parser.add_argument('--variants', nargs='+', default=DEFAULT_VARIANTS, choices=list(VARIANTS))
+    parser.add_argument('--frames', type=int, default=30, help='timed rounds (one frame per tracker each)')
+    parser.add_argument('--warmup', type=int, default=5)
+    parser.add_argument('--threads', type=int, nargs='+', default=[1, 2], help='torch / ORT intra-op threads')
+    parser.add_argument('--device', default='cpu')
+    parser.add_argument('--root', type=Path, default=DEFAULT_ROOT, help='KITTI tracking training folder')
+    parser.add_argument('--seq', default='0000')
+    parser.add_argument('--frame', type=int, default=0)
+    parser.add_argument('--object', default='Van', help='class of the tracked object (its first one in the frame)')
+    parser.add_argument('--parity_pairs', type=int, default=8, help='pairs for the output-difference table (0: none)')
+    parser.add_argument('--profile', type=int, default=3,
+                        help='frames of torch.profiler on the first config, reference and fast (0: none)')
+    parser.add_argument('--no-write', action='store_true', help='print only, leave docs/benchmarks.md alone')
+    args = parser.parse_args()
+    device = torch.device(args.device)
+    variants = [v for v in args.variants if not (device.type != 'cpu' and VARIANTS[v][0] == 'onnx')]
+    load_start = os.getloadavg()[0]
+    gemm = {}
+
+    torch.manual_seed(0)
+    configs, points_box_of = {}, {}
+    for cfg_file in args.configs:
+        cfg = cfg_from_yaml_file(cfg_file)
+        configs[cfg_file] = (cfg, build_model(cfg, None, device), build_processor(cfg.DATA_CONFIG))
+        points_box_of[cfg_file] = load_frame(args.root, cfg.DATA_CONFIG, args.seq, args.frame, args.object)
+    points_of = {k: v[0] for k, v in points_box_of.items()}
+    timer = StageTimer()
+    for _, _, processor in configs.values():
+        processor.crop_template = timer.wrap(processor.crop_template, 'crop')
+        processor.crop_search = timer.wrap(processor.crop_search, 'crop')
+        processor.prepare_sample = timer.wrap(processor.prepare_sample, 'pillarize')
+
+    blocks, onnx_cache, summary = [], {}, {}
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        entries = build_entries(configs, variants, threads, points_box_of, timer, device, onnx_cache)
+        warm_up(entries, points_of, args.warmup)
+        gflops = {(e.config, e.variant): executed_gflop(e, points_of[e.config]) for e in entries}
+        before = gemm_throughput([threads])
+        run_block(entries, points_of, args.frames, timer)
+        after = gemm_throughput([threads])
+        gemm.update({k: max(before[k], after[k]) for k in before})
+        torch.set_num_threads(threads)
+        table, ratios, stages, ms = block_tables(entries, gemm, threads, gflops, device)
+        statuses = Counter()
+        for e in entries:
+            statuses.update(e.status)
+        blocks.append((threads, table, ratios, stages, dict(statuses)))
+        if args.profile and threads == args.threads[0]:
+            profiles = {e.variant: profile_table(e, points_of[e.config], args.profile) for e in entries
+                        if e.config == args.configs[0] and e.variant in ('reference', 'fast')}
+        summary[threads] = ms
+        print(f'--- {threads} thread(s)\n{table}\nPillarTrack / SMAT speed: {"; ".join(ratios)}\n{stages}\n')
+    load_end = os.getloadavg()[0]
+    parity = parity_table(configs, variants, points_box_of, args.parity_pairs) if args.parity_pairs else ''
+    print(parity)
+
+    gemm_table = '\n'.join(['| threads | fp32 GFLOP/s | bf16 GFLOP/s |', '|---|---|---|'] + [
+        f"| {t} | {gemm[('float32', t)]:.0f} | {gemm[('bfloat16', t)]:.0f} |" for t in args.threads])
+    goal_lines = []
+    a, b = args.configs
+    for threads, ms in summary.items():
+        same = [v for v in variants if (a, v) in ms and (b, v) in ms]
+        speed = max(ms[(b, v)] / ms[(a, v)] for v in same)
+        best_ms, best = min((ms[(a, v)], v) for v in variants if (a, v) in ms and VARIANTS[v][2] == FP)
+        goal_lines.append(f'- {threads} thread(s): {short(a)} / {short(b)} FPS ratio at most {speed:.2f}x over the '
+                          f'variants (goal >= 1.45x); {short(a)} fastest in template mode {FP}: '
+                          f'{1e3 / best_ms:.1f} FPS ({best}; goal >= 30 FPS)')
+    scan = f'`velodyne/{args.seq}/{args.frame:06d}.bin` of `{args.root}` ({len(points_of[a])} points)'
+    load = (f'1-min load average {load_start:.1f} before the start and {load_end:.1f} at the end (this benchmark '
+            f'included), {os.cpu_count()} cores.')
+    if load_start > 0.5 * os.cpu_count():
+        load = (f'**The machine was loaded** (other jobs shared the cores): {load} Absolute numbers are noisy; '
+                f'compare variants within one table (they were measured interleaved).')
+    parts = [f"""`tools/bench_tracker.py`: `OnlineTracker.track` on the scan {scan}
+(reference box: its first {args.object}), batch 1, random weights, every frame
+crop + pillarize + network + decode; {args.warmup} warm-up frames, then {args.frames} rounds in which
+every (config, variant) tracks one frame in turn (random order per round): medians per frame. Variants
+are cumulative fast-path steps (`TEST.FAST_PATH`, pcdet_sot/inference/runner.py): `reference`
+(none), `+inference_mode`, `+sparse_vfe` (PFN on the valid points only), `fast`
+(the default: + template cache), `fast+bf16` (+ bf16 autocast of the neck and head), `onnx` (ONNX
+Runtime, fixed pillar budget, fp32, worker threads not spinning between runs so that they do not
+slow the torch variants); `first:*` use template mode `first`, where the template branch runs once per
+tracklet with the cache. GFLOP / frame: `torch.utils.flop_counter` on one frame of that variant
+(matmuls, convolutions, attention; the ONNX graph counted on its PyTorch twin); % of GEMM peak:
+against the best square `torch.matmul` (fp32, or bf16 for bf16 variants) at the same thread count.
+
+{load}
+
+GEMM throughput (`torch.matmul`, median of 7, best of 1024 / 2048 square, the better of the
+measurements just before and just after each thread count's block):
+
+{gemm_table}
+"""]
+    for threads, table, ratios, stages, statuses in blocks:
+        parts.append(f"""### {threads} thread(s)
+
+{table}
+
+{short(a)} / {short(b)} speed (FPS ratio): {'; '.join(ratios)}. Frame status counts: {statuses}.
+
+Median ms per stage and frame:
+
+{stages}
+""")
+    env = ''.join(f'{k}={os.environ[k]} ' for k in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS') if k in os.environ)
+    for name, prof in (profiles.items() if args.profile else ()):
+        parts.append(f"""torch.profiler, {short(args.configs[0])} `{name}`, {args.threads[0]} thread(s), {args.profile} frames:
+ops by self CPU time.
+
+{prof}
+""")
+    if parity:
+        parts.append(f"""Output differences to the model's own forward (fp32, `torch.no_grad`), per network call, on
+{args.parity_pairs} pairs of the frame (search centre moved by up to 1 m), weights random with the zero-initialised
+output layers filled with noise (`pcdet_sot.inference.parity`) so that upstream differences reach the boxes:
+
+{parity}
+""")
+    parts.append(f"""Goals (KITTI Car, batch 1, CPU):
+
+{chr(10).join(goal_lines)}
+
+Machine: {cpu_model()} ({', '.join(cpu_flags())}), {os.cpu_count()} cores, device {device}, torch
+{torch.__version__}, onnxruntime {__import__('onnxruntime').__version__}.
+Command: `{env}python {' '.join(sys.argv)}`. Date: {DATE}.""")
+    body = '\n'.join(parts)
+    print(body)
+    if not args.no_write:
+        write_section(SECTION, body)
+
+
+if __name__ == '__main__':
+    main()
