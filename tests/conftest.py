@@ -1,3 +1,4 @@
+import logging
 import os
 from pathlib import Path
 
@@ -22,3 +23,23 @@ def shared_data():
     if not SHARED_DATA.is_dir():
         pytest.skip(f'../shared/data not found at {SHARED_DATA}')
     return SHARED_DATA
+
+
+@pytest.fixture(autouse=True)
+def _package_logger_propagates():
+    """Let the ``pcdet_sot`` logger reach ``caplog`` in every test.
+
+    A tool's ``create_logger`` (also when a module-scoped fixture runs a tool) stops
+    propagation so a run prints each line once; left in place it would hide the library's
+    warnings from ``caplog`` in later tests. Handlers a test adds are removed afterwards.
+    """
+    logger = logging.getLogger('pcdet_sot')
+    handlers, level = list(logger.handlers), logger.level
+    logger.propagate = True
+    yield
+    for handler in list(logger.handlers):
+        if handler not in handlers:
+            logger.removeHandler(handler)
+            handler.close()
+    logger.setLevel(level)
+    logger.propagate = True
