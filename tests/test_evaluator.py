@@ -60,7 +60,7 @@ def test_constant_velocity_keeps_prediction_on_an_empty_scan():
     tracker.init(frames.get_points(t.seq, t.frames[0]), t.boxes[0])
     b1 = tracker.track(frames.get_points(t.seq, t.frames[1]))
     assert tracker.last_status == 'ok'
-    velocity = tracker.velocity.copy()
+    velocity = tracker.motion.velocity.copy()
     assert np.linalg.norm(velocity) > 0.01
     b2 = tracker.track(np.zeros((0, 4), np.float32))
     assert tracker.last_status == 'empty_search'

@@ -154,3 +154,44 @@ def test_bad_use_raises(processor):
     with pytest.raises(ValueError, match='share one model'):
         a, b = OnlineTracker(CentroidNet(), processor), OnlineTracker(CentroidNet(), processor)
         track_batch([a, b], [None, None])
+
+
+def test_constant_velocity_motion_model_centres_the_search_and_coasts(processor):
+    """The object moves 3 m per scan, so its box reaches past the +-3.2 m search area around the
+    previous box. Searching there (``none``) sees a cut-off object and lags behind it; the
+    constant-velocity guess re-centres the search after a few scans. Through an
+    empty scan the box coasts at the estimated velocity."""
+    step = np.array([0.0, 3.0, 0.0])
+    start = np.array([0.0, 0.0, -0.8])
+    lagging = OnlineTracker(CentroidNet(), processor, 'first')
+    kept = OnlineTracker(CentroidNet(), processor, 'first', motion_model='constant_velocity')
+    for tracker in (lagging, kept):
+        tracker.init(_scan(start, heading=0.0), _box(start, heading=0.0))
+    errors = {'lagging': [], 'kept': []}
+    for k in range(1, 9):
+        centre = start + step * k
+        scan = _scan(centre, heading=0.0, seed=k)
+        guess = kept.prev_box[:2] + kept.motion.velocity
+        np.testing.assert_allclose(kept.search_center()[:2], guess)
+        for name, tracker in (('lagging', lagging), ('kept', kept)):
+            errors[name].append(np.linalg.norm(tracker.track(scan)[:2] - centre[:2]))
+    assert max(errors['kept'][-3:]) < 0.12 and kept.last_status == 'ok'
+    assert min(errors['lagging'][-3:]) > 0.5
+    velocity = kept.motion.velocity.copy()
+    np.testing.assert_allclose(velocity, step[:2], atol=0.15)
+    before = kept.prev_box.copy()
+    coasted = kept.track(np.zeros((0, 4), np.float32))
+    assert kept.last_status == 'empty_search'
+    np.testing.assert_allclose(coasted[:2], before[:2] + velocity)
+    np.testing.assert_allclose(coasted[2:], before[2:])
+
+
+def test_unknown_motion_model(processor):
+    with pytest.raises(ValueError, match="unknown motion model 'kalman'; valid: none, constant_velocity"):
+        OnlineTracker(CentroidNet(), processor, motion_model='kalman')
+
+
+def test_constant_velocity_smoothing_range():
+    from pcdet_sot.tracking.motion import ConstantVelocity
+    with pytest.raises(ValueError, match='smoothing must be in'):
+        ConstantVelocity(smoothing=1.0)

@@ -68,6 +68,7 @@ OPTIMIZATION:
 
 TEST:
   TEMPLATE_MODE: first_and_previous
+  MOTION_MODEL: none              # none: search at the previous box (paper); constant_velocity (pcdet_sot/tracking/motion.py)
   BACKEND: torch                  # torch, or onnx (ONNX Runtime; see pcdet_sot/inference/__init__.py)
   ONNX_FILE: null                 # tools/export_onnx.py output; null: export in memory when the tracker is built
   ONNX_THREADS: null              # ONNX Runtime intra-op threads (null: its default)

@@ -14,6 +14,7 @@ run through the same evaluator as the networks.
 import numpy as np
 
 from ..utils.box_utils import points_in_box, rotate_points_z, world_to_box_points
+from .motion import ConstantVelocity
 
 BASELINES = ('previous', 'constant_velocity')
 
@@ -43,7 +44,7 @@ class ConstantVelocityTracker:
     def __init__(self, gate_scale=1.5, min_points=5, smoothing=0.5):
         self.gate_scale = float(gate_scale)
         self.min_points = int(min_points)
-        self.smoothing = float(smoothing)
+        self.motion = ConstantVelocity(smoothing)
 
     def _gate(self, box):
         gate = box.copy()
@@ -61,7 +62,7 @@ class ConstantVelocityTracker:
 
     def init(self, points, box):
         self.box = _box(box).copy()
-        self.velocity = np.zeros(2)
+        self.motion.reset()
         centroid = self._centroid_xy(points, self.box)
         # centroid offset in the box frame (visible points sit on the sensor side of the box)
         self.offset = (np.zeros(2) if centroid is None else
@@ -70,16 +71,14 @@ class ConstantVelocityTracker:
         return self.box.copy()
 
     def track(self, points):
-        pred = self.box.copy()
-        pred[:2] += self.velocity
+        pred = self.motion.predict(self.box)
         centroid = self._centroid_xy(points, pred)
         if centroid is None:
             self.last_status = 'empty_search'
         else:
             self.last_status = 'ok'
             pred[:2] = centroid - rotate_points_z(self.offset[None], pred[6])[0]
-        step = pred[:2] - self.box[:2]
-        self.velocity = self.smoothing * self.velocity + (1.0 - self.smoothing) * step
+        self.motion.update(self.box, pred)
         self.box = pred
         return pred.copy()
 

@@ -15,6 +15,7 @@ from ..datasets.processor import data_info_from_config
 from ..datasets.sot_dataset import SOTDatasetTemplate
 from ..inference import build_runner
 from .baselines import BASELINES, build_baseline
+from .motion import build_motion_model
 from .online_tracker import OnlineTracker
 
 
@@ -67,14 +68,18 @@ def tracker_factory(cfg, model=None, processor=None, template_mode=None, baselin
     ``template_mode`` (default ``cfg.TEST.TEMPLATE_MODE``, else ``first_and_previous``). The
     trackers share one network runner: ``backend`` (default ``cfg.TEST.BACKEND``, else
     ``torch``) and the ``TEST.FAST_PATH`` options (see :func:`pcdet_sot.inference.build_runner`).
+    Their motion model is ``cfg.TEST.MOTION_MODEL`` (default ``none``, the paper's protocol).
     """
     if baseline is not None:
         if baseline not in BASELINES:
             raise ValueError(f"unknown baseline tracker '{baseline}'; valid: {', '.join(BASELINES)}")
         return lambda: build_baseline(baseline)
-    mode = template_mode or cfg.get('TEST', {}).get('TEMPLATE_MODE', 'first_and_previous')
+    test_cfg = cfg.get('TEST', {})
+    mode = template_mode or test_cfg.get('TEMPLATE_MODE', 'first_and_previous')
+    motion = test_cfg.get('MOTION_MODEL', 'none')
+    build_motion_model(motion)  # an unknown name fails here, not at the first tracklet
     runner = build_runner(cfg, model, backend=backend)
-    return lambda: OnlineTracker(model, processor, mode, runner=runner)
+    return lambda: OnlineTracker(model, processor, mode, runner=runner, motion_model=motion)
 
 
 def build_tracker(cfg_file, ckpt, device=None, template_mode=None, set_cfgs=None, backend=None):

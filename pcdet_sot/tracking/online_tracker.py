@@ -9,14 +9,18 @@ Per step (docs/architecture.md, SPEC "Tracker step"):
    template mode: ``first`` (the first frame with its given box), ``previous`` (the previous
    frame cropped by the previous prediction), ``first_and_previous`` (both stacked) or
    ``all`` (every frame so far);
-2. search area: ``crop_search`` around the previous predicted centre (x, y; z absolute);
+2. search area: ``crop_search`` around the motion model's guess of the centre (x, y; z
+   absolute): the previous predicted centre with ``motion_model='none'`` (the paper's
+   protocol), moved by the estimated velocity with ``'constant_velocity'``
+   (:mod:`pcdet_sot.tracking.motion`);
 3. the network predicts a box in the search frame; it is shifted back by the search centre
    and given the first frame's size.
 
 The head's foreground score of the chosen query is kept in :attr:`OnlineTracker.last_score`
 (None when the network was not run). Fallbacks, each recorded in :attr:`OnlineTracker.last_status`: the previous box is kept when
 the search area has no points (``'empty_search'``), when the template has no points
-(``'empty_template'``) or when the head finds no foreground (``'no_foreground'``). A crop by
+(``'empty_template'``) or when the head finds no foreground (``'no_foreground'``); with a
+``constant_velocity`` motion model the box then coasts at the estimated velocity instead. A crop by
 a predicted box that holds no points is not added to the templates: the previous-frame part
 of the template then stays the latest crop that had points.
 
@@ -31,6 +35,7 @@ import numpy as np
 
 from ..datasets.processor.crop import boxes_from_search_frame, search_center_of
 from ..inference.runner import TorchRunner
+from .motion import build_motion_model
 
 TEMPLATE_MODES = ('first', 'previous', 'first_and_previous', 'all')
 STATUS_OK = 'ok'
@@ -64,9 +69,12 @@ class OnlineTracker:
         runner: what runs the network (``predict(samples, template_keys, template_caches)``,
             see :class:`~pcdet_sot.inference.runner.TorchRunner`); default a TorchRunner of
             ``model`` with the default fast path. With a runner, ``model`` may be None.
+        motion_model: a name of :data:`~pcdet_sot.tracking.motion.MOTION_MODELS`: where the
+            search area is centred and where a fallback frame puts the box.
     """
 
-    def __init__(self, model, processor, template_mode='first_and_previous', device=None, runner=None):
+    def __init__(self, model, processor, template_mode='first_and_previous', device=None, runner=None,
+                 motion_model='none'):
         if template_mode not in TEMPLATE_MODES:
             raise ValueError(f"unknown template mode '{template_mode}'; valid: {', '.join(TEMPLATE_MODES)}")
         if model is None and runner is None:
@@ -75,6 +83,7 @@ class OnlineTracker:
         self.model = model.eval() if model is not None else None
         self.processor = processor
         self.template_mode = template_mode
+        self.motion = build_motion_model(motion_model)
         self.device = getattr(self.runner, 'device', None)
         self.template_cache = None
         self.last_status = None
@@ -90,6 +99,7 @@ class OnlineTracker:
         points, box = _as_points(points), _as_box(box)
         self.size = box[3:6].copy()
         self.prev_box = box.copy()
+        self.motion.reset()
         self._first_template = self._crop_template(points, box)
         self._templates = [self._first_template] if len(self._first_template) else []
         self._serials = [0] if len(self._first_template) else []  # crop ids, for template_key
@@ -136,8 +146,8 @@ class OnlineTracker:
         return tuple(i for i, _ in self._template_parts())
 
     def search_center(self):
-        """World offset of the search frame: previous predicted (x, y), z kept absolute."""
-        return search_center_of(self.prev_box[:3])
+        """World offset of the search frame: the motion model's guess of (x, y), z kept absolute."""
+        return search_center_of(self.motion.predict(self.prev_box)[:3])
 
     def prepare(self, points):
         """The network sample for ``points``, or None when a fallback applies (status set)."""
@@ -164,10 +174,10 @@ class OnlineTracker:
         self._pending_points = None
         self.last_score = None if score is None else float(score)
         if pred_box is None:
-            box = self.prev_box.copy()
+            box = self.motion.predict(self.prev_box)
         elif not has_foreground:
             self.last_status = 'no_foreground'
-            box = self.prev_box.copy()
+            box = self.motion.predict(self.prev_box)
         else:
             self.last_status = STATUS_OK
             box = boxes_from_search_frame(pred_box, self.search_center())[0]
@@ -178,6 +188,7 @@ class OnlineTracker:
             self._serials.append(self._next_serial)
             self._next_serial += 1
             self._prev_is_first = False
+        self.motion.update(self.prev_box, box)
         self.prev_box = box
         return box.copy()
 
