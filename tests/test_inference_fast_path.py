@@ -1,12 +1,14 @@
 """The inference fast path (pcdet_sot/inference): same outputs as the model's own forward."""
 import copy
+import warnings
 
 import numpy as np
 import pytest
 import torch
+import torch.nn as nn
 from easydict import EasyDict
 
-from pcdet_sot.config import cfg_from_yaml_file
+from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
 from pcdet_sot.datasets import KittiTrackingDataset
 from pcdet_sot.inference.parity import (box_differences, jittered_samples, randomize_untrained_layers,
                                        reference_outputs, runner_parity)
@@ -49,6 +51,14 @@ def test_options_from_config():
     assert opts.bf16 and opts.bf16_modules == ('head',) and not opts.sparse_vfe and opts.cache_template
     with pytest.raises(KeyError, match='valid: INFERENCE_MODE'):
         FastPathOptions.from_config({'FAST_PATH': {'FUSED_PFN': True}})
+    opts = FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'INT8_MODULES': ['head']}})
+    assert opts.int8 and opts.int8_modules == ('head',) and not opts.bf16
+    assert not FastPathOptions().int8 and not FastPathOptions.reference().int8
+    # int8 and bf16 on different modules is fine; on the same module (the defaults overlap) it is not
+    FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'INT8_MODULES': ['head'], 'BF16': True,
+                                               'BF16_MODULES': ['neck']}})
+    with pytest.raises(ValueError, match=r"INT8 and TEST.FAST_PATH.BF16 both apply to \['neck', 'head'\]"):
+        FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'BF16': True}})
 
 
 @pytest.fixture(scope='module')
@@ -92,16 +102,128 @@ def test_fast_path_matches_the_model_on_a_real_frame(real_frame, network):
 def test_bf16_autocasts_the_chosen_modules(real_frame, network):
     cfg, model, processor = network
     dtypes = {}
+    head_out = {}
     hooks = [model.backbone_2d.register_forward_hook(
                  lambda m, i, o: dtypes.__setitem__('backbone', o['multi_scale_features'][0].dtype)),
-             model.neck.register_forward_hook(lambda m, i, o: dtypes.__setitem__('neck', o['fused_features'][0].dtype))]
+             model.neck.register_forward_hook(lambda m, i, o: dtypes.__setitem__('neck', o['fused_features'][0].dtype)),
+             model.head.decoder[-1].register_forward_hook(lambda m, i, o: dtypes.__setitem__('decoder', o.dtype)),
+             model.head.register_forward_hook(lambda m, i, o: head_out.update(o['head_outputs']))]
     try:
         sample = _samples(processor, *real_frame, count=1)
         boxes, _, _, _ = TorchRunner(model, FastPathOptions(bf16=True)).predict(sample)
     finally:
         for h in hooks:
             h.remove()
-    assert dtypes == {'backbone': torch.float32, 'neck': torch.bfloat16} and np.isfinite(boxes).all()
+    assert dtypes == {'backbone': torch.float32, 'neck': torch.bfloat16, 'decoder': torch.bfloat16}
+    assert np.isfinite(boxes).all()
+    # the head's box arithmetic stays fp32 under autocast: coordinates, logits and the decoded box
+    # (the size is the template's, exactly; in bf16 a 4.5 m length rounds by up to 16 mm)
+    for key in ('enc_coords', 'enc_logits', 'dec_coords', 'dec_logits'):
+        assert head_out[key].dtype == torch.float32, key
+    np.testing.assert_array_equal(boxes[0, 3:6], np.asarray(real_frame[1][3:6], np.float32))
+
+
+def test_bf16_modules_hand_float32_to_the_next_module(real_frame, network):
+    """BF16 on the neck only: the head (fp32, or int8) gets float32 features."""
+    cfg, model, processor = network
+    sample = _samples(processor, *real_frame, count=2)
+    for options in (FastPathOptions(bf16=True, bf16_modules=('neck',)),
+                    FastPathOptions(bf16=True, bf16_modules=('neck',), int8=True, int8_modules=('head',))):
+        boxes, fg, scores, _ = TorchRunner(model, options).predict(sample)
+        assert np.isfinite(boxes).all() and np.isfinite(scores).all(), options
+
+
+# -- int8 ----------------------------------------------------------------------------------------
+def _linear_types(model):
+    return {name: type(m) for name, m in model.named_modules() if isinstance(m, nn.Linear)}
+
+
+def _quantized(module):
+    return [name for name, m in module.named_modules() if isinstance(m, torch.ao.nn.quantized.dynamic.Linear)]
+
+
+def test_int8_quantizes_a_copy_once(real_frame, network):
+    cfg, model, processor = network
+    state = {k: v.clone() for k, v in model.state_dict().items()}
+    types = _linear_types(model)
+    assert types and set(types.values()) == {nn.Linear}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        runner = TorchRunner(model, FastPathOptions(int8=True))
+    assert not [w for w in caught if 'quantiz' in str(w.message)], [str(w.message)[:80] for w in caught]
+    quantized = runner.model
+    runner.predict(_samples(processor, *real_frame, count=2))
+    assert runner.model is quantized and runner.given_model is model and quantized is not model
+    # the caller's model is untouched: float Linear layers, the same parameters and buffers
+    assert _linear_types(model) == types
+    assert model.state_dict().keys() == state.keys()
+    assert all(torch.equal(v, state[k]) for k, v in model.state_dict().items())
+    # the copy: Linear layers of backbone, neck and head in int8, except the head's output layers
+    assert all(_quantized(getattr(quantized, name)) for name in ('backbone_2d', 'neck', 'head'))
+    assert not _quantized(quantized.vfe)
+    assert all(type(layer) is nn.Linear for layer in quantized.head.fp32_output_layers())
+    # runners advance trackers together only with the same int8 setting (track_batch's check)
+    assert runner.signature() == TorchRunner(model, FastPathOptions(int8=True)).signature()
+    assert runner.signature() != TorchRunner(model).signature()
+    assert runner.signature() != TorchRunner(model, FastPathOptions(int8=True, int8_modules=('head',))).signature()
+    points, box = real_frame
+    trackers = [OnlineTracker(model, processor, runner=r) for r in (runner, TorchRunner(model))]
+    for t in trackers:
+        t.init(points, box)
+    with pytest.raises(ValueError, match='runner settings'):
+        track_batch(trackers, [points, points])
+
+
+def test_int8_errors(network):
+    cfg, model, processor = network
+    with pytest.raises(ValueError, match='INT8: dynamic int8 quantization runs on the CPU only'):
+        TorchRunner(model, FastPathOptions(int8=True), device='cuda')
+    with pytest.raises(ValueError, match=r"INT8_MODULES: unknown modules \['backbone'\]; the model's modules: vfe"):
+        TorchRunner(model, FastPathOptions(int8=True, int8_modules=('backbone',)))
+    with pytest.raises(ValueError, match="INT8_MODULES: module 'map_to_bev' has no nn.Linear"):
+        TorchRunner(model, FastPathOptions(int8=True, int8_modules=('map_to_bev', 'head')))
+    with pytest.raises(ValueError, match='INT8_MODULES is empty'):
+        TorchRunner(model, FastPathOptions(int8=True, int8_modules=()))
+
+    class WholeModel(nn.Module):  # not step by step: INT8 / BF16 apply to the whole network
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+
+        def forward(self, batch_dict):
+            return self.inner(batch_dict)
+
+    whole = WholeModel(model)
+    with pytest.raises(ValueError, match='INT8 and TEST.FAST_PATH.BF16 both apply to the whole WholeModel'):
+        TorchRunner(whole, FastPathOptions(int8=True, int8_modules=('head',), bf16=True, bf16_modules=('neck',)))
+    assert _quantized(TorchRunner(whole, FastPathOptions(int8=True)).model.inner.vfe)  # everything, the VFE too
+
+
+@pytest.fixture(scope='module')
+def trained():
+    """The shipped small PillarTrack Car weights: scores separate the queries (random weights tie)."""
+    cfg = cfg_from_yaml_file(SMALL['pillartrack'])
+    model = build_model(cfg, ROOT_DIR / 'checkpoints' / 'synthetic' / 'pillartrack_small_car.pth', torch.device('cpu'))
+    return model, build_processor(cfg.DATA_CONFIG)
+
+
+def test_int8_boxes_are_close_to_fp32(real_frame, trained):
+    """Per call, int8 (backbone, neck, head) vs the fp32 forward on 8 pairs of the real scan:
+    box centres within 2.5 cm on all pairs but one (measured <= 1.2 cm; int8 rounding can make
+    a neighbouring query win where two score within 1e-3, measured 0.23 m on 1 of the 8 pairs),
+    scores within 1e-2, the same foreground decisions, sizes exact."""
+    model, processor = trained
+    samples = _samples(processor, *real_frame, count=8)
+    ref_boxes, ref_fg, ref_scores = reference_outputs(model, samples)
+    runner = TorchRunner(model, FastPathOptions(int8=True))
+    outs = [runner.predict([s]) for s in samples]
+    boxes = np.concatenate([o[0] for o in outs])
+    centre = np.abs(boxes[:, :3] - ref_boxes[:, :3]).max(axis=1)
+    assert np.sort(centre)[-2] < 0.025, centre
+    assert centre.max() > 1e-5  # the int8 network did run
+    assert np.abs(np.concatenate([o[2] for o in outs]) - ref_scores).max() < 1e-2
+    assert (np.concatenate([o[1] for o in outs]) == ref_fg).all()
+    np.testing.assert_array_equal(boxes[:, 3:6], ref_boxes[:, 3:6])
 
 
 def _tracker_run(model, processor, points, box, mode, options, frames=4):

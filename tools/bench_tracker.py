@@ -13,13 +13,16 @@ head with decode; "other" = collate, tensor conversion, tracker bookkeeping).
 
 Variants (cumulative fast-path steps, see pcdet_sot/inference/runner.py): ``reference`` (no
 fast path), ``+inference_mode``, ``+sparse_vfe``, ``fast`` (the default: + template cache),
-``fast+bf16``, ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first``
-``first:no_cache`` / ``first:fast`` (the template branch is then computed once per tracklet);
-not by default: ``fast+bf16_all`` (bf16 autocast of every module, the backbone included).
+``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the Linear layers of backbone, neck
+and head), ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first``
+``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` (the template branch is then computed
+once per tracklet); not by default: ``fast+bf16_all`` (bf16 autocast of every module, the
+backbone included).
 
-Also measured: torch.matmul throughput (fp32 / bf16, 1024 and 2048 square) at each thread
-count, so that each variant's executed FLOP/s (``torch.utils.flop_counter`` on one frame, as
-tools/count_flops.py counts) is a fraction of what this machine's GEMM reaches. Weights are
+Also measured: GEMM throughput (torch.matmul fp32 / bf16, and an int8 dynamic-quantized
+nn.Linear, 1024 and 2048 square) at each thread count, so that each variant's executed FLOP/s
+(``torch.utils.flop_counter`` on one frame, as tools/count_flops.py counts; an int8 Linear
+counts as the Linear it replaces) is a fraction of what this machine's GEMM reaches. Weights are
 random (timing does not depend on them: the head finds no foreground, so every frame runs
 the network and the box stays). Results go to the ``## Tracker speed (tools/bench_tracker.py)``
 section of docs/benchmarks.md.
@@ -36,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn as nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
@@ -43,6 +47,7 @@ from pcdet_sot.datasets import KittiTrackingDataset
 from pcdet_sot.inference.onnx_export import INPUT_NAMES, ExportableTracker, export_onnx, onnx_feeds
 from pcdet_sot.inference.onnx_runner import OnnxRunner
 from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers, runner_parity
+from pcdet_sot.inference.quantize import quantize_linear_int8
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
 from pcdet_sot.models.model_utils import flops as _flops  # noqa: F401  (registers the CPU attention formula)
 from pcdet_sot.tracking.builder import build_model, build_processor
@@ -61,9 +66,11 @@ VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     '+sparse_vfe': ('torch', dict(OFF, inference_mode=True, sparse_vfe=True), FP),
     'fast': ('torch', {}, FP),
     'fast+bf16': ('torch', dict(bf16=True), FP),
+    'fast+int8': ('torch', dict(int8=True), FP),
     'onnx': ('onnx', None, FP),
     'first:no_cache': ('torch', dict(cache_template=False), FIRST),
     'first:fast': ('torch', {}, FIRST),
+    'first:fast+int8': ('torch', dict(int8=True), FIRST),
     'fast+bf16_all': ('torch', dict(bf16=True, bf16_modules=('vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head')), FP),
 }
 DEFAULT_VARIANTS = [v for v in VARIANTS if v != 'fast+bf16_all']
@@ -93,24 +100,40 @@ class StageTimer:
         return timed
 
 
+GEMM_DTYPES = ('float32', 'bfloat16', 'int8')
+
+
+def square_gemm(dtype, n):
+    """A function computing one (n, n) x (n, n) product: torch.matmul in ``float32`` / ``bfloat16``;
+    ``int8``: an nn.Linear(n, n) dynamically quantized as ``TEST.FAST_PATH.INT8`` does (the
+    activation quantization included) on n fp32 rows."""
+    if dtype == 'int8':
+        layer = quantize_linear_int8(nn.Sequential(nn.Linear(n, n, bias=False)))
+        x = torch.randn(n, n)
+        return lambda: layer(x)
+    a, b = (torch.randn(n, n, dtype=getattr(torch, dtype)) for _ in range(2))
+    return lambda: torch.matmul(a, b)
+
+
 def gemm_throughput(threads, sizes=(1024, 2048), repeats=7):
-    """``{(dtype name, threads): GFLOP/s}``: median of ``repeats`` square matmuls, best size."""
+    """``{(dtype name, threads): GFLOP/s}``: median of ``repeats`` square GEMMs, best size."""
     out = {}
     for num in threads:
         torch.set_num_threads(num)
-        for dtype in (torch.float32, torch.bfloat16):
+        for dtype in GEMM_DTYPES:
             best = 0.0
             for n in sizes:
-                a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
-                for _ in range(2):
-                    torch.matmul(a, b)
-                times = []
-                for _ in range(repeats):
-                    start = time.perf_counter()
-                    torch.matmul(a, b)
-                    times.append(time.perf_counter() - start)
+                gemm = square_gemm(dtype, n)
+                with torch.inference_mode():
+                    for _ in range(2):
+                        gemm()
+                    times = []
+                    for _ in range(repeats):
+                        start = time.perf_counter()
+                        gemm()
+                        times.append(time.perf_counter() - start)
                 best = max(best, 2 * n ** 3 / float(np.median(times)) / 1e9)
-            out[(str(dtype).split('.')[-1], num)] = best
+            out[(dtype, num)] = best
     return out
 
 
@@ -243,6 +266,11 @@ def short(cfg_file):
     return Path(cfg_file).stem
 
 
+def gemm_dtype(variant):
+    """The GEMM a variant's linear layers run on (its % of GEMM peak is against that one)."""
+    return 'int8' if 'int8' in variant else 'bfloat16' if 'bf16' in variant else 'float32'
+
+
 def block_tables(entries, gemm, threads, gflops, device):
     ms = {(e.config, e.variant): 1e3 * float(np.median(e.times)) for e in entries}
     lines = ['| config | variant | template mode | ms / frame | FPS | speed-up vs reference | '
@@ -251,7 +279,7 @@ def block_tables(entries, gemm, threads, gflops, device):
         t = ms[(e.config, e.variant)]
         ref = ms.get((e.config, 'reference'))
         gf = gflops[(e.config, e.variant)]
-        peak = gemm[('bfloat16' if 'bf16' in e.variant else 'float32', threads)]
+        peak = gemm[(gemm_dtype(e.variant), threads)]
         rate = gf / (t / 1e3)
         lines.append(f"| {short(e.config)} | {e.variant} | {VARIANTS[e.variant][2]} | {t:.1f} | {1e3 / t:.1f} | "
                      f"{ref / t:.2f}x | {gf:.2f} | {rate:.1f} | {100 * rate / peak:.0f}% |" if ref else
@@ -335,8 +363,9 @@ def main():
     parity = parity_table(configs, variants, points_box_of, args.parity_pairs) if args.parity_pairs else ''
     print(parity)
 
-    gemm_table = '\n'.join(['| threads | fp32 GFLOP/s | bf16 GFLOP/s |', '|---|---|---|'] + [
-        f"| {t} | {gemm[('float32', t)]:.0f} | {gemm[('bfloat16', t)]:.0f} |" for t in args.threads])
+    gemm_table = '\n'.join(['| threads | fp32 GFLOP/s | bf16 GFLOP/s | int8 GOP/s |', '|---|---|---|---|'] + [
+        f"| {t} | {gemm[('float32', t)]:.0f} | {gemm[('bfloat16', t)]:.0f} | {gemm[('int8', t)]:.0f} |"
+        for t in args.threads])
     goal_lines = []
     a, b = args.configs
     for threads, ms in summary.items():
@@ -358,17 +387,20 @@ crop + pillarize + network + decode; {args.warmup} warm-up frames, then {args.fr
 every (config, variant) tracks one frame in turn (random order per round): medians per frame. Variants
 are cumulative fast-path steps (`TEST.FAST_PATH`, pcdet_sot/inference/runner.py): `reference`
 (none), `+inference_mode`, `+sparse_vfe` (PFN on the valid points only), `fast`
-(the default: + template cache), `fast+bf16` (+ bf16 autocast of the neck and head), `onnx` (ONNX
+(the default: + template cache), `fast+bf16` (+ bf16 autocast of the neck and head), `fast+int8`
+(+ int8 dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
 Runtime, fixed pillar budget, fp32, worker threads not spinning between runs so that they do not
 slow the torch variants); `first:*` use template mode `first`, where the template branch runs once per
 tracklet with the cache. GFLOP / frame: `torch.utils.flop_counter` on one frame of that variant
-(matmuls, convolutions, attention; the ONNX graph counted on its PyTorch twin); % of GEMM peak:
-against the best square `torch.matmul` (fp32, or bf16 for bf16 variants) at the same thread count.
+(matmuls, convolutions, attention, an int8 Linear as the Linear it replaces; the ONNX graph counted
+on its PyTorch twin); % of GEMM peak: against the best square GEMM (fp32 `torch.matmul`; bf16 for
+bf16 variants; for int8 variants an int8 dynamic-quantized `nn.Linear`) at the same thread count.
 
 {load}
 
-GEMM throughput (`torch.matmul`, median of 7, best of 1024 / 2048 square, the better of the
-measurements just before and just after each thread count's block):
+GEMM throughput (`torch.matmul` fp32 / bf16 and an int8 dynamic-quantized `nn.Linear` on fp32
+rows, median of 7, best of 1024 / 2048 square, the better of the measurements just before and
+just after each thread count's block):
 
 {gemm_table}
 """]

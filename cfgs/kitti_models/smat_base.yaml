@@ -78,3 +78,6 @@ TEST:
     CACHE_TEMPLATE: True          # exact; reuses template features while the template is unchanged
     BF16: False                   # bfloat16 autocast of BF16_MODULES: faster, not exact
     BF16_MODULES: [neck, head]    # the backbone's convolutions are slower in bf16 on CPUs without AMX
+    INT8: False                   # int8 dynamic quantization of the Linear layers of INT8_MODULES (CPU only, a copy
+                                  # of the model; the head's box / class output layers stay fp32): faster, not exact
+    INT8_MODULES: [backbone_2d, neck, head]  # each measured faster in int8; with BF16 also on, no module in both lists

@@ -19,7 +19,17 @@ BF16               False   ``torch.autocast`` to bfloat16 of the modules in BF16
                            (approximate: see docs/benchmarks.md)
 BF16_MODULES       neck,   which modules BF16 applies to; the backbone is left out by default
                    head    because its convolutions run slower in bf16 on CPUs without AMX
+INT8               False   int8 dynamic quantization of the ``nn.Linear`` layers of the
+                           modules in INT8_MODULES, on a copy of the model made once per
+                           runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate:
+                           see docs/benchmarks.md)
+INT8_MODULES       all 3   which modules INT8 applies to; default ``backbone_2d, neck, head``
+                           (each of them measured faster in int8). With INT8 and BF16 both on,
+                           no module may be in both lists
 ================== ======= =================================================================
+
+Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and the decode,
+:meth:`pcdet_sot.models.heads.SetPredictionHead.fp32_output_layers`).
 
 A runner's :meth:`TorchRunner.predict` takes ``prepare_sample`` dicts and returns numpy boxes,
 so the ONNX Runtime runner (:mod:`pcdet_sot.inference.onnx_runner`) can stand in for it.
@@ -32,6 +42,7 @@ import torch
 from ..datasets.sot_dataset import SOTDatasetTemplate, load_data_to_device
 from ..models.vfe.pillar_vfe import PillarVFE
 from .pfn import pfn_valid_points
+from .quantize import quantize_linear_int8
 
 TEMPLATE_FEATURES = 'multi_scale_features'  # the last branch module's output (docs/architecture.md)
 
@@ -43,6 +54,14 @@ class FastPathOptions:
     cache_template: bool = True
     bf16: bool = False
     bf16_modules: tuple = ('neck', 'head')
+    int8: bool = False
+    int8_modules: tuple = ('backbone_2d', 'neck', 'head')
+
+    def __post_init__(self):
+        both = [m for m in self.int8_modules if m in self.bf16_modules] if self.int8 and self.bf16 else []
+        if both:
+            raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to {both} (INT8_MODULES and '
+                             f'BF16_MODULES): a module runs in int8 or in bf16, not both; remove it from one list')
 
     @classmethod
     def from_config(cls, test_cfg=None):
@@ -54,13 +73,13 @@ class FastPathOptions:
         unknown = sorted(set(value) - set(keys))
         if unknown:
             raise KeyError(f"unknown TEST.FAST_PATH keys {unknown}; valid: {', '.join(keys)}")
-        kwargs = {keys[k]: (tuple(v) if k == 'BF16_MODULES' else bool(v)) for k, v in value.items()}
+        kwargs = {keys[k]: (tuple(v) if k.endswith('_MODULES') else bool(v)) for k, v in value.items()}
         return cls(**kwargs)
 
     @classmethod
     def reference(cls):
         """Every step off: the model's own modules under ``torch.no_grad``."""
-        return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False)
+        return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False)
 
 
 def sparse_vfe_applies(vfe):
@@ -81,25 +100,43 @@ def stage(around, name):
     return around(name) if around is not None else contextlib.nullcontext()
 
 
-def run_branch_modules(model, branch, replace=None, around=None):
+def run_branch_modules(model, branch, replace=None, around=None, after=None):
     """A Tracker3DTemplate's branch modules (``model.branch_modules``, in topology order) on one
-    branch dict; ``replace``: ``{name: fn(module, branch) -> branch}`` to run instead of a module."""
+    branch dict; ``replace``: ``{name: fn(module, branch) -> branch}`` to run instead of a module;
+    ``after``: ``fn(name, branch) -> branch`` applied to each module's output."""
     replace = replace or {}
     for name in model.module_topology:
         if name in model.branch_modules:
             module = getattr(model, name)
             with stage(around, name):
                 branch = replace[name](module, branch) if name in replace else module(branch)
+            branch = after(name, branch) if after is not None else branch
     return branch
 
 
-def run_pair_modules(model, batch_dict, around=None):
-    """The modules after the branches (neck, head) on the pair batch_dict."""
+def run_pair_modules(model, batch_dict, around=None, after=None):
+    """The modules after the branches (neck, head) on the pair batch_dict (``after``: as in
+    :func:`run_branch_modules`)."""
     for name in model.module_topology:
         if name not in model.branch_modules:
             with stage(around, name):
                 batch_dict = getattr(model, name)(batch_dict)
+            batch_dict = after(name, batch_dict) if after is not None else batch_dict
     return batch_dict
+
+
+def float32_tensors(value):
+    """``value`` (a batch dict, or nested dicts / lists / tuples of tensors) with its bfloat16
+    tensors as float32; dicts are updated in place."""
+    if isinstance(value, torch.Tensor):
+        return value.float() if value.dtype == torch.bfloat16 else value
+    if isinstance(value, dict):
+        for key, item in value.items():
+            value[key] = float32_tensors(item)
+        return value
+    if isinstance(value, (list, tuple)):
+        return type(value)(float32_tensors(item) for item in value)
+    return value
 
 
 class TorchRunner:
@@ -108,38 +145,73 @@ class TorchRunner:
     ``model``: a ``Tracker3DTemplate`` (its ``module_topology`` / ``branch_modules`` are run
     step by step so that the template branch can be skipped and the sparse VFE used), or any module
     mapping a collated batch_dict to ``pred_boxes`` / ``pred_scores`` / ``has_foreground``
-    (then only INFERENCE_MODE and BF16 apply, BF16 to the whole model). ``timer``: optional
-    ``timer(stage name)`` context manager, entered around each module call (CPU timings: no
-    CUDA synchronisation), ``'network'`` for a whole-model call.
+    (then only INFERENCE_MODE, BF16 and INT8 apply, BF16 and INT8 to the whole model). ``timer``:
+    optional ``timer(stage name)`` context manager, entered around each module call (CPU
+    timings: no CUDA synchronisation), ``'network'`` for a whole-model call.
+
+    :attr:`model` is the network run: ``model`` itself, or with INT8 its int8 copy (made here,
+    once; ``model`` keeps its float layers); :attr:`given_model` is always ``model``.
     """
 
     def __init__(self, model, options=None, device=None):
-        self.model = model.eval()
+        self.given_model = model.eval()
         self.options = options if options is not None else FastPathOptions()
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
         self.stepwise = hasattr(model, 'module_topology') and hasattr(model, 'branch_modules')
+        self._check_modules()
+        self.model = self._int8_copy(model) if self.options.int8 else model
         self.use_sparse_vfe = self.options.sparse_vfe and self.stepwise and sparse_vfe_applies(model.vfe)
         self.caches_template = self.options.cache_template and self.stepwise
         self.timer = None
 
+    def _check_modules(self):
+        """BF16_MODULES / INT8_MODULES name modules of the model (stepwise models only)."""
+        if not self.stepwise:
+            return
+        for key, on, names in (('BF16_MODULES', self.options.bf16, self.options.bf16_modules),
+                               ('INT8_MODULES', self.options.int8, self.options.int8_modules)):
+            unknown = [n for n in names if n not in self.given_model.module_topology]
+            if on and unknown:
+                raise ValueError(f"TEST.FAST_PATH.{key}: unknown modules {unknown}; the model's modules: "
+                                 f"{', '.join(self.given_model.module_topology)}")
+
+    def _int8_copy(self, model):
+        if self.device.type != 'cpu':
+            raise ValueError(f'TEST.FAST_PATH.INT8: dynamic int8 quantization runs on the CPU only, the runner '
+                             f'device is {self.device}; set TEST.FAST_PATH.INT8 False or run on the CPU')
+        if not self.stepwise and self.options.bf16:
+            raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to the whole '
+                             f'{type(model).__name__} (not a step-by-step tracker: INT8_MODULES and BF16_MODULES '
+                             f'do not apply); turn one off')
+        return quantize_linear_int8(model, self.options.int8_modules if self.stepwise else None)
+
     def signature(self):
-        """Runners with equal signatures can advance trackers together (``track_batch``)."""
-        return type(self), id(self.model), self.options, self.device
+        """Runners with equal signatures can advance trackers together (``track_batch``): same
+        given model, options (INT8 and its modules included) and device."""
+        return type(self), id(self.given_model), self.options, self.device
 
     def _around(self, name):
         """Timer and (for the BF16 modules) autocast around one module call."""
         stack = contextlib.ExitStack()
         if self.timer is not None:
             stack.enter_context(self.timer(name))
-        if self.options.bf16 and (name in self.options.bf16_modules or name == 'network'):
+        if self._in_bf16(name):
             stack.enter_context(torch.autocast(self.device.type, dtype=torch.bfloat16))
         return stack
+
+    def _in_bf16(self, name):
+        """Whether the module ``name`` (``'network'``: the whole model) runs under bf16 autocast."""
+        return self.options.bf16 and (name in self.options.bf16_modules or name == 'network')
+
+    def _after(self, name, batch):
+        """A BF16 module hands float32 on: the next module may run outside autocast (fp32, int8)."""
+        return float32_tensors(batch) if self._in_bf16(name) else batch
 
     # -- the network, step by step ------------------------------------------------------------
     def encode_branch(self, branch):
         """The branch modules (VFE, scatter, backbone) on one branch dict."""
         return run_branch_modules(self.model, branch, {'vfe': sparse_vfe_forward} if self.use_sparse_vfe else None,
-                                  self._around)
+                                  self._around, self._after)
 
     def _template_branch(self, batch_dict, samples, keys, caches, collate):
         """The template branch of ``batch_dict`` encoded, reusing the cached features of the
@@ -190,7 +262,7 @@ class TorchRunner:
                 else:
                     batch_dict['template'] = self.encode_branch(batch_dict['template'])
                 batch_dict['search'] = self.encode_branch(batch_dict['search'])
-                batch_dict = run_pair_modules(self.model, batch_dict, self._around)
+                batch_dict = run_pair_modules(self.model, batch_dict, self._around, self._after)
             boxes = batch_dict['pred_boxes'].detach().float().cpu().numpy()
             fg = batch_dict['has_foreground'].detach().cpu().numpy().astype(bool)
             scores = batch_dict['pred_scores'].detach().float().cpu().numpy()

@@ -17,6 +17,12 @@ foreground query into ``(x, y, z, template size, atan2(sin, cos))``: a query is 
 its foreground probability exceeds its background probability and ``SCORE_THRESH``; when no
 query is, ``has_foreground`` is False (the tracker then keeps the previous box) and the box of
 the highest foreground score is still given.
+
+The box arithmetic is float32 also under autocast (bf16 inference, AMP training): the output
+layers (:meth:`SetPredictionHead.fp32_output_layers`: the last Linear of each box regression MLP
+and the class Linear layers) run in fp32 on fp32 inputs, and cell centres, proposals, offsets and
+the decoded boxes stay fp32, so a low-precision network changes the features the boxes come from,
+not the rounding of the coordinates (bf16 rounds 2-4 m to 16 mm steps).
 """
 import math
 
@@ -118,6 +124,24 @@ class SetPredictionHead(nn.Module):
         return torch.cat([xyz, (coords[..., 3:] + 1) / 2], dim=-1) * (2 * math.pi)
 
     # -- network ----------------------------------------------------------------------------
+    def fp32_output_layers(self):
+        """The layers whose outputs are box coordinates or class logits: fp32 under autocast
+        (:meth:`fp32_output`) and left fp32 by the int8 fast path (pcdet_sot/inference/quantize.py)."""
+        return (self.enc_reg[-1], self.enc_cls, self.dec_reg[-1], self.dec_cls)
+
+    @staticmethod
+    def fp32_output(layer, feats):
+        """``layer(feats)`` in float32, also inside an autocast region."""
+        with torch.autocast(feats.device.type, enabled=False):
+            return layer(feats.float())
+
+    def regress(self, reg_mlp, feats):
+        """``reg_mlp(feats)`` with its last Linear in fp32 (:meth:`fp32_output`): (..., 5) float32."""
+        *hidden, last = reg_mlp
+        for layer in hidden:
+            feats = layer(feats)
+        return self.fp32_output(last, feats)
+
     def forward_network(self, fused_features):
         level1 = fused_features[0]
         size = level1.shape[-2:]
@@ -131,11 +155,11 @@ class SetPredictionHead(nn.Module):
             tokens = blk(tokens, pos)
         memory = self.enc_norm(tokens)
 
-        centers = self.cell_centers(height, width).to(x.dtype)
+        centers = self.cell_centers(height, width)  # float32, as all box arithmetic below
         z_ref = (self.pc_range[2] + self.pc_range[5]) / 2
-        raw = self.enc_reg(memory)
+        raw = self.regress(self.enc_reg, memory)
         enc_coords = torch.cat([centers[None] + raw[..., :2], z_ref + raw[..., 2:3], raw[..., 3:]], dim=-1)
-        enc_logits = self.enc_cls(memory)
+        enc_logits = self.fp32_output(self.enc_cls, memory)
 
         k = min(self.num_proposals, memory.shape[1])
         index = enc_logits[..., 1].topk(k, dim=1)[1]
@@ -147,10 +171,11 @@ class SetPredictionHead(nn.Module):
         for blk in self.decoder:
             query = blk(query, memory, query_pos, pos)
         query = self.dec_norm(query)
-        delta = self.dec_reg(query)
+        delta = self.regress(self.dec_reg, query)
         dec_coords = torch.cat([proposals[..., :3] + delta[..., :3], delta[..., 3:]], dim=-1)
         return {'enc_coords': enc_coords, 'enc_logits': enc_logits, 'dec_coords': dec_coords,
-                'dec_logits': self.dec_cls(query), 'proposal_index': index, 'grid_hw': (height, width)}
+                'dec_logits': self.fp32_output(self.dec_cls, query), 'proposal_index': index,
+                'grid_hw': (height, width)}
 
     def forward(self, batch_dict):
         out = self.forward_network(batch_dict['fused_features'])

@@ -2,8 +2,11 @@
 
 The counter sees matmuls, convolutions and attention kernels; normalisations, activations,
 softmax and indexing are not counted (the usual convention of MAC tables). PyTorch has no
-formula for the CPU attention kernel, so the one of the CUDA kernels is registered for it.
+formula for the CPU attention kernel, so the one of the CUDA kernels is registered for it, nor
+for the int8 dynamic Linear (``TEST.FAST_PATH.INT8``), which counts as the Linear it replaces.
 """
+import math
+
 import torch
 from torch.utils import flop_counter
 
@@ -19,6 +22,16 @@ def _sdpa_flops(query_shape, key_shape, value_shape, *args, out_shape=None, **kw
 _CPU_SDPA = getattr(torch.ops.aten, '_scaled_dot_product_flash_attention_for_cpu', None)
 if _CPU_SDPA is not None and _CPU_SDPA not in flop_counter.flop_registry:
     flop_counter.register_flop_formula(_CPU_SDPA)(_sdpa_flops)
+
+
+def _int8_linear_flops(input_shape, packed_weight, *args, out_shape=None, **kwargs):
+    """FLOPs of ``quantized::linear_dynamic``: (..., K) x (K, N), as the float Linear's addmm."""
+    return 2 * math.prod(input_shape) * out_shape[-1]
+
+
+_INT8_LINEAR = getattr(torch.ops.quantized, 'linear_dynamic', None)
+if _INT8_LINEAR is not None and _INT8_LINEAR not in flop_counter.flop_registry:
+    flop_counter.register_flop_formula(_INT8_LINEAR)(_int8_linear_flops)
 
 
 @torch.no_grad()
