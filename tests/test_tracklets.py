@@ -110,3 +110,24 @@ def test_frame_dataset_builds_sorted_tracklets():
     (t,) = build_tracklets(OneCar(), 'car')
     assert (t.seq, t.obj_id, t.category, t.frames) == ('a', 5, 'car', [0, 2])
     np.testing.assert_array_equal(t.boxes[:, 0], [7.0, 0.0])
+
+
+def test_eval_min_first_box_points_filter(kitti_root, tmp_path, caplog):
+    """Sequence 0000 has its first scan (Pedestrian track 2 holds hundreds of points there);
+    sequence 0001 has no scans, so its first boxes hold no point. Training keeps everything."""
+    root = make_kitti_tree(tmp_path / 'kitti', kitti_root, stand_in_calib=[1])
+    splits = {'train': [0, 1]}
+    counts = {}
+    for minimum in (0, 1, 100000):
+        ds = KittiTrackingDataset(EasyDict(SPLITS=splits, EVAL_MIN_FIRST_BOX_POINTS=minimum),
+                                  split='train', root_path=root)
+        tracklets = build_tracklets(ds, 'Pedestrian')
+        assert ds.filter_tracklets(tracklets, training=True) == tracklets
+        with caplog.at_level('INFO'):
+            kept = ds.filter_tracklets(tracklets, training=False)
+        counts[minimum] = sorted((t.seq, t.obj_id) for t in kept)
+        everything = sorted((t.seq, t.obj_id) for t in tracklets)
+    assert counts[0] == everything and len({s for s, _ in everything}) == 2
+    assert counts[1] == [('0000', 2)]
+    assert counts[100000] == []
+    assert f'dropped {len(everything) - 1} of {len(everything)} tracklets with < 1 LiDAR points' in caplog.text

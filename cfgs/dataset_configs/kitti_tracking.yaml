@@ -9,6 +9,7 @@ SPLITS:                                     # split -> sequence numbers
   val: [17, 18]
   test: [19, 20]
 DATA_SPLIT: {train: train, test: test}      # which split build_dataloader uses per mode
+EVAL_MIN_FIRST_BOX_POINTS: 0                # 0: every test tracklet (KITTI protocol); nuScenes uses 1
 
 # Search area: x, y relative to the search centre, z absolute (LiDAR frame). The template
 # (box-canonical frame) is pillarized on the same grid.

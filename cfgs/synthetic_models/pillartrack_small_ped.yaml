@@ -5,6 +5,9 @@
 _BASE_CONFIG_: cfgs/kitti_models/pillartrack_ped.yaml
 DATA_CONFIG:
   DATA_PATH: data/synthetic_kitti/training
+  # The synthetic labeller annotates objects no ray reaches (KITTI's annotators label what they
+  # see), so as on nuScenes a test tracklet needs a LiDAR point in its first box.
+  EVAL_MIN_FIRST_BOX_POINTS: 1
   POINT_CLOUD_RANGE: [-1.6, -1.6, -3.0, 1.6, 1.6, 1.0]
   SEARCH_OFFSET: [0.8, 0.8]
   RESAMPLE_POINTS_THRESHOLD: 10   # a pedestrian covers ~1 pillar per 2 points at 0.1 m; 20 rejects most pairs

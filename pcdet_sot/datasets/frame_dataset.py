@@ -5,6 +5,7 @@ A detection-style dataset (KITTI tracking, nuScenes, a synthetic world) implemen
 only) and points are read per frame on demand.
 """
 import abc
+import logging
 
 import numpy as np
 
@@ -49,10 +50,27 @@ class FrameDataset(abc.ABC):
         return dict(points=self.get_points(seq, frame), boxes=ann['boxes'][keep],
                     obj_ids=ann['obj_ids'][keep], names=ann['names'][keep])
 
+    #: evaluation keeps tracklets with at least this many LiDAR points in the first box
+    #: (config ``EVAL_MIN_FIRST_BOX_POINTS``; 0 keeps all, as KITTI's protocol does)
+    eval_min_points = 0
+
+    def first_box_points(self, tracklet):
+        """LiDAR points inside the tracklet's first box (read from its scan)."""
+        from ..utils.box_utils import points_in_box
+
+        return int(points_in_box(self.get_points(tracklet.seq, tracklet.frames[0]), tracklet.boxes[0]).sum())
+
     def filter_tracklets(self, tracklets, training):
-        """The dataset's protocol filter over built tracklets (e.g. nuScenes drops evaluation
-        tracklets with no LiDAR point in the first box); the default keeps all."""
-        return list(tracklets)
+        """The protocol filter over built tracklets: evaluation drops those with fewer than
+        :attr:`eval_min_points` points in the first box (nuScenes: 1); training keeps all."""
+        if training or self.eval_min_points <= 0:
+            return list(tracklets)
+        kept = [t for t in tracklets if self.first_box_points(t) >= self.eval_min_points]
+        if len(kept) < len(tracklets):
+            logger = getattr(self, 'logger', None) or logging.getLogger(__name__)
+            logger.info(f"{type(self).__name__} {getattr(self, 'split', '')}: dropped {len(tracklets) - len(kept)} "
+                        f"of {len(tracklets)} tracklets with < {self.eval_min_points} LiDAR points in the first box")
+        return kept
 
     def category_names(self, category):
         """Label names gathered by ``category``; unknown categories list the valid ones."""

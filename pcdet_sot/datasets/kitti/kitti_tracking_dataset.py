@@ -31,7 +31,8 @@ class KittiTrackingDataset(FrameDataset):
     """One split of a KITTI tracking folder.
 
     Config keys: ``DATA_PATH`` (default ``data/kitti_tracking/training``, relative to the repo
-    root unless absolute; ``root_path`` overrides it), ``SPLITS`` (split -> sequence numbers).
+    root unless absolute; ``root_path`` overrides it), ``SPLITS`` (split -> sequence numbers),
+    ``EVAL_MIN_FIRST_BOX_POINTS`` (default 0: every tracklet is evaluated, KITTI's protocol).
     Labels and calibrations are read on first use per sequence; points lazily per frame.
     """
     CATEGORIES = {'Car': ('Car',), 'Pedestrian': ('Pedestrian',), 'Van': ('Van',),
@@ -48,6 +49,7 @@ class KittiTrackingDataset(FrameDataset):
             raise KeyError(f"unknown split '{split}' for KittiTrackingDataset; valid splits: "
                            f"{', '.join(splits)}")
         self._sequences = [sequence_name(s) for s in splits[split]]
+        self.eval_min_points = int(dataset_cfg.get('EVAL_MIN_FIRST_BOX_POINTS', 0))
         label_dir = self.root_path / 'label_02'
         if not label_dir.is_dir():
             raise FileNotFoundError(f"KITTI tracking labels not found: {label_dir} "

@@ -246,15 +246,3 @@ class NuScenesTrackingDataset(FrameDataset):
             raise KeyError(f"scene {tracklet.seq}: no single annotation of object {tracklet.obj_id} "
                            f"in frame {tracklet.frames[0]}")
         return int(ann['num_points'][row[0]])
-
-    def filter_tracklets(self, tracklets, training):
-        """Evaluation keeps tracklets with >= ``EVAL_MIN_FIRST_BOX_POINTS`` LiDAR points in the
-        first box (SPEC protocol); training keeps all."""
-        if training:
-            return list(tracklets)
-        kept = [t for t in tracklets if self.first_box_points(t) >= self.eval_min_points]
-        if len(kept) < len(tracklets):
-            self.logger.info(f"NuScenesTrackingDataset {self.split}: dropped {len(tracklets) - len(kept)} of "
-                             f"{len(tracklets)} tracklets with < {self.eval_min_points} LiDAR points "
-                             f"in the first box")
-        return kept
