@@ -1,13 +1,7 @@
 # PillarTrack Car, small: 0.2 m pillars (32 x 32 map, 8 x 8 head tokens) on the synthetic KITTI-layout data.
 _BASE_CONFIG_: cfgs/kitti_models/pillartrack_car.yaml
 DATA_CONFIG:
-  DATA_PATH: data/synthetic_kitti/training
-  # The synthetic labeller annotates objects no ray reaches (KITTI's annotators label what they
-  # see), so as on nuScenes a test tracklet needs a LiDAR point in its first box.
-  EVAL_MIN_FIRST_BOX_POINTS: 1
-  DATA_PROCESSOR:
-    VOXEL_SIZE: [0.2, 0.2, 4.0]
-    MAX_NUMBER_OF_VOXELS: {train: 1024, test: 1024}
+  _BASE_CONFIG_: cfgs/dataset_configs/synthetic_kitti_car.yaml
 MODEL:
   _BASE_CONFIG_: small_model_base.yaml
 OPTIMIZATION:

@@ -1,10 +1,7 @@
 # SMAT Car, small (PFE, depths [3, 4, 6, 3]): the baseline next to pillartrack_small_car.yaml.
 _BASE_CONFIG_: cfgs/kitti_models/smat_car.yaml
 DATA_CONFIG:
-  DATA_PATH: data/synthetic_kitti/training
-  DATA_PROCESSOR:
-    VOXEL_SIZE: [0.2, 0.2, 4.0]
-    MAX_NUMBER_OF_VOXELS: {train: 1024, test: 1024}
+  _BASE_CONFIG_: cfgs/dataset_configs/synthetic_kitti_car.yaml
 MODEL:
   _BASE_CONFIG_: small_model_base.yaml
 OPTIMIZATION:
