@@ -9,3 +9,7 @@ OPTIMIZATION:
   NUM_EPOCHS: 20
   LR: 0.0005
   DECAY_STEP_LIST: [16, 19]
+TEST:
+  # In the LiDAR frame of the synthetic ego (4-13 m/s) objects move ~0.6 m per scan, mostly the
+  # ego's own motion: search at the constant-velocity guess (docs/benchmarks.md has both models).
+  MOTION_MODEL: constant_velocity
