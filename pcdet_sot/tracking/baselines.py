@@ -16,8 +16,6 @@ import numpy as np
 from ..utils.box_utils import points_in_box, rotate_points_z, world_to_box_points
 from .motion import ConstantVelocity
 
-BASELINES = ('previous', 'constant_velocity')
-
 
 def _box(box):
     box = np.asarray(box, dtype=np.float64).reshape(-1)
@@ -83,10 +81,12 @@ class ConstantVelocityTracker:
         return pred.copy()
 
 
+_CLASSES = {'previous': PreviousBoxTracker, 'constant_velocity': ConstantVelocityTracker}
+BASELINES = tuple(_CLASSES)
+
+
 def build_baseline(name, **kwargs):
     """A fresh baseline tracker by name (see :data:`BASELINES`)."""
-    if name == 'previous':
-        return PreviousBoxTracker(**kwargs)
-    if name == 'constant_velocity':
-        return ConstantVelocityTracker(**kwargs)
-    raise ValueError(f"unknown baseline tracker '{name}'; valid: {', '.join(BASELINES)}")
+    if name not in _CLASSES:
+        raise ValueError(f"unknown baseline tracker '{name}'; valid: {', '.join(BASELINES)}")
+    return _CLASSES[name](**kwargs)

@@ -14,7 +14,7 @@ from ..datasets.frame_dataset import FrameDataset, empty_annotations
 from ..datasets.processor import data_info_from_config
 from ..datasets.sot_dataset import SOTDatasetTemplate
 from ..inference import build_runner
-from .baselines import BASELINES, build_baseline
+from .baselines import build_baseline
 from .motion import build_motion_model
 from .online_tracker import OnlineTracker
 
@@ -71,8 +71,7 @@ def tracker_factory(cfg, model=None, processor=None, template_mode=None, baselin
     Their motion model is ``cfg.TEST.MOTION_MODEL`` (default ``none``, the paper's protocol).
     """
     if baseline is not None:
-        if baseline not in BASELINES:
-            raise ValueError(f"unknown baseline tracker '{baseline}'; valid: {', '.join(BASELINES)}")
+        build_baseline(baseline)  # an unknown name fails here, not at the first tracklet
         return lambda: build_baseline(baseline)
     test_cfg = cfg.get('TEST', {})
     mode = template_mode or test_cfg.get('TEMPLATE_MODE', 'first_and_previous')

@@ -17,9 +17,6 @@ next scan is looked at, and learns from the box finally chosen:
 """
 import numpy as np
 
-MOTION_MODELS = ('none', 'constant_velocity')
-
-
 class Stationary:
     """The box stays where it was."""
 
@@ -59,10 +56,12 @@ class ConstantVelocity:
         self.velocity = self.smoothing * self.velocity + (1.0 - self.smoothing) * step
 
 
+_CLASSES = {'none': Stationary, 'constant_velocity': ConstantVelocity}
+MOTION_MODELS = tuple(_CLASSES)
+
+
 def build_motion_model(name, **kwargs):
     """A fresh motion model by name (see :data:`MOTION_MODELS`)."""
-    if name == 'none':
-        return Stationary(**kwargs)
-    if name == 'constant_velocity':
-        return ConstantVelocity(**kwargs)
-    raise ValueError(f"unknown motion model '{name}'; valid: {', '.join(MOTION_MODELS)}")
+    if name not in _CLASSES:
+        raise ValueError(f"unknown motion model '{name}'; valid: {', '.join(MOTION_MODELS)}")
+    return _CLASSES[name](**kwargs)
