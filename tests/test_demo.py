@@ -5,15 +5,26 @@ import json
 from pcdet_sot.config import ROOT_DIR
 
 
-def test_demo_makes_data_trains_tracks_and_plots(tmp_path):
+import pytest
+
+from pcdet_sot.datasets.synthetic import stamp_path
+
+
+def load_demo():
     spec = importlib.util.spec_from_file_location('pcdet_sot_tools_demo', ROOT_DIR / 'tools' / 'demo.py')
     demo = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(demo)
+    return demo
+
+
+def test_demo_makes_data_trains_tracks_and_plots(tmp_path):
+    demo = load_demo()
     out = tmp_path / 'demo'
     per_class = demo.main(['--data_path', str(tmp_path / 'synthetic'), '--frames', '6', '--classes', 'Pedestrian',
                            '--train', '--epochs', '1', '--max_iters_per_epoch', '2', '--max_tracklets', '3',
                            '--num_plots', '1', '--output_dir', str(out)])
-    assert (tmp_path / 'synthetic' / 'training' / 'label_02' / '0020.txt').is_file()
+    labels = sorted(p.stem for p in (tmp_path / 'synthetic' / 'training' / 'label_02').iterdir())
+    assert labels == [f'{s:04d}' for s in list(range(17)) + [19, 20]]  # train and test splits, no val
     assert set(per_class['Pedestrian']) == {'PillarTrack', 'previous', 'constant_velocity'}
     summary = json.loads((out / 'summary.json').read_text())
     frames = {name: res['summary']['classes']['Pedestrian']['frames']
@@ -22,3 +33,20 @@ def test_demo_makes_data_trains_tracks_and_plots(tmp_path):
     assert summary['checkpoints']['Pedestrian'].endswith('checkpoint_epoch_1.pth')
     pngs = list(out.glob('bev_pedestrian_*.png'))
     assert len(pngs) == 1 and pngs[0].read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_demo_with_shipped_weights_makes_only_the_test_split_and_refuses_stale_data(tmp_path):
+    demo = load_demo()
+    assert demo.shipped_checkpoint(demo.CLASS_CFGS['Pedestrian']).is_file()
+    data, out = tmp_path / 'synthetic', tmp_path / 'demo'
+    args = ['--data_path', str(data), '--frames', '4', '--classes', 'Pedestrian', '--max_tracklets', '2',
+            '--num_plots', '0', '--output_dir', str(out)]
+    demo.main(args)
+    assert sorted(p.stem for p in (data / 'training' / 'label_02').iterdir()) == ['0019', '0020']
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['checkpoints']['Pedestrian'].endswith('checkpoints/synthetic/pillartrack_small_ped.pth')
+    stamp_path(data, 20).unlink()
+    with pytest.raises(RuntimeError, match=r'0020: .*0020.txt has no stamp.*Remove'):
+        demo.main(args)
+    with pytest.raises(RuntimeError, match=r'0019: .*num_frames 4 \(wanted 5\)'):
+        demo.main(args[:2] + ['--frames', '5'] + args[4:])

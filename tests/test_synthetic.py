@@ -6,7 +6,8 @@ import pytest
 
 from pcdet_sot.config import ROOT_DIR
 from pcdet_sot.datasets.kitti import KittiTrackingDataset, read_calib, read_velodyne
-from pcdet_sot.datasets.synthetic import Lidar, LidarSpec, generate_dataset, sequence_inputs
+from pcdet_sot.datasets.synthetic import (GENERATOR_VERSION, Lidar, LidarSpec, generate_dataset, generate_sequences,
+                                         sequence_inputs, stale_sequences, stamp_path)
 from pcdet_sot.datasets.synthetic.labels import occlusion_levels
 from pcdet_sot.datasets.synthetic.scene import Scene
 from pcdet_sot.datasets.synthetic.sensor import HIT_GROUND, HIT_NONE, PRIM_BOX, PRIM_CYLINDER, cast_rays
@@ -260,9 +261,30 @@ def test_generation_is_deterministic(tmp_path):
     for root, seed in ((a, 5), (b, 5), (c, 6)):
         generate_dataset(root, num_sequences=1, num_frames=2, seed=seed)
     files = sorted(p.relative_to(a) for p in a.rglob('*') if p.is_file())
-    assert len(files) == 4
+    assert [f.parts[1] for f in files] == ['calib', 'label_02', 'synthetic', 'velodyne', 'velodyne']
     assert all((a / f).read_bytes() == (b / f).read_bytes() for f in files)
     assert (a / files[-1]).read_bytes() != (c / files[-1]).read_bytes()
+
+
+def test_sequences_made_piecewise_equal_the_whole_and_carry_stamps(tmp_path):
+    whole, piece = tmp_path / 'whole', tmp_path / 'piece'
+    generate_dataset(whole, num_sequences=3, num_frames=2, seed=4)
+    generate_sequences(piece, [2], num_frames=2, seed=4)
+    files = sorted(p.relative_to(piece) for p in piece.rglob('*') if p.is_file())
+    assert len(files) == 5 and all('0002' in str(f) for f in files)
+    assert all((whole / f).read_bytes() == (piece / f).read_bytes() for f in files)
+    assert stale_sequences(whole, [0, 1, 2], num_frames=2, seed=4) == {}
+    assert stale_sequences(piece, [1, 2], num_frames=2, seed=4) == {1: 'absent'}
+    assert 'num_frames 2 (wanted 3)' in stale_sequences(piece, [2], num_frames=3, seed=4)[2]
+    assert 'seed 4 (wanted 5)' in stale_sequences(piece, [2], num_frames=2, seed=5)[2]
+    assert 'another lidar_spec' in stale_sequences(piece, [2], 2, 4, LidarSpec(num_azimuth=100))[2]
+    stamp = stamp_path(piece, 2)
+    stamp.write_text(stamp.read_text().replace(f'"generator_version": {GENERATOR_VERSION}', '"generator_version": 1'))
+    assert f'generator_version 1 (wanted {GENERATOR_VERSION})' in stale_sequences(piece, [2], 2, 4)[2]
+    stamp.unlink()  # what the unstamped generator of version 1 left, or an interrupted write
+    assert 'has no stamp' in stale_sequences(piece, [2], 2, 4)[2]
+    with pytest.raises(ValueError, match='distinct'):
+        generate_sequences(piece, [3, 3], 1)
 
 
 def test_make_synthetic_cli(tmp_path, capsys):

@@ -2,7 +2,8 @@
 
     python tools/demo.py
 
-1. makes the synthetic dataset in ``data/synthetic_kitti`` when it is absent;
+1. makes the synthetic sequences it reads in ``data/synthetic_kitti`` when they are absent
+   (the test split; the train split too when it trains), and refuses stale ones (stamps);
 2. per class (Car, Pedestrian) loads the checkpoint the repository ships in
    ``checkpoints/synthetic/`` (trained with tools/train.py, see docs/benchmarks.md), or, when
    there is none or with ``--train``, trains the small config for a short budget first;
@@ -36,7 +37,7 @@ TRACKERS = ('PillarTrack', 'previous', 'constant_velocity')
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument('--data_path', default='data/synthetic_kitti', help='holds training/ (made when absent)')
+    parser.add_argument('--data_path', default='data/synthetic_kitti', help='holds training/ (the sequences used are made when absent)')
     parser.add_argument('--frames', type=int, default=100, help='frames per sequence when making the data')
     parser.add_argument('--classes', nargs='+', default=list(CLASS_CFGS), choices=list(CLASS_CFGS))
     parser.add_argument('--train', action='store_true', help='train even when a shipped checkpoint exists')
@@ -50,18 +51,35 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
-def ensure_dataset(data_path, num_frames, logger):
-    training = data_path / 'training'
-    if (training / 'label_02').is_dir():
-        logger.info(f'synthetic dataset found: {training}')
-        return
-    from pcdet_sot.datasets.synthetic import generate_dataset
+def split_sequences(cfg_file, mode):
+    """Sequence numbers of the split a config reads in ``mode`` ('train' or 'test')."""
+    data_cfg = cfg_from_yaml_file(cfg_file).DATA_CONFIG
+    return [int(s) for s in data_cfg.SPLITS[data_cfg.DATA_SPLIT[mode]]]
 
-    logger.info(f'making the synthetic KITTI-format dataset in {data_path} (first run only) ...')
+
+def ensure_dataset(data_path, sequences, num_frames, logger):
+    """Make the synthetic sequences the demo reads that are absent; refuse ones made otherwise.
+
+    Only the splits in use are made (the test split with the shipped weights: 2 of 21
+    sequences), and a folder made by another generator version, seed or length is an error
+    rather than data read as if it were current.
+    """
+    from pcdet_sot.datasets.synthetic import generate_sequences, stale_sequences
+
+    stale = stale_sequences(data_path, sorted(sequences), num_frames, seed=0)
+    foreign = {seq: why for seq, why in stale.items() if why != 'absent'}
+    if foreign:
+        raise RuntimeError(f'{data_path} holds synthetic sequences the current generator does not make: '
+                           + '; '.join(f'{seq:04d}: {why}' for seq, why in sorted(foreign.items()))
+                           + f'. Remove {data_path} (the demo remakes what it needs) or pass --data_path DIR.')
+    absent = sorted(stale)
+    if not absent:
+        logger.info(f'synthetic dataset found: {data_path / "training"} (sequences {sorted(sequences)})')
+        return
+    logger.info(f'making synthetic KITTI-format sequences {absent} in {data_path} ...')
     t0 = time.time()
-    # 21 sequences: the standard splits (train 0-16, val 17-18, test 19-20) of the configs
-    generate_dataset(str(data_path), num_sequences=21, num_frames=num_frames, seed=0, progress=True)
-    logger.info(f'dataset ready in {time.time() - t0:.0f} s')
+    generate_sequences(data_path, absent, num_frames=num_frames, seed=0, progress=True)
+    logger.info(f'{len(absent)} sequences ready in {time.time() - t0:.0f} s')
 
 
 def shipped_checkpoint(cfg_file):
@@ -142,13 +160,18 @@ def main(argv=None):
     logger = create_logger(output_dir / 'demo_log.txt')
     data_path = (ROOT_DIR / args.data_path).resolve()
     t_start = time.time()
-    ensure_dataset(data_path, args.frames, logger)
+    must_train = {c: args.train or not shipped_checkpoint(CLASS_CFGS[c]).is_file() for c in args.classes}
+    sequences = set()
+    for category in args.classes:
+        for mode in ('train', 'test') if must_train[category] else ('test',):
+            sequences.update(split_sequences(CLASS_CFGS[category], mode))
+    ensure_dataset(data_path, sequences, args.frames, logger)
 
     per_class, plots, ckpts = {}, [], {}
     for category in args.classes:
         cfg_file = CLASS_CFGS[category]
         ckpt = shipped_checkpoint(cfg_file)
-        if args.train or not ckpt.is_file():
+        if must_train[category]:
             logger.info(f'{category}: ' + ('--train given' if args.train else f'no shipped checkpoint at {ckpt}')
                         + f'; training {args.epochs} x {args.max_iters_per_epoch} iterations (a short budget: '
                           f'far from the numbers of a full run)')

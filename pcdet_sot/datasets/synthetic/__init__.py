@@ -13,9 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from .sensor import Lidar, LidarSpec
+from .stamp import GENERATOR_VERSION, stale_sequences, stamp_path
 from .writer import sequence_inputs, sequence_paths, write_sequence
 
-__all__ = ['generate_dataset', 'sequence_inputs', 'Lidar', 'LidarSpec']
+__all__ = ['generate_dataset', 'generate_sequences', 'stale_sequences', 'stamp_path', 'GENERATOR_VERSION',
+           'sequence_inputs', 'Lidar', 'LidarSpec']
 
 
 def _check_int(name, value, lo, hi):
@@ -26,9 +28,18 @@ def _check_int(name, value, lo, hi):
 
 def generate_dataset(out_dir, num_sequences=21, num_frames=100, seed=0, lidar_spec=None,
                      overwrite=False, progress=False):
-    """Simulate ``num_sequences`` sequences of ``num_frames`` frames (10 Hz) into ``out_dir``.
+    """Simulate sequences ``0 .. num_sequences - 1`` into ``out_dir``; see :func:`generate_sequences`."""
+    num_sequences = _check_int('num_sequences', num_sequences, 1, 10000)
+    return generate_sequences(out_dir, range(num_sequences), num_frames, seed, lidar_spec, overwrite, progress)
 
-    Sequence ``s`` depends only on ``(seed, s, num_frames, lidar_spec)``.
+
+def generate_sequences(out_dir, sequences, num_frames=100, seed=0, lidar_spec=None, overwrite=False,
+                       progress=False):
+    """Simulate the sequences numbered ``sequences``, ``num_frames`` frames (10 Hz) each, into
+    ``out_dir``, each with its stamp (:mod:`.stamp`).
+
+    Sequence ``s`` depends only on ``(seed, s, num_frames, lidar_spec)``, so a dataset can be
+    made piecewise (e.g. the test split first, the train split when it is needed).
 
     Args:
         out_dir: dataset root; files go to ``out_dir/training/...``.
@@ -39,14 +50,16 @@ def generate_dataset(out_dir, num_sequences=21, num_frames=100, seed=0, lidar_sp
         ``{'sequences': n, 'frames': n, 'points_per_frame': mean, 'classes': {name:
         {'tracklets', 'frames', 'tracklets_with_points', 'frames_with_points'}}}``.
     """
-    num_sequences = _check_int('num_sequences', num_sequences, 1, 10000)
+    sequences = [_check_int('sequence number', s, 0, 9999) for s in sequences]
+    if not sequences or len(set(sequences)) != len(sequences):
+        raise ValueError(f'sequences must be distinct and at least one, got {sequences}')
     num_frames = _check_int('num_frames', num_frames, 1, 999999)
     seed = _check_int('seed', seed, 0, 2 ** 63 - 1)
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise NotADirectoryError(f'out_dir {out_dir} exists and is not a directory')
     if not overwrite:
-        for seq in range(num_sequences):
+        for seq in sequences:
             label_file = sequence_paths(out_dir, seq)[1]
             if label_file.exists():
                 raise FileExistsError(f'{label_file} already exists; pass overwrite=True to replace it')
@@ -54,10 +67,10 @@ def generate_dataset(out_dir, num_sequences=21, num_frames=100, seed=0, lidar_sp
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=num_sequences * num_frames, unit='frame', desc='synthetic KITTI')
+        bar = tqdm(total=len(sequences) * num_frames, unit='frame', desc='synthetic KITTI')
     classes, points = {}, []
     try:
-        for seq in range(num_sequences):
+        for seq in sequences:
             stats = write_sequence(out_dir, seq, num_frames, seed, lidar,
                                    on_frame=bar.update if bar is not None else None)
             points += stats['points']
@@ -71,5 +84,5 @@ def generate_dataset(out_dir, num_sequences=21, num_frames=100, seed=0, lidar_sp
     finally:
         if bar is not None:
             bar.close()
-    return {'sequences': num_sequences, 'frames': len(points),
+    return {'sequences': len(sequences), 'frames': len(points),
             'points_per_frame': float(np.mean(points)), 'classes': classes}

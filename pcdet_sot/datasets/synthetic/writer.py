@@ -3,6 +3,7 @@
     OUT/training/velodyne/SSSS/FFFFFF.bin   float32 (N, 4): x, y, z, intensity in [0, 1]
     OUT/training/label_02/SSSS.txt          one line per labelled object and frame
     OUT/training/calib/SSSS.txt             P0-P3, R_rect, Tr_velo_cam, Tr_imu_velo
+    OUT/training/synthetic/SSSS.json        the stamp: generator version, seed, frames, sensor
 """
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import numpy as np
 from .calib import format_calibration, make_calibration
 from .labels import label_lines
 from .scene import Scene
+from .stamp import write_stamp
 
 
 def sequence_paths(root, seq):
@@ -29,7 +31,7 @@ def sequence_inputs(seed, seq, num_frames, lidar):
 
 
 def write_sequence(root, seq, num_frames, seed, lidar, on_frame=None):
-    """Simulate and write sequence ``seq``.
+    """Simulate and write sequence ``seq``; its stamp is written last.
 
     Args:
         seed: the dataset seed. lidar: a :class:`~.sensor.Lidar`.
@@ -62,4 +64,5 @@ def write_sequence(root, seq, num_frames, seed, lidar, on_frame=None):
         if on_frame is not None:
             on_frame()
     label_file.write_text(''.join(line + '\n' for line in lines))
+    write_stamp(root, seq, seed, num_frames, lidar.spec)
     return {'tracks': tracks, 'points': n_points}

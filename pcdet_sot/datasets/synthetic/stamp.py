@@ -1,0 +1,65 @@
+"""Per-sequence stamps: which generator version, seed, length and sensor made a sequence.
+
+A generated sequence ``SSSS`` gets ``training/synthetic/SSSS.json``, written after its scans
+and labels, so an interrupted write leaves no stamp. Anything that needs "the data the current
+generator makes" (the demo, the numbers in docs/benchmarks.md) checks the stamps instead of
+trusting that a folder with ``label_02/`` in it is current.
+"""
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+# Bump whenever a change alters what a (seed, sequence, frames) triple produces. Version 1 is
+# the unstamped generator of the first session, whose worlds differ from today's.
+GENERATOR_VERSION = 2
+
+
+def stamp_path(root, seq):
+    return Path(root) / 'training' / 'synthetic' / f'{seq:04d}.json'
+
+
+def stamp_contents(seed, num_frames, lidar_spec):
+    spec = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+            for k, v in dataclasses.asdict(lidar_spec).items()}
+    return {'generator_version': GENERATOR_VERSION, 'seed': int(seed), 'num_frames': int(num_frames),
+            'lidar_spec': spec}
+
+
+def write_stamp(root, seq, seed, num_frames, lidar_spec):
+    path = stamp_path(root, seq)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix('.json.tmp')
+    tmp.write_text(json.dumps(stamp_contents(seed, num_frames, lidar_spec), indent=1))
+    tmp.replace(path)
+
+
+def stale_sequences(root, sequences, num_frames=100, seed=0, lidar_spec=None):
+    """Sequences under ``root`` that are not what the current generator makes.
+
+    Returns:
+        ``{seq: reason}``; ``reason`` is ``'absent'`` when the sequence has no label file
+        (nothing to lose by writing it), otherwise a sentence saying what differs.
+    """
+    from .sensor import LidarSpec
+    from .writer import sequence_paths
+
+    want = stamp_contents(seed, num_frames, lidar_spec if lidar_spec is not None else LidarSpec())
+    stale = {}
+    for seq in sequences:
+        path = stamp_path(root, seq)
+        if not path.is_file():
+            stale[seq] = ('absent' if not sequence_paths(root, seq)[1].exists() else
+                          f'{sequence_paths(root, seq)[1]} has no stamp {path} (made before generator '
+                          f'version {GENERATOR_VERSION}, or its writing was interrupted)')
+            continue
+        try:
+            have = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f'{path}: not a JSON stamp ({err})') from err
+        diff = [f'{key} {have.get(key)!r} (wanted {want[key]!r})' for key in want if have.get(key) != want[key]]
+        if diff:
+            stale[seq] = f'{path}: ' + ', '.join(d if not d.startswith('lidar_spec') else 'another lidar_spec'
+                                                 for d in diff)
+    return stale
