@@ -63,8 +63,19 @@ def test_init_dist_pytorch_names_missing_variables(monkeypatch):
         common_utils.init_dist_pytorch()
 
 
+def test_dist_scripts_print_usage_without_arguments():
+    import subprocess
+
+    from pcdet_sot.config import ROOT_DIR
+
+    for tool in ('train', 'test'):
+        res = subprocess.run(['bash', str(ROOT_DIR / 'tools' / 'scripts' / f'dist_{tool}.sh')],
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2 and 'usage:' in res.stderr and 'NUM_PROCESSES' in res.stderr
+
+
 def test_torchrun_train_and_eval_with_two_cpu_processes(tmp_path):
-    """DDP training (gloo) for a few iterations, then a 2-process evaluation of 3 tracklets
+    """tools/scripts/dist_{train,test}.sh: DDP training (gloo) for a few iterations, then a 2-process evaluation of 3 tracklets
     (uneven shards 2 + 1) equals the single-process evaluation record for record, the
     network's per-frame foreground scores included."""
     import subprocess
@@ -77,13 +88,11 @@ def test_torchrun_train_and_eval_with_two_cpu_processes(tmp_path):
     _, cfg_file = make_tiny_dataset(tmp_path)
     out = tmp_path / 'output'
     env = dict(os.environ, OMP_NUM_THREADS='1')
-    torchrun = [sys.executable, '-m', 'torch.distributed.run', '--nproc_per_node', '2',
-                '--master_addr', '127.0.0.1']
+    scripts = ROOT_DIR / 'tools' / 'scripts'
     common = ['--cfg_file', str(cfg_file), '--output_root', str(out)]
-    subprocess.run(torchrun + ['--master_port', str(_free_port()), str(ROOT_DIR / 'tools' / 'train.py'),
-                               '--launcher', 'pytorch', *common, '--workers', '0', '--epochs', '1',
-                               '--max_iters_per_epoch', '2', '--batch_size', '4', '--fix_random_seed'],
-                   check=True, env=env, cwd=tmp_path, timeout=300)
+    subprocess.run(['bash', str(scripts / 'dist_train.sh'), '2', *common, '--workers', '0', '--epochs', '1',
+                    '--max_iters_per_epoch', '2', '--batch_size', '4', '--fix_random_seed'],
+                   check=True, env=dict(env, PORT=str(_free_port())), cwd=tmp_path, timeout=300)
     run_dir = out / 'tiny_models' / 'tiny_car' / 'default'
     ckpt = run_dir / 'ckpt' / 'checkpoint_epoch_1.pth'
     state = ck.load_checkpoint(ckpt)
@@ -92,9 +101,8 @@ def test_torchrun_train_and_eval_with_two_cpu_processes(tmp_path):
     assert 'processes: 2, batch size per process: 2' in log
 
     flags = [*common, '--ckpt', str(ckpt), '--max_tracklets', '3']
-    subprocess.run(torchrun + ['--master_port', str(_free_port()), str(ROOT_DIR / 'tools' / 'test.py'),
-                               '--launcher', 'pytorch', *flags, '--eval_tag', 'dist'],
-                   check=True, env=env, cwd=tmp_path, timeout=300)
+    subprocess.run(['bash', str(scripts / 'dist_test.sh'), '2', *flags, '--eval_tag', 'dist'],
+                   check=True, env=dict(env, PORT=str(_free_port())), cwd=tmp_path, timeout=300)
     subprocess.run([sys.executable, str(ROOT_DIR / 'tools' / 'test.py'), *flags, '--eval_tag', 'single'],
                    check=True, env=env, cwd=tmp_path, timeout=300)
     eval_dir = run_dir / 'eval' / 'epoch_1' / 'test'

@@ -11,7 +11,6 @@ frame, see ``pcdet_sot/tracking/evaluator.py``) and ``summary.json`` under
 """
 import argparse
 import copy
-import datetime
 import json
 import sys
 from pathlib import Path
@@ -111,15 +110,9 @@ def main(argv=None):
     rank, world_size = common_utils.get_dist_info()
     common_utils.set_random_seed(0)
 
-    output_root = Path(args.output_root) if args.output_root else Path(cfg.ROOT_DIR) / 'output'
-    output_dir = output_root / cfg.EXP_GROUP_PATH / cfg.TAG / args.extra_tag
+    output_dir, logger = common_utils.open_run_dir(cfg, args.extra_tag, 'eval/log_eval_{}.txt', args.output_root,
+                                                   rank=rank)
     eval_root = output_dir / 'eval'
-    if rank == 0:
-        eval_root.mkdir(parents=True, exist_ok=True)
-    common_utils.barrier()
-    log_file = eval_root / f"log_eval_{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}.txt"
-    logger = common_utils.create_logger(log_file, rank=rank)
-    logger.info(f"command: {' '.join([sys.executable] + sys.argv)}")
     log_config_to_file(cfg, logger=logger)
 
     test_set, _, _ = build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, workers=0, training=False,

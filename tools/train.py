@@ -9,7 +9,6 @@ resumes from the newest readable one (model, optimizer, LR schedule).
 """
 import argparse
 import copy
-import datetime
 import os
 import sys
 from pathlib import Path
@@ -80,15 +79,9 @@ def main(argv=None):
     if args.fix_random_seed:
         common_utils.set_random_seed(args.seed + rank)
 
-    output_root = Path(args.output_root) if args.output_root else Path(cfg.ROOT_DIR) / 'output'
-    output_dir = output_root / cfg.EXP_GROUP_PATH / cfg.TAG / args.extra_tag
+    output_dir, logger = common_utils.open_run_dir(cfg, args.extra_tag, 'train_{}.log', args.output_root,
+                                                   subdirs=('ckpt',), rank=rank)
     ckpt_dir = output_dir / 'ckpt'
-    if rank == 0:
-        ckpt_dir.mkdir(parents=True, exist_ok=True)
-    common_utils.barrier()
-    log_file = output_dir / f"train_{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}.log"
-    logger = common_utils.create_logger(log_file, rank=rank)
-    logger.info(f"command: {' '.join([sys.executable] + sys.argv)}")
     logger.info(f'processes: {world_size}, batch size per process: {batch_size}, epochs: {epochs}')
     for key, val in vars(args).items():
         logger.info(f'{key:20s} {val}')

@@ -36,6 +36,31 @@ def create_logger(log_file=None, rank=0, log_level=logging.INFO, name='pcdet_sot
     return logger
 
 
+def open_run_dir(cfg, extra_tag, log_name, output_root=None, subdirs=(), rank=0):
+    """The run folder ``<output_root>/<EXP_GROUP_PATH>/<TAG>/<extra_tag>/`` of OpenPCDet.
+
+    Rank 0 makes it with ``subdirs`` and the log's folder; every rank waits for that, then gets
+    a logger writing ``<run>/<log_name>`` (``{}`` in it becomes the date-time), whose first
+    line is the command line.
+
+    Returns:
+        ``(run folder, logger)``.
+    """
+    import datetime
+    from pathlib import Path
+
+    output_root = Path(output_root) if output_root else Path(cfg.ROOT_DIR) / 'output'
+    run_dir = output_root / cfg.EXP_GROUP_PATH / cfg.TAG / extra_tag
+    log_file = run_dir / log_name.format(datetime.datetime.now().strftime('%Y%m%d-%H%M%S'))
+    if rank == 0:
+        for folder in (log_file.parent, *(run_dir / d for d in subdirs)):
+            folder.mkdir(parents=True, exist_ok=True)
+    barrier()
+    logger = create_logger(log_file, rank=rank)
+    logger.info(f"command: {' '.join([sys.executable] + sys.argv)}")
+    return run_dir, logger
+
+
 def set_random_seed(seed, deterministic=True):
     """Seed python, numpy and torch; with ``deterministic`` also ask torch for fixed kernels."""
     random.seed(seed)
