@@ -271,6 +271,24 @@ def gemm_dtype(variant):
     return 'int8' if 'int8' in variant else 'bfloat16' if 'bf16' in variant else 'float32'
 
 
+def goal_bounds(a, b, variants, gflops, gemm, threads, ms):
+    """What the measured work and GEMM peaks allow, whatever the implementation."""
+    reached = [100 * gflops[k] / (ms[k] / 1e3) / gemm[(gemm_dtype(k[1]), threads)] for k in ms]
+    ref = 'reference' if (a, 'reference') in gflops else next(v for v in variants if (a, v) in gflops)
+    work_a, work_b = gflops[(a, ref)], gflops[(b, ref)]
+    need = 30 * work_a
+    peaks = ', '.join(f"{100 * need / gemm[(dt, threads)]:.0f}% of the {name} peak"
+                      for dt, name in (('float32', 'fp32'), ('bfloat16', 'bf16'), ('int8', 'int8')))
+    return (f'Bounds from the work itself ({ref}, {threads} thread(s)): {short(a)} does {work_a:.2f} GFLOP per frame and '
+            f'{short(b)} {work_b:.2f}, a GFLOP ratio of {work_b / work_a:.2f}x, because the two share the neck and the '
+            f'head and the head is most of the work. On a CPU that runs near its GEMM throughput the FPS ratio '
+            f'tends to the GFLOP ratio; the paper\'s 1.48x comes from a GPU bound by per-kernel latency (SMAT has '
+            f'more, smaller layers), so a faster CPU path moves the ratio away from 1.45x, not towards it. '
+            f'30 FPS means {need:.0f} GFLOP/s sustained over the whole network: {peaks} (the best square GEMMs '
+            f'measured above), against {min(reached):.0f}-{max(reached):.0f}% of their own peak reached by the variants '
+            f'at {threads} thread(s).')
+
+
 def block_tables(entries, gemm, threads, gflops, device):
     ms = {(e.config, e.variant): 1e3 * float(np.median(e.times)) for e in entries}
     lines = ['| config | variant | template mode | ms / frame | FPS | speed-up vs reference | '
@@ -291,7 +309,8 @@ def block_tables(entries, gemm, threads, gflops, device):
         a, b = cfgs
         for v in dict.fromkeys(e.variant for e in entries):
             if (a, v) in ms and (b, v) in ms:
-                ratio_lines.append(f'{v}: {ms[(b, v)] / ms[(a, v)]:.2f}x')
+                ratio_lines.append(f'{v}: {ms[(b, v)] / ms[(a, v)]:.2f}x '
+                                   f'(GFLOP ratio {gflops[(b, v)] / gflops[(a, v)]:.2f}x)')
     stage_lines = []
     if device.type == 'cpu':
         stage_lines = ['| config | variant | ' + ' | '.join(STAGE_TITLES) + ' | total |',
@@ -358,6 +377,7 @@ def main():
             profiles = {e.variant: profile_table(e, points_of[e.config], args.profile) for e in entries
                         if e.config == args.configs[0] and e.variant in ('reference', 'fast')}
         summary[threads] = ms
+        flops_of = gflops
         print(f'--- {threads} thread(s)\n{table}\nPillarTrack / SMAT speed: {"; ".join(ratios)}\n{stages}\n')
     load_end = os.getloadavg()[0]
     parity = parity_table(configs, variants, points_box_of, args.parity_pairs) if args.parity_pairs else ''
@@ -375,6 +395,7 @@ def main():
         goal_lines.append(f'- {threads} thread(s): {short(a)} / {short(b)} FPS ratio at most {speed:.2f}x over the '
                           f'variants (goal >= 1.45x); {short(a)} fastest in template mode {FP}: '
                           f'{1e3 / best_ms:.1f} FPS ({best}; goal >= 30 FPS)')
+    goal_lines.append('\n' + goal_bounds(a, b, variants, flops_of, gemm, max(args.threads), summary[max(args.threads)]))
     scan = f'`velodyne/{args.seq}/{args.frame:06d}.bin` of `{args.root}` ({len(points_of[a])} points)'
     load = (f'1-min load average {load_start:.1f} before the start and {load_end:.1f} at the end (this benchmark '
             f'included), {os.cpu_count()} cores.')
