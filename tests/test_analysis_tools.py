@@ -74,7 +74,7 @@ def test_ablation_trains_each_variant_and_tabulates(run):
         assert sum(k.startswith('backbone_2d.stages.0.') and k.endswith('norm1.weight') for k in state) == depths[0]
         # the table's scores are tools/test.py's summary of that checkpoint
         summary = json.loads((run['out'] / 'tiny_models' / 'tiny_car' / f'ablate_{name}' / 'eval' / 'epoch_1' /
-                              'test' / 'default' / 'summary.json').read_text())
+                              'test' / 'ablate' / 'summary.json').read_text())
         assert summary['summary']['mean_by_frame']['success'] == pytest.approx(row['success'])
         # the run's variant.yaml is the config plus the overrides
         variant_cfg = cfg_from_yaml_file(row['cfg_file'])

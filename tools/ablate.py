@@ -13,7 +13,7 @@ paper's: depths [1,1,1,1], [2,1,1,1], [3,1,1,1], [4,1,1,1], [3,4,6,3] with PFE, 
 [3,4,6,3], [3,1,1,1] with PE-PFE.
 
 Per variant: backbone MACs of one BEV map (``tools/count_flops.py``'s ``model_cost``), training
-with ``tools/train.py`` (``--epochs`` x at most ``--iters`` iterations, seed fixed; run folder
+with ``tools/train.py`` in a process of its own (``--epochs`` x at most ``--iters`` iterations, seed fixed; run folder
 ``<output_root>/<cfg group>/<cfg name>/<prefix>_<variant>``, so a rerun resumes or reuses it),
 then one-pass evaluation of the last checkpoint with ``tools/test.py``. The run folder gets
 ``variant.yaml`` (the config plus the variant's overrides) for using its checkpoints with the
@@ -22,6 +22,7 @@ other tools. Writes ``ablation.md`` and ``ablation.json`` under ``--output_dir``
 import argparse
 import importlib.util
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -109,44 +110,49 @@ def write_variant_cfg(path, cfg_file, overrides):
     return Path(path)
 
 
-def run_variant(args, spec, tools):
+def run_variant(args, spec, count_flops):
     """Cost, then (unless ``--macs_only``) training and evaluation of one variant: its table row."""
     common = list(args.set_cfgs or [])
     overrides = common + spec['overrides']
     cfg = variant_cfg(args.cfg_file, [], overrides)
-    cost = tools['count_flops'].model_cost(cfg)
+    cost = count_flops.model_cost(cfg)
     row = {'variant': spec['name'], 'depths': spec['depths'], 'vfe': spec['vfe'],
            'params_m': cost['params']['total'] / 1e6, 'backbone_gmacs_per_map': cost['backbone_per_map'] / 1e9,
            'total_gmacs': cost['macs']['total'] / 1e9, 'grid': cost['grid']}
     if args.macs_only:
         return row
     tag = f"{args.prefix}_{spec['name']}"
-    flags = ['--cfg_file', str(args.cfg_file), '--extra_tag', tag, '--workers', str(args.workers),
-             '--fix_random_seed', '--max_ckpt_save_num', '1']
+    flags = ['--cfg_file', str(args.cfg_file), '--extra_tag', tag]
     if args.output_root:
         flags += ['--output_root', str(args.output_root)]
-    train_flags = list(flags)
+    train_flags = flags + ['--workers', str(args.workers), '--fix_random_seed', '--max_ckpt_save_num', '1']
     for flag, value in (('--epochs', args.epochs), ('--max_iters_per_epoch', args.iters),
                         ('--batch_size', args.batch_size)):
         if value is not None:
             train_flags += [flag, str(value)]
-    _, run_dir = tools['train'].main(train_flags + ['--set'] + overrides)
-    ckpt = ckpt_utils.find_latest_checkpoint(Path(run_dir) / 'ckpt')
+    run_tool('train', train_flags + ['--set'] + overrides)
+    run_dir = (Path(args.output_root) if args.output_root else ROOT_DIR / 'output') / cfg.EXP_GROUP_PATH / cfg.TAG / tag
+    ckpt = ckpt_utils.find_latest_checkpoint(run_dir / 'ckpt')
     if ckpt is None:
         raise FileNotFoundError(f"variant {spec['name']}: training left no checkpoint in {run_dir}/ckpt")
-    row['cfg_file'] = str(write_variant_cfg(Path(run_dir) / 'variant.yaml', args.cfg_file, overrides))
-    test_flags = ['--cfg_file', str(args.cfg_file), '--extra_tag', tag, '--ckpt', str(ckpt),
-                  '--batch_size', str(args.eval_batch_size)]
-    if args.output_root:
-        test_flags += ['--output_root', str(args.output_root)]
+    row['cfg_file'] = str(write_variant_cfg(run_dir / 'variant.yaml', args.cfg_file, overrides))
+    test_flags = flags + ['--ckpt', str(ckpt), '--batch_size', str(args.eval_batch_size), '--eval_tag', 'ablate']
     if args.max_tracklets:
         test_flags += ['--max_tracklets', str(args.max_tracklets)]
-    results = tools['test'].main(test_flags + ['--set'] + overrides)
-    (result,) = results.values()
+    run_tool('test', test_flags + ['--set'] + overrides)
+    epoch = ckpt_utils.checkpoint_epoch(ckpt)
+    split = cfg.DATA_CONFIG.get('DATA_SPLIT', {}).get('test', 'test')
+    result = json.loads((run_dir / 'eval' / f'epoch_{epoch}' / split / 'ablate' / 'summary.json').read_text())
     by_frame = result['summary']['mean_by_frame']
     row.update(success=by_frame['success'], precision=by_frame['precision'], frames=by_frame['frames'],
-               tracklets=result['tracklets'], epoch=ckpt_utils.checkpoint_epoch(ckpt), ckpt=str(ckpt))
+               tracklets=result['tracklets'], epoch=epoch, ckpt=str(ckpt))
     return row
+
+
+def run_tool(name, flags):
+    """tools/<name>.py in a process of its own: run in one process, every variant after the first
+    trained 10-40x slower (a thread left busy by the previous run; docs/analysis.md)."""
+    subprocess.run([sys.executable, str(Path(__file__).resolve().parent / f'{name}.py'), *flags], check=True)
 
 
 def format_markdown(rows):
@@ -164,10 +170,8 @@ def format_markdown(rows):
 
 def main(argv=None):
     args = parse_args(argv)
-    tools = {'count_flops': load_tool('count_flops')}
-    if not args.macs_only:
-        tools.update(train=load_tool('train'), test=load_tool('test'))
-    rows = [run_variant(args, spec, tools) for spec in args.variant_specs]
+    count_flops = load_tool('count_flops')
+    rows = [run_variant(args, spec, count_flops) for spec in args.variant_specs]
     root = Path(args.output_root) if args.output_root else ROOT_DIR / 'output'
     out = Path(args.output_dir) if args.output_dir else root / 'ablation' / Path(args.cfg_file).stem
     out.mkdir(parents=True, exist_ok=True)
