@@ -1,11 +1,12 @@
 """The one benchmark-section writer that every tools/bench_*.py uses."""
+import datetime
 import importlib.util
 import re
 from pathlib import Path
 
 import pytest
 
-from pcdet_sot.utils.bench_report import BENCH_FILE, cpu_model, replace_section, write_section
+from pcdet_sot.utils.bench_report import BENCH_FILE, DATE, cpu_model, publish, replace_section, write_section
 
 REPO = Path(__file__).resolve().parent.parent
 DOC = """# Benchmarks
@@ -80,3 +81,15 @@ def test_bench_tools_use_the_shared_writer(tool):
 
 def test_cpu_model_is_a_name():
     assert isinstance(cpu_model(), str) and cpu_model()
+
+
+def test_publish_prints_and_writes_only_when_asked(tmp_path, capsys):
+    bench = tmp_path / 'benchmarks.md'
+    publish('## Speed (tools/bench_x.py)', 'body one\n', write=False, bench_file=bench)
+    assert not bench.exists() and 'body one' in capsys.readouterr().out
+    publish('## Speed (tools/bench_x.py)', 'body two\n', write=True, bench_file=bench)
+    assert bench.read_text() == '# Benchmarks\n\n## Speed (tools/bench_x.py)\n\nbody two\n'
+
+
+def test_the_date_is_the_day_of_the_run():
+    assert DATE == datetime.date.today().isoformat()

@@ -22,7 +22,7 @@ import numpy as np
 from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
 from pcdet_sot.datasets import KittiTrackingDataset, SOTDatasetTemplate
 from pcdet_sot.datasets.kitti import read_velodyne
-from pcdet_sot.utils.bench_report import BENCH_FILE, DATE, cpu_model, write_section
+from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, publish
 
 SECTION = '## Data preparation (tools/bench_data.py)'
 DEFAULT_ROOT = Path(os.environ.get('PCDET_SOT_SHARED_DATA', ROOT_DIR.parent / 'shared' / 'data')) / \
@@ -85,7 +85,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--runs', type=int, default=300)
     parser.add_argument('--root', type=Path, default=DEFAULT_ROOT, help='KITTI tracking training folder')
-    parser.add_argument('--no-write', action='store_true', help='print only, leave docs/benchmarks.md alone')
+    add_no_write_flag(parser)
     args = parser.parse_args()
     if hasattr(os, 'sched_setaffinity'):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -121,10 +121,7 @@ Goal: <= 3 ms per frame for the 123k-point scan.
 
 Machine: {cpu_model()}, {os.cpu_count()} cores (1 used), numba {numba.__version__}, numpy {np.__version__}.
 Command: `python tools/bench_data.py --runs {args.runs}`. Date: {DATE}."""
-    print(body)
-    if not args.no_write:
-        write_section(SECTION, body)
-        print(f'\nwritten to {BENCH_FILE}')
+    publish(SECTION, body, write=not args.no_write)
 
 
 if __name__ == '__main__':

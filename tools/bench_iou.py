@@ -14,7 +14,7 @@ import time
 import numba
 import numpy as np
 
-from pcdet_sot.utils.bench_report import BENCH_FILE, DATE, cpu_model, write_section
+from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, publish
 from pcdet_sot.utils.iou3d import boxes_iou3d
 
 SECTION = '## 3D IoU (tools/bench_iou.py)'
@@ -51,7 +51,7 @@ def main():
     parser.add_argument('--pairs', type=int, default=100_000)
     parser.add_argument('--runs', type=int, default=7)
     parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--no-write', action='store_true', help='do not update docs/benchmarks.md')
+    add_no_write_flag(parser)
     args = parser.parse_args()
 
     numba.set_num_threads(1)
@@ -65,8 +65,6 @@ def main():
         print(f'{name:12s} {args.pairs} pairs ({nonzero:.0%} overlapping): median {seconds * 1e3:.2f} ms '
               f'-> {args.pairs / seconds / 1e6:.2f} M pairs/s (1 thread)')
 
-    if args.no_write:
-        return
     command = f'python tools/bench_iou.py --pairs {args.pairs} --runs {args.runs}'
     table = '\n'.join(f'| {name} | {nonzero:.0%} | {seconds * 1e3:.2f} | {rate / 1e6:.2f} |'
                       for name, nonzero, seconds, rate in rows)
@@ -82,8 +80,7 @@ always); "uniform": independent boxes in a 20 m x 20 m area (most pairs rejected
 Machine: {cpu_model()}, 2 cores (1 thread used), numba {numba.__version__}, numpy {np.__version__}.
 Command: `{command}`. Date: {DATE}.
 """
-    write_section(SECTION, body)
-    print(f'updated {BENCH_FILE}')
+    publish(SECTION, body, write=not args.no_write)
 
 
 if __name__ == '__main__':

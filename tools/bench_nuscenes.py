@@ -1,13 +1,13 @@
 """Per-keyframe cost of NuScenesTrackingDataset through nuscenes-devkit, one process.
 
-    python tools/bench_nuscenes.py [--runs 200] [--write]
+    python tools/bench_nuscenes.py [--runs 200] [--no-write]
 
 No nuScenes data is needed: the tiny test database (tests/nuscenes_tiny.py) is written to a
 temporary folder and its scans are replaced by 34,720-point ones (the size of a real LIDAR_TOP
 keyframe). Timed per COORDINATE_FRAME: ``get_points`` (read the ``.pcd.bin`` through the
 devkit, checks, and for ``global`` the sensor -> ego -> global transform) and the lazy label
-build of a scene (instance chains + devkit ``Box`` conversion), per annotation. ``--write``
-puts the table in the ``## nuScenes data (tools/bench_nuscenes.py)`` section of
+build of a scene (instance chains + devkit ``Box`` conversion), per annotation. The table goes
+to the ``## nuScenes data (tools/bench_nuscenes.py)`` section of
 docs/benchmarks.md.
 """
 import argparse
@@ -22,7 +22,7 @@ from easydict import EasyDict
 
 from pcdet_sot.config import ROOT_DIR
 from pcdet_sot.datasets.nuscenes import NuScenesTrackingDataset
-from pcdet_sot.utils.bench_report import DATE, cpu_model, write_section
+from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, publish
 
 sys.path.insert(0, str(ROOT_DIR / 'tests'))
 from nuscenes_tiny import VERSION, write_tiny_nuscenes  # noqa: E402
@@ -71,19 +71,17 @@ def section(rows, runs):
     lines += [f'| {f} | {pc:.2f} ({pw:.2f}) | {ac:.0f} ({aw:.0f}) |' for f, pc, pw, ac, aw in rows]
     lines += ['', f'Machine: {cpu_model()}, numpy {np.__version__}, '
                   f'Python {platform.python_version()} (2 shared cores).',
-              f'Command: `python tools/bench_nuscenes.py --runs {runs} --write`. Date: {DATE}.', '']
+              f'Command: `python tools/bench_nuscenes.py --runs {runs}`. Date: {DATE}.', '']
     return '\n'.join(lines)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--runs', type=int, default=200)
-    parser.add_argument('--write', action='store_true', help='update docs/benchmarks.md')
+    add_no_write_flag(parser)
     args = parser.parse_args()
     text = section(bench(args.runs), args.runs)
-    print(f'{SECTION}\n\n{text}')
-    if args.write:
-        write_section(SECTION, text)
+    publish(SECTION, text, write=not args.no_write)
 
 
 if __name__ == '__main__':

@@ -21,7 +21,7 @@ import numpy as np
 
 from pcdet_sot.datasets.synthetic import Lidar, generate_dataset, sequence_inputs
 from pcdet_sot.datasets.synthetic.labels import label_lines
-from pcdet_sot.utils.bench_report import BENCH_FILE, DATE, cpu_model, write_section
+from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, publish
 
 SECTION = '## Synthetic data generation (tools/bench_synthetic.py)'
 STAGES = ('frame', 'scan', 'labels', 'write')
@@ -61,7 +61,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--sequences', type=int, default=3)
     parser.add_argument('--frames', type=int, default=100)
-    parser.add_argument('--no-write', action='store_true', help='print only, leave docs/benchmarks.md alone')
+    add_no_write_flag(parser)
     args = parser.parse_args()
     if hasattr(os, 'sched_setaffinity'):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -91,10 +91,7 @@ Goal: >= 10 frames/s on one core for 120k-point frames.
 
 Machine: {cpu_model()}, {os.cpu_count()} cores (1 used), numba {numba.__version__}, numpy {np.__version__}.
 Command: `python tools/bench_synthetic.py --sequences {args.sequences} --frames {args.frames}`. Date: {DATE}."""
-    print(body)
-    if not args.no_write:
-        write_section(SECTION, body)
-        print(f'\nwritten to {BENCH_FILE}')
+    publish(SECTION, body, write=not args.no_write)
 
 
 if __name__ == '__main__':

@@ -52,7 +52,7 @@ from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
 from pcdet_sot.models.model_utils import flops as _flops  # noqa: F401  (registers the CPU attention formula)
 from pcdet_sot.tracking.builder import build_model, build_processor
 from pcdet_sot.tracking.online_tracker import OnlineTracker
-from pcdet_sot.utils.bench_report import DATE, cpu_flags, cpu_model, write_section
+from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_flags, cpu_model, publish
 
 SECTION = '## Tracker speed (tools/bench_tracker.py)'
 DEFAULT_CONFIGS = ('cfgs/kitti_models/pillartrack_car.yaml', 'cfgs/kitti_models/smat_car.yaml')
@@ -337,7 +337,7 @@ def main():
     parser.add_argument('--parity_pairs', type=int, default=8, help='pairs for the output-difference table (0: none)')
     parser.add_argument('--profile', type=int, default=3,
                         help='frames of torch.profiler on the first config, reference and fast (0: none)')
-    parser.add_argument('--no-write', action='store_true', help='print only, leave docs/benchmarks.md alone')
+    add_no_write_flag(parser)
     args = parser.parse_args()
     device = torch.device(args.device)
     variants = [v for v in args.variants if not (device.type != 'cpu' and VARIANTS[v][0] == 'onnx')]
@@ -458,9 +458,7 @@ Machine: {cpu_model()} ({', '.join(cpu_flags())}), {os.cpu_count()} cores, devic
 {torch.__version__}, onnxruntime {__import__('onnxruntime').__version__}.
 Command: `{env}python {' '.join(sys.argv)}`. Date: {DATE}.""")
     body = '\n'.join(parts)
-    print(body)
-    if not args.no_write:
-        write_section(SECTION, body)
+    publish(SECTION, body, write=not args.no_write)
 
 
 if __name__ == '__main__':

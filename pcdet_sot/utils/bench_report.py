@@ -3,6 +3,7 @@
 Each benchmark owns one ``## <title>`` section; :func:`write_section` replaces that section
 (up to the next ``## `` heading) or appends it, and leaves every other section as it was.
 """
+import datetime
 import platform
 import re
 import subprocess
@@ -10,7 +11,7 @@ import subprocess
 from ..config import ROOT_DIR
 
 BENCH_FILE = ROOT_DIR / 'docs' / 'benchmarks.md'
-DATE = '2026-12-13'
+DATE = datetime.date.today().isoformat()  # the day a benchmark ran, in its section
 
 
 def cpu_model():
@@ -63,3 +64,15 @@ def write_section(heading, body, bench_file=BENCH_FILE):
     bench_file.parent.mkdir(parents=True, exist_ok=True)
     bench_file.write_text(replace_section(text, heading, body))
     return bench_file
+
+
+def add_no_write_flag(parser):
+    parser.add_argument('--no-write', action='store_true', help='print only, leave docs/benchmarks.md alone')
+
+
+def publish(heading, body, write=True, bench_file=BENCH_FILE):
+    """Print a benchmark's section and, with ``write``, put it in ``bench_file``."""
+    print(body)
+    if write:
+        write_section(heading, body, bench_file)
+        print(f'\nwritten to {bench_file}')
