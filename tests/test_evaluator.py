@@ -5,13 +5,12 @@ from pcdet_sot.tracking import evaluator
 from pcdet_sot.tracking.baselines import ConstantVelocityTracker, PreviousBoxTracker, build_baseline
 from pcdet_sot.tracking.metrics import success_auc
 from pcdet_sot.utils.common_utils import merge_results_dist, shard_indices
-from toy_world import ToyFrames, toy_tracklets
+from toy_world import ToyFrames, toy_tracklets, toy_world
 
 
 @pytest.fixture(scope='module')
 def world():
-    frames = ToyFrames(num_sequences=3, objects_per_sequence=3, num_frames=8, seed=3)
-    return frames, toy_tracklets(frames)
+    return toy_world(num_sequences=3, seed=3)
 
 
 def test_one_pass_records_previous_box(world):

@@ -7,13 +7,12 @@ from pcdet_sot.tracking.baselines import ConstantVelocityTracker, PreviousBoxTra
 from pcdet_sot.tracking.perturbation import (MAX_ROTATION, MAX_TRANSLATION, PERTURBATIONS, PerturbedTracklets,
                                              SimilarityTransform, draw_transform, tracklet_rng)
 from pcdet_sot.utils.box_utils import points_in_boxes_mask
-from toy_world import ToyFrames, toy_tracklets
+from toy_world import toy_world
 
 
 @pytest.fixture(scope='module')
 def world():
-    frames = ToyFrames(num_sequences=2, objects_per_sequence=3, num_frames=8, seed=5)
-    return frames, toy_tracklets(frames)
+    return toy_world(num_sequences=2, seed=5)
 
 
 def test_points_inside_the_box_stay_inside_and_outside_stay_outside(world):

@@ -67,3 +67,10 @@ class ToyFrames(FrameDataset):
 
 def toy_tracklets(frames, category='All'):
     return build_tracklets(frames, category)
+
+
+def toy_world(num_sequences, seed, objects_per_sequence=3, num_frames=8):
+    """``(ToyFrames, its tracklets of every category)``."""
+    frames = ToyFrames(num_sequences=num_sequences, objects_per_sequence=objects_per_sequence,
+                       num_frames=num_frames, seed=seed)
+    return frames, toy_tracklets(frames)
