@@ -5,11 +5,6 @@ DATA_CONFIG:
 MODEL:
   _BASE_CONFIG_: small_model_base.yaml
 OPTIMIZATION:
-  BATCH_SIZE_PER_GPU: 8
-  NUM_EPOCHS: 20
-  LR: 0.0005
-  DECAY_STEP_LIST: [16, 19]
+  _BASE_CONFIG_: small_optimization_base.yaml
 TEST:
-  # In the LiDAR frame of the synthetic ego (4-13 m/s) objects move ~0.6 m per scan, mostly the
-  # ego's own motion: search at the constant-velocity guess (docs/benchmarks.md has both models).
-  MOTION_MODEL: constant_velocity
+  _BASE_CONFIG_: small_test_base.yaml
