@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pcdet_sot.config import ROOT_DIR, cfg_from_list, cfg_from_yaml_file, set_experiment_names  # noqa: E402
 from pcdet_sot.utils import checkpoint as ckpt_utils  # noqa: E402
+from pcdet_sot.utils.common_utils import run_dir_of  # noqa: E402
 
 VFE_NAMES = {'PFE': 'PillarVFE', 'PE-PFE': 'PyramidPillarVFE'}
 PAPER_VARIANTS = ('1111:PFE', '2111:PFE', '3111:PFE', '4111:PFE', '3463:PFE', '3463:PE-PFE', '3111:PE-PFE')
@@ -131,7 +132,7 @@ def run_variant(args, spec, count_flops):
         if value is not None:
             train_flags += [flag, str(value)]
     run_tool('train', train_flags + ['--set'] + overrides)
-    run_dir = (Path(args.output_root) if args.output_root else ROOT_DIR / 'output') / cfg.EXP_GROUP_PATH / cfg.TAG / tag
+    run_dir = run_dir_of(cfg, tag, args.output_root)
     ckpt = ckpt_utils.find_latest_checkpoint(run_dir / 'ckpt')
     if ckpt is None:
         raise FileNotFoundError(f"variant {spec['name']}: training left no checkpoint in {run_dir}/ckpt")

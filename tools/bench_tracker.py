@@ -357,7 +357,7 @@ def main():
         processor.crop_search = timer.wrap(processor.crop_search, 'crop')
         processor.prepare_sample = timer.wrap(processor.prepare_sample, 'pillarize')
 
-    blocks, onnx_cache, summary = [], {}, {}
+    blocks, onnx_cache, summary, gflops_of = [], {}, {}, {}
     for threads in args.threads:
         torch.set_num_threads(threads)
         entries = build_entries(configs, variants, threads, points_box_of, timer, device, onnx_cache)
@@ -376,8 +376,7 @@ def main():
         if args.profile and threads == args.threads[0]:
             profiles = {e.variant: profile_table(e, points_of[e.config], args.profile) for e in entries
                         if e.config == args.configs[0] and e.variant in ('reference', 'fast')}
-        summary[threads] = ms
-        flops_of = gflops
+        summary[threads], gflops_of[threads] = ms, gflops
         print(f'--- {threads} thread(s)\n{table}\nPillarTrack / SMAT speed: {"; ".join(ratios)}\n{stages}\n')
     load_end = os.getloadavg()[0]
     parity = parity_table(configs, variants, points_box_of, args.parity_pairs) if args.parity_pairs else ''
@@ -395,7 +394,8 @@ def main():
         goal_lines.append(f'- {threads} thread(s): {short(a)} / {short(b)} FPS ratio at most {speed:.2f}x over the '
                           f'variants (goal >= 1.45x); {short(a)} fastest in template mode {FP}: '
                           f'{1e3 / best_ms:.1f} FPS ({best}; goal >= 30 FPS)')
-    goal_lines.append('\n' + goal_bounds(a, b, variants, flops_of, gemm, max(args.threads), summary[max(args.threads)]))
+    goal_lines.append('\n' + goal_bounds(a, b, variants, gflops_of[max(args.threads)], gemm, max(args.threads),
+                                         summary[max(args.threads)]))
     scan = f'`velodyne/{args.seq}/{args.frame:06d}.bin` of `{args.root}` ({len(points_of[a])} points)'
     load = (f'1-min load average {load_start:.1f} before the start and {load_end:.1f} at the end (this benchmark '
             f'included), {os.cpu_count()} cores.')

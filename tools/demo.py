@@ -27,7 +27,7 @@ from pcdet_sot.tracking import evaluator
 from pcdet_sot.tracking.bev_plot import plot_tracklet_bev
 from pcdet_sot.tracking.builder import build_model, tracker_factory
 from pcdet_sot.utils import checkpoint as ckpt_utils
-from pcdet_sot.utils.common_utils import create_logger, set_random_seed
+from pcdet_sot.utils.common_utils import create_logger, run_dir_of, set_random_seed
 
 CLASS_CFGS = {'Car': 'cfgs/synthetic_models/pillartrack_small_car.yaml',
               'Pedestrian': 'cfgs/synthetic_models/pillartrack_small_ped.yaml'}
@@ -96,7 +96,7 @@ def train_short(cfg_file, data_path, args, output_dir, logger):
     logger.info('training: ' + ' '.join(cmd))
     subprocess.run(cmd, check=True)
     cfg = set_experiment_names(cfg_from_yaml_file(cfg_file), cfg_file)
-    ckpt = ckpt_utils.find_latest_checkpoint(root / cfg.EXP_GROUP_PATH / cfg.TAG / 'demo' / 'ckpt')
+    ckpt = ckpt_utils.find_latest_checkpoint(run_dir_of(cfg, 'demo', root) / 'ckpt')
     if ckpt is None:
         raise RuntimeError(f'training wrote no checkpoint under {root}')
     return ckpt

@@ -4,10 +4,12 @@ Distributed runs are started by ``torchrun`` (``--launcher pytorch``): it sets `
 ``LOCAL_RANK``, ``WORLD_SIZE``, ``MASTER_ADDR`` and ``MASTER_PORT``. The backend is nccl when
 CUDA is available and gloo otherwise, so the same command works on a CPU-only machine.
 """
+import datetime
 import logging
 import os
 import random
 import sys
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -36,8 +38,15 @@ def create_logger(log_file=None, rank=0, log_level=logging.INFO, name='pcdet_sot
     return logger
 
 
+def run_dir_of(cfg, extra_tag, output_root=None):
+    """The run folder ``<output_root>/<EXP_GROUP_PATH>/<TAG>/<extra_tag>/`` of OpenPCDet
+    (``output_root`` default: ``<repo>/output``)."""
+    output_root = Path(output_root) if output_root else Path(cfg.ROOT_DIR) / 'output'
+    return output_root / cfg.EXP_GROUP_PATH / cfg.TAG / extra_tag
+
+
 def open_run_dir(cfg, extra_tag, log_name, output_root=None, subdirs=(), rank=0):
-    """The run folder ``<output_root>/<EXP_GROUP_PATH>/<TAG>/<extra_tag>/`` of OpenPCDet.
+    """Open the run folder (:func:`run_dir_of`) of a training or evaluation.
 
     Rank 0 makes it with ``subdirs`` and the log's folder; every rank waits for that, then gets
     a logger writing ``<run>/<log_name>`` (``{}`` in it becomes the date-time), whose first
@@ -46,11 +55,7 @@ def open_run_dir(cfg, extra_tag, log_name, output_root=None, subdirs=(), rank=0)
     Returns:
         ``(run folder, logger)``.
     """
-    import datetime
-    from pathlib import Path
-
-    output_root = Path(output_root) if output_root else Path(cfg.ROOT_DIR) / 'output'
-    run_dir = output_root / cfg.EXP_GROUP_PATH / cfg.TAG / extra_tag
+    run_dir = run_dir_of(cfg, extra_tag, output_root)
     log_file = run_dir / log_name.format(datetime.datetime.now().strftime('%Y%m%d-%H%M%S'))
     if rank == 0:
         for folder in (log_file.parent, *(run_dir / d for d in subdirs)):

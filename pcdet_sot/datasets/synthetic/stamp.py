@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .sensor import LidarSpec
+
 # Bump whenever a change alters what a (seed, sequence, frames) triple produces. Version 1 is
 # the unstamped generator of the first session, whose worlds differ from today's.
 GENERATOR_VERSION = 2
@@ -42,16 +44,16 @@ def stale_sequences(root, sequences, num_frames=100, seed=0, lidar_spec=None):
         ``{seq: reason}``; ``reason`` is ``'absent'`` when the sequence has no label file
         (nothing to lose by writing it), otherwise a sentence saying what differs.
     """
-    from .sensor import LidarSpec
-    from .writer import sequence_paths
+    from .writer import sequence_paths  # writer imports this module for write_stamp
 
     want = stamp_contents(seed, num_frames, lidar_spec if lidar_spec is not None else LidarSpec())
     stale = {}
     for seq in sequences:
         path = stamp_path(root, seq)
         if not path.is_file():
-            stale[seq] = ('absent' if not sequence_paths(root, seq)[1].exists() else
-                          f'{sequence_paths(root, seq)[1]} has no stamp {path} (made before generator '
+            label_file = sequence_paths(root, seq)[1]
+            stale[seq] = ('absent' if not label_file.exists() else
+                          f'{label_file} has no stamp {path} (made before generator '
                           f'version {GENERATOR_VERSION}, or its writing was interrupted)')
             continue
         try:
