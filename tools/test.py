@@ -22,6 +22,7 @@ from pcdet_sot.config import cfg_from_list, cfg_from_yaml_file, log_config_to_fi
 from pcdet_sot.datasets import build_dataloader
 from pcdet_sot.tracking import evaluator
 from pcdet_sot.tracking.baselines import BASELINES
+from pcdet_sot.tracking.bootstrap import format_intervals
 from pcdet_sot.tracking.builder import build_model, tracker_factory
 from pcdet_sot.tracking.metrics import format_table
 from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES
@@ -82,7 +83,7 @@ def evaluate_one(args, cfg, test_set, tracklets, split, eval_dir, logger, ckpt=N
                                                   batch_size=args.batch_size, logger=logger)
     counts = evaluator.fallback_counts(records)
     logger.info(f"{args.tracker}{' ' + str(ckpt) if ckpt else ''} on {test_set.category} "
-                f"({len(tracklets)} tracklets):\n{format_table(summary)}")
+                f"({len(tracklets)} tracklets):\n{format_table(summary)}\n{format_intervals(summary)}")
     logger.info(f'frame status counts: {counts}')
     if args.infer_time and timing.get('fps'):
         logger.info(f"tracking speed: {timing['fps']:.1f} frames/s on rank {rank} "

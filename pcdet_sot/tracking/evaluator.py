@@ -26,6 +26,7 @@ import numpy as np
 import tqdm
 
 from ..utils.common_utils import get_dist_info, merge_results_dist, shard_indices
+from .bootstrap import add_intervals
 from .metrics import TrackingMetrics, frame_errors
 from .online_tracker import OnlineTracker, track_batch
 
@@ -141,7 +142,9 @@ def evaluate(make_tracker, frame_dataset, tracklets, class_names=(), batch_size=
     """One-pass evaluation, sharded across ranks when torch.distributed is initialised.
 
     Returns ``(records, summary, timing)`` on every rank: all records of all tracklets in
-    single-process order, :func:`summarize_records` of them, and ``timing`` with this rank's
+    single-process order, :func:`summarize_records` of them with the 95% bootstrap intervals of
+    :func:`~.bootstrap.add_intervals` (``success_interval`` / ``precision_interval`` per class and
+    by frame), and ``timing`` with this rank's
     ``track_seconds`` / ``track_frames`` / ``fps`` (frames per second inside ``track``).
     """
     rank, world_size = get_dist_info()
@@ -153,7 +156,7 @@ def evaluate(make_tracker, frame_dataset, tracklets, class_names=(), batch_size=
     expected = sum(len(t) for t in tracklets)
     if len(records) != expected:
         raise RuntimeError(f'evaluation produced {len(records)} frame records, expected {expected}')
-    summary = summarize_records(records, class_names)
+    summary = add_intervals(summarize_records(records, class_names), records)
     timing['fps'] = (timing['track_frames'] / timing['track_seconds']) if timing.get('track_seconds') else None
     if logger is not None:
         logger.info(f'tracked {len(tracklets)} tracklets, {expected} frames'

@@ -10,6 +10,13 @@ import numpy as np
 from .sensor import PRIM_BOX, PRIM_CYLINDER
 
 CLASSES = ('Car', 'Van', 'Pedestrian', 'Cyclist')
+# what a KITTI label type is drawn as (the KITTI replay): trucks and trams as tall vans, sitting
+# persons as pedestrians, Misc as a plain box
+KITTI_SHAPES = {'Car': 'Car', 'Van': 'Van', 'Truck': 'Van', 'Tram': 'Van', 'Pedestrian': 'Pedestrian',
+                'Person': 'Pedestrian', 'Person_sitting': 'Pedestrian', 'Cyclist': 'Cyclist', 'Misc': 'Misc'}
+# the smallest (l, w, h) each shape can be built in; a smaller label box gets the shape of this size
+SHAPE_MIN_SIZE = {'Car': (1.0, 0.6, 0.6), 'Van': (1.0, 0.6, 0.6), 'Pedestrian': (0.3, 0.3, 0.6),
+                  'Cyclist': (0.8, 0.3, 0.8), 'Misc': (0.1, 0.1, 0.1)}
 BOX_MARGIN = 0.05  # metres between the shape and its label box
 # label-box size (l, w, h): mean and spread, from the KITTI tracking labels' statistics
 SIZE_MEAN = {'Car': (3.9, 1.6, 1.5), 'Van': (5.0, 1.9, 2.2),
@@ -105,8 +112,10 @@ def object_template(cls, size, rng):
         rows = pedestrian_template(l, w, h, rng.uniform(0.15, 0.55))
     elif cls == 'Cyclist':
         rows = cyclist_template(l, w, h, rng.uniform(0.15, 0.55), rng.uniform(0.3, 0.7))
+    elif cls == 'Misc':
+        rows = [_row(PRIM_BOX, 0.0, 0.0, l / 2, w / 2, 0.0, h, rng.uniform(0.15, 0.6))]
     else:
-        raise ValueError(f'unknown object class {cls!r}; valid: {", ".join(CLASSES)}')
+        raise ValueError(f'unknown object class {cls!r}; valid: {", ".join(CLASSES + ("Misc",))}')
     return np.array(rows, dtype=np.float64)
 
 

@@ -1,0 +1,9 @@
+# SMAT Car, small (cfgs/synthetic_models/small_model_base.yaml), on the KITTI replay
+# (tools/make_replay.py). TEST is the KITTI model's: the paper's protocol (MOTION_MODEL none).
+_BASE_CONFIG_: cfgs/kitti_models/smat_car.yaml
+DATA_CONFIG:
+  _BASE_CONFIG_: cfgs/dataset_configs/kitti_replay_car.yaml
+MODEL:
+  _BASE_CONFIG_: cfgs/synthetic_models/small_model_base.yaml
+OPTIMIZATION:
+  _BASE_CONFIG_: cfgs/synthetic_models/small_optimization_base.yaml
