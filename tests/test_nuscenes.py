@@ -268,7 +268,7 @@ def test_nuscenes_model_configs_build_on_the_tiny_database(world, cls, tracklets
     cfg.DATA_CONFIG.update(VERSION=VERSION, SCENES=TINY_SCENES)
     dataset, _, _ = build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=False, root_path=world.root)
     assert len(dataset) == tracklets and dataset.tracklets[0].category == cls
-    assert np.all(dataset.grid_size[:2] > 0)
+    assert np.all(dataset.processor.grid_size[:2] > 0)
 
 
 def test_corrupt_missing_and_nan_scans_name_the_file(devkit, tmp_path):

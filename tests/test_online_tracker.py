@@ -4,9 +4,8 @@ import torch
 from easydict import EasyDict
 
 from pcdet_sot.config import cfg_from_yaml_file
-from pcdet_sot.datasets.sot_dataset import SOTDatasetTemplate
+from pcdet_sot.tracking.builder import build_processor
 from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES, OnlineTracker, track_batch
-from toy_world import ToyFrames
 
 SIZE = np.array([4.0, 1.8, 1.5])
 
@@ -46,7 +45,7 @@ class CentroidNet(torch.nn.Module):
 def processor():
     cfg = cfg_from_yaml_file('cfgs/dataset_configs/kitti_tracking_car.yaml')
     cfg.DATA_PROCESSOR.MAX_NUMBER_OF_VOXELS = EasyDict(train=2048, test=2048)
-    return SOTDatasetTemplate(cfg, ToyFrames(num_sequences=1, objects_per_sequence=1, seed=0), training=False)
+    return build_processor(cfg)
 
 
 def _scan(centre, heading=0.3, n=400, seed=0, fill=1.0):

@@ -7,6 +7,7 @@ from pcdet_sot.config import cfg_from_yaml_file
 from pcdet_sot.datasets import KittiTrackingDataset, SOTDatasetTemplate, Tracklet, build_dataloader, \
     load_data_to_device
 from pcdet_sot.datasets.processor import SearchAugmentor, crop_search, crop_template
+from pcdet_sot.tracking.builder import build_processor
 from pcdet_sot.utils.box_utils import points_in_box
 
 CLASS_FILES = {'Van': 'van', 'Cyclist': 'cyc', 'Pedestrian': 'ped', 'Car': 'car'}
@@ -40,7 +41,7 @@ def test_training_pair_from_the_real_frame(frame0_root, category):
     ds = SOTDatasetTemplate(cfg, KittiTrackingDataset(cfg, 'train', root_path=frame0_root), training=True, seed=0)
     assert len(ds) == 1 and len(ds.tracklets) == 1
     box = ds.tracklets[0].boxes[0]
-    pcr = ds.point_cloud_range
+    pcr = ds.processor.point_cloud_range
     for draw in range(4):
         sample = ds[0]
         gt = sample['gt_boxes']
@@ -92,10 +93,13 @@ def test_test_mode_tracklets_and_prepare_sample(frame0_root):
     assert next(iter(loader)) == [ds.tracklets[0]]
     (frame,) = list(ds.iter_frames(ds.tracklets[0]))
     box = frame['gt_box']
-    template = ds.crop_template(frame['points'], box)
-    search = ds.crop_search(frame['points'], box[:3])
-    a = ds.prepare_sample(template, search, box[3:6], [box[0], box[1], 0.0])
-    b = ds.prepare_sample(template.copy(), search.copy(), box[3:6], [box[0], box[1], 0.0])
+    template = ds.processor.crop_template(frame['points'], box)
+    search = ds.processor.crop_search(frame['points'], box[:3])
+    a = ds.processor.prepare_sample(template, search, box[3:6], [box[0], box[1], 0.0])
+    # the tracker's processor, built from the config alone, makes the same sample
+    live = build_processor(cfg)
+    b = live.prepare_sample(live.crop_template(frame['points'], box), live.crop_search(frame['points'], box[:3]),
+                            box[3:6], [box[0], box[1], 0.0])
     assert 'gt_boxes' not in a
     for branch in ('template', 'search'):
         for key in a[branch]:

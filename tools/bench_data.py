@@ -47,24 +47,24 @@ def bench_class(root, cfg_name, ref_name, runs):
     cfg = cfg_from_yaml_file(f'cfgs/dataset_configs/kitti_tracking_{cfg_name}.yaml')
     cfg.SPLITS = {'test': [0], 'train': [0]}
     frames = KittiTrackingDataset(cfg, 'test', root_path=root)
-    ds = SOTDatasetTemplate(cfg, frames, training=False)
+    proc = SOTDatasetTemplate(cfg, frames, training=False).processor
     ann = frames.get_frame('0000', 0)
     box = ann['boxes'][list(ann['names']).index(ref_name)]
     path = frames.velodyne_path('0000', 0)
     center = [box[0], box[1], 0.0]
     points = read_velodyne(path)
-    template, search = ds.crop_template(points, box), ds.crop_search(points, box[:3])
+    template, search = proc.crop_template(points, box), proc.crop_search(points, box[:3])
 
     def chain():
         scan = read_velodyne(path)
-        ds.prepare_sample(ds.crop_template(scan, box), ds.crop_search(scan, box[:3]), box[3:6], center)
+        proc.prepare_sample(proc.crop_template(scan, box), proc.crop_search(scan, box[:3]), box[3:6], center)
 
     row = dict(config=cfg_name, ref=ref_name, points=points.shape[0], template_points=len(template),
                search_points=len(search),
                read=median_ms(lambda: read_velodyne(path), runs),
-               template=median_ms(lambda: ds.crop_template(points, box), runs),
-               search=median_ms(lambda: ds.crop_search(points, box[:3]), runs),
-               pillarize=median_ms(lambda: ds.prepare_sample(template, search, box[3:6], center), runs),
+               template=median_ms(lambda: proc.crop_template(points, box), runs),
+               search=median_ms(lambda: proc.crop_search(points, box[:3]), runs),
+               pillarize=median_ms(lambda: proc.prepare_sample(template, search, box[3:6], center), runs),
                total=median_ms(chain, runs))
     train_cfg = cfg_from_yaml_file(f'cfgs/dataset_configs/kitti_tracking_{cfg_name}.yaml')
     train_cfg.SPLITS = {'train': [0]}

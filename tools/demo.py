@@ -108,7 +108,7 @@ def evaluate_class(category, cfg_file, ckpt, data_path, args, logger):
     test_set, _, _ = build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=False, logger=logger)
     tracklets = test_set.tracklets[:args.max_tracklets] if args.max_tracklets else test_set.tracklets
     model = build_model(cfg, ckpt, logger=logger)
-    makers = {'PillarTrack': tracker_factory(cfg, model, test_set),
+    makers = {'PillarTrack': tracker_factory(cfg, model, test_set.processor),
               'previous': tracker_factory(cfg, baseline='previous'),
               'constant_velocity': tracker_factory(cfg, baseline='constant_velocity')}
     results = {}

@@ -68,7 +68,7 @@ def evaluate_checkpoint(cfg, ckpt, perturbations, seed=0, strength=1.0, translat
         raise ValueError(f'no {test_set.category} test tracklets in {cfg.DATA_CONFIG.DATA_PATH} '
                          f'(split {split or "default"})')
     model = build_model(cfg, ckpt, logger=logger)
-    make = tracker_factory(cfg, model, test_set, template_mode)
+    make = tracker_factory(cfg, model, test_set.processor, template_mode)
     class_names = list(test_set.frame_dataset.category_names(test_set.category))
     out = {}
     for kind in perturbations:

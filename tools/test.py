@@ -74,7 +74,7 @@ def evaluate_one(args, cfg, test_set, tracklets, split, eval_dir, logger, ckpt=N
     rank, world_size = common_utils.get_dist_info()
     if args.tracker == 'model':
         model = build_model(cfg, ckpt, logger=logger)
-        make = tracker_factory(cfg, model, test_set, args.template_mode)
+        make = tracker_factory(cfg, model, test_set.processor, args.template_mode)
         mode = args.template_mode or cfg.get('TEST', {}).get('TEMPLATE_MODE', 'first_and_previous')
     else:
         make, mode = tracker_factory(cfg, baseline=args.tracker), None

@@ -62,7 +62,8 @@ def parse_args(argv=None):
     return args
 
 
-def test_processor(cfg, split, category=None):
+def test_dataset(cfg, split, category=None):
+    """The test-mode ``SOTDatasetTemplate`` of ``cfg`` (``category``: another class of its data)."""
     data_cfg = cfg.DATA_CONFIG
     if category is not None:
         data_cfg = type(data_cfg)(dict(data_cfg, CATEGORY=category))
@@ -75,14 +76,14 @@ def draw_samples(cfg, args):
     if args.color_by == 'class':
         samples = []
         for category in args.categories or ['Car', 'Pedestrian', 'Van', 'Cyclist']:
-            proc = test_processor(cfg, args.split, category)
+            proc = test_dataset(cfg, args.split, category)
             found = object_samples(proc, proc.tracklets, args.num_samples, rng, args.min_points)
             if not found:
                 raise ValueError(f'no {category} test object with >= {args.min_points} points in '
                                  f'{cfg.DATA_CONFIG.DATA_PATH}')
             samples += found
     else:
-        proc = test_processor(cfg, args.split)
+        proc = test_dataset(cfg, args.split)
         fg = object_samples(proc, proc.tracklets, args.num_samples, rng, args.min_points)
         bg = background_samples(proc, fg, rng, args.min_points)
         for s in fg:
@@ -137,7 +138,7 @@ def main(argv=None):
     scores = {}
     for ax, name, cfg, cfg_file, ckpt in zip(axes[0], names, cfgs, cfg_files, args.ckpt):
         model = build_model(cfg, ckpt, device='cpu')
-        features = stage_features(model, test_processor(cfg, args.split), frame_dataset, samples, args.stage, args.pool)
+        features = stage_features(model, test_dataset(cfg, args.split).processor, frame_dataset, samples, args.stage, args.pool)
         emb, sil_feat, sil_emb = embed(features, labels, args.perplexity, args.seed)
         scores[name] = {'ckpt': str(ckpt), 'cfg_file': str(cfg_file),
                         'feature_dim': int(features.shape[1]), 'silhouette_features': sil_feat,

@@ -203,19 +203,19 @@ def analyse(args):
     cfg = cfg_from_yaml_file(args.cfg_file)
     if args.set_cfgs:
         cfg_from_list(list(args.set_cfgs), cfg)
-    processor = build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=False, split=args.split)[0]
+    test_set = build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=False, split=args.split)[0]
     rng = np.random.default_rng(args.seed)
     # a wider cut than the range, so rotated / translated points enter the range from outside
-    samples = object_samples(processor, processor.tracklets, args.num_samples, rng, args.min_points, margin=2.0)
+    samples = object_samples(test_set, test_set.tracklets, args.num_samples, rng, args.min_points, margin=2.0)
     if not samples:
-        raise ValueError(f'no {processor.category} object with >= {args.min_points} points in the test tracklets '
+        raise ValueError(f'no {test_set.category} object with >= {args.min_points} points in the test tracklets '
                          f'of {cfg.DATA_CONFIG.DATA_PATH}')
     pfe, pepfe = build_encoders(cfg)
     encoders = {'pfe': pfe, 'pepfe': pepfe}
     model = build_model(cfg, args.ckpt, device='cpu') if args.ckpt else None
     per_condition = {}
     for cond, transform in conditions(args).items():
-        vals = collect(processor, samples, transform, encoders, args.region, model)
+        vals = collect(test_set.processor, samples, transform, encoders, args.region, model)
         for key, v in vals.items():
             if len(v) > args.max_values:
                 vals[key] = v[rng.choice(len(v), args.max_values, replace=False)]
@@ -224,20 +224,20 @@ def analyse(args):
         per_condition[cond] = vals
     shifts = {cond: {key: mean_shift(per_condition['original'][key], v) for key, v in vals.items()}
               for cond, vals in per_condition.items() if cond != 'original'}
-    return dict(processor=processor, samples=samples, encoders=encoders, model=model,
+    return dict(test_set=test_set, samples=samples, encoders=encoders, model=model,
                 per_condition=per_condition, shifts=shifts)
 
 
 def main(argv=None):
     args = parse_args(argv)
     result = analyse(args)
-    processor, samples, model = result['processor'], result['samples'], result['model']
+    test_set, samples, model = result['test_set'], result['samples'], result['model']
     pfe, pepfe = result['encoders']['pfe'], result['encoders']['pepfe']
     per_condition, shifts = result['per_condition'], result['shifts']
     out = Path(args.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     names = channel_names(pfe)
-    label = (f'{processor.category}, {len(samples)} search areas, {args.region} points; scale x{args.scale}, '
+    label = (f'{test_set.category}, {len(samples)} search areas, {args.region} points; scale x{args.scale}, '
              f'translation {args.translation} m, rotation {args.rotation} deg')
     paths = {'pfe': f'{out}_pfe.png', 'pepfe': f'{out}_pepfe.png', 'summary': f'{out}_summary.png'}
     plot_channels({c: v['pfe'] for c, v in per_condition.items()}, names, 5, paths['pfe'],

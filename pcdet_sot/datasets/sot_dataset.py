@@ -1,39 +1,28 @@
 """Frames -> Siamese samples: training pairs (template, search, ground truth) or, for
 evaluation, whole tracklets.
 
-One sample (``prepare_sample``) is::
-
-    template / search   dict  voxels (M, P, C) float32, voxel_coords (M, 3) int32 (z, y, x),
-                              voxel_num_points (M,) int32
-    template_size       (3,)  float32  dx, dy, dz of the reference box
-    search_center       (3,)  float32  world offset (x, y, 0) of the search frame
-    search_heading      ()    float32  heading of the reference box in the search frame
-    gt_boxes            (7,)  float32  ground truth in the search frame (training only)
-
-``collate_batch`` turns B samples into the batch_dict of docs/architecture.md.
+The pair itself (crops, pillarization, collate; the sample keys) is
+:class:`~pcdet_sot.datasets.processor.pair.PairProcessor`, which the online tracker uses too;
+this dataset picks the frames, jitters the search centre and augments the search.
 """
 import logging
 
 import numpy as np
-import torch
 from torch.utils.data import Dataset
 
-from pcdet_sot.datasets.processor import (CropCache, Pillarizer, SearchAugmentor, boxes_to_search_frame,
-                                          crop_axis_aligned, crop_search, crop_template, data_info_from_config,
+from pcdet_sot.datasets.processor import (CropCache, SearchAugmentor, boxes_to_search_frame, crop_axis_aligned,
                                           enlarge_box, search_center_of)
+from pcdet_sot.datasets.processor.pair import BRANCHES, PairProcessor, load_data_to_device  # noqa: F401
 from pcdet_sot.datasets.tracklets import Tracklet, build_tracklets
-
-BRANCHES = ('template', 'search')
 
 
 class SOTDatasetTemplate(Dataset):
     """Siamese adapter over a :class:`FrameDataset`.
 
-    Config keys (beyond ``POINT_CLOUD_RANGE``, ``DATA_PROCESSOR``, ``NUM_POINT_FEATURES``):
-    ``CATEGORY``; training only: ``SEARCH_OFFSET`` [ox, oy] (uniform +-jitter of the search
-    centre, default a quarter of the range's extent), ``TEMPLATE_FRAME_RANGE`` (template frame
-    within +-this many frames, 5), ``TEMPLATE_SCALE`` / ``TEMPLATE_OFFSET`` (template crop box
-    ``size * scale + offset``, 1 / 0), ``RESAMPLE_POINTS_THRESHOLD`` (pairs whose template or
+    Config keys (beyond those of :class:`PairProcessor`, its ``processor``): ``CATEGORY``;
+    training only: ``SEARCH_OFFSET`` [ox, oy] (uniform +-jitter of the search centre, default a
+    quarter of the range's extent), ``TEMPLATE_FRAME_RANGE`` (template frame within +-this many
+    frames, 5), ``RESAMPLE_POINTS_THRESHOLD`` (pairs whose template or
     search has <= this many points or pillars are redrawn, 20), ``DATA_AUGMENTOR``
     (search only, see ``processor/augment.py``).
 
@@ -51,19 +40,12 @@ class SOTDatasetTemplate(Dataset):
             raise KeyError(f"dataset config has no CATEGORY; valid categories: "
                            f"{', '.join(frame_dataset.CATEGORIES)}")
         self.category = dataset_cfg.CATEGORY
-        info = data_info_from_config(dataset_cfg)
-        self.point_cloud_range = info['point_cloud_range']
-        self.voxel_size = info['voxel_size']
-        self.grid_size = info['grid_size']
-        self.num_point_features = info['num_point_features']
-        self.pillarizer = Pillarizer.from_config(dataset_cfg, training)
+        self.processor = PairProcessor(dataset_cfg, training)
 
-        pcr = self.point_cloud_range.astype(np.float64)
+        pcr = self.processor.point_cloud_range.astype(np.float64)
         self.search_offset = np.asarray(dataset_cfg.get('SEARCH_OFFSET', (pcr[3:5] - pcr[0:2]) / 4),
                                         dtype=np.float64).reshape(2)
         self.template_frame_range = int(dataset_cfg.get('TEMPLATE_FRAME_RANGE', 5))
-        self.template_scale = float(dataset_cfg.get('TEMPLATE_SCALE', 1.0))
-        self.template_offset = float(dataset_cfg.get('TEMPLATE_OFFSET', 0.0))
         self.resample_threshold = int(dataset_cfg.get('RESAMPLE_POINTS_THRESHOLD', 20))
         self.augmentor = SearchAugmentor(dataset_cfg.get('DATA_AUGMENTOR')) if training else None
 
@@ -83,31 +65,10 @@ class SOTDatasetTemplate(Dataset):
     def __len__(self):
         return len(self.samples) if self.training else len(self.tracklets)
 
-    # ---------------------------------------------------------------- one sample
-    def prepare_sample(self, template_points, search_points, template_size, search_center, gt_box=None,
-                       search_heading=0.0):
-        """Pillarize already-cropped template (canonical frame) and search (search frame)
-        points into one sample (keys in the module docstring). Deterministic unless training;
-        this is also what the online tracker calls each frame."""
-        rng = self.rng if self.training else None
-        sample = dict(template=self.pillarizer(template_points, rng), search=self.pillarizer(search_points, rng),
-                      template_size=np.asarray(template_size, dtype=np.float32).reshape(3),
-                      search_center=np.asarray(search_center, dtype=np.float32).reshape(3),
-                      search_heading=np.float32(search_heading))
-        if gt_box is not None:
-            sample['gt_boxes'] = np.asarray(gt_box, dtype=np.float32).reshape(7)
-        return sample
-
-    def crop_template(self, points, box):
-        """Template crop with this dataset's ``TEMPLATE_SCALE`` / ``TEMPLATE_OFFSET``."""
-        return crop_template(points, box, self.template_scale, self.template_offset)
-
-    def crop_search(self, points, center_xyz):
-        return crop_search(points, center_xyz, self.point_cloud_range)
-
+    # ---------------------------------------------------------------- training pairs
     def _search_precrop_half(self):
         """Half-size of the square cut around the search centre before augmentation."""
-        pcr = self.point_cloud_range.astype(np.float64)
+        pcr = self.processor.point_cloud_range.astype(np.float64)
         margin = self.augmentor.crop_margin() if self.augmentor is not None and self.augmentor.ops else 1.0
         return np.abs(pcr[[0, 1, 3, 4]]).max() * margin
 
@@ -121,13 +82,13 @@ class SOTDatasetTemplate(Dataset):
         frame = tracklet.frames[pos]
         if self.crop_cache is None:
             return self.frame_dataset.get_points(tracklet.seq, frame)
-        box = enlarge_box(tracklet.boxes[pos], self.template_scale, self.template_offset)
+        box = enlarge_box(tracklet.boxes[pos], self.processor.template_scale, self.processor.template_offset)
         if 0.5 * np.hypot(box[3], box[4]) >= self.crop_cache.half_extent:
             return self.frame_dataset.get_points(tracklet.seq, frame)
         return self.crop_cache.region(tracklet.seq, tracklet.obj_id, frame, tracklet.boxes[pos, :2])
 
     def _augmented_search(self, scan, search_center, gt_search):
-        pcr = self.point_cloud_range.astype(np.float64)
+        pcr = self.processor.point_cloud_range.astype(np.float64)
         half = self._search_precrop_half()
         pre = crop_axis_aligned(scan, (-half, -half, -np.inf), (half, half, np.inf), search_center)
         points, gt_search = self.augmentor(pre, gt_search, self.rng)
@@ -143,20 +104,20 @@ class SOTDatasetTemplate(Dataset):
         search_scan = self._scan_near(trk, search_pos)
         template_scan = search_scan if template_pos == search_pos else self._scan_near(trk, template_pos)
 
-        template_points = self.crop_template(template_scan, template_box)
+        template_points = self.processor.crop_template(template_scan, template_box)
         jitter = self.rng.uniform(-self.search_offset, self.search_offset)
         search_center = search_center_of(gt_box[:3] + np.r_[jitter, 0.0])
         gt_search = boxes_to_search_frame(gt_box, search_center)[0]
         if self.augmentor is not None and self.augmentor.ops:
             search_points, gt_search = self._augmented_search(search_scan, search_center, gt_search)
         else:
-            search_points = self.crop_search(search_scan, search_center)
+            search_points = self.processor.crop_search(search_scan, search_center)
 
         limit = self.resample_threshold
         if template_points.shape[0] <= limit or search_points.shape[0] <= limit:
             return None
-        sample = self.prepare_sample(template_points, search_points, template_box[3:6], search_center,
-                                     gt_box=gt_search, search_heading=gt_search[6])
+        sample = self.processor.prepare_sample(template_points, search_points, template_box[3:6], search_center,
+                                               gt_box=gt_search, search_heading=gt_search[6], rng=self.rng)
         if min(sample[b]['voxel_num_points'].shape[0] for b in BRANCHES) <= limit:
             return None
         sample['sample_info'] = dict(seq=trk.seq, obj_id=trk.obj_id, search_frame=search_frame,
@@ -192,41 +153,7 @@ class SOTDatasetTemplate(Dataset):
     # ---------------------------------------------------------------- batching
     @staticmethod
     def collate_batch(samples):
-        """Samples -> batch_dict (docs/architecture.md); test-mode tracklets -> a list."""
+        """Training pairs -> batch_dict (:meth:`PairProcessor.collate_batch`); test-mode tracklets -> a list."""
         if samples and isinstance(samples[0], Tracklet):
             return list(samples)
-        batch_size = len(samples)
-        batch = dict(batch_size=batch_size)
-        for branch in BRANCHES:
-            parts = [s[branch] for s in samples]
-            coords = [np.pad(p['voxel_coords'], ((0, 0), (1, 0)), constant_values=i) for i, p in enumerate(parts)]
-            batch[branch] = dict(voxels=np.concatenate([p['voxels'] for p in parts]),
-                                 voxel_num_points=np.concatenate([p['voxel_num_points'] for p in parts]),
-                                 voxel_coords=np.concatenate(coords).astype(np.int32),
-                                 batch_size=batch_size)
-        for key in ('template_size', 'search_center', 'search_heading', 'gt_boxes'):
-            present = [key in s for s in samples]
-            if any(present):
-                if not all(present):
-                    raise KeyError(f"collate_batch: '{key}' is in some samples but not all")
-                batch[key] = np.stack([s[key] for s in samples]).astype(np.float32)
-        for key in samples[0] if samples else ():
-            if key not in batch and key not in BRANCHES:
-                batch[key] = [s[key] for s in samples]
-        return batch
-
-
-def load_data_to_device(batch_dict, device):
-    """numpy arrays -> torch tensors on ``device`` (floats as float32, integers as int64), in
-    place, recursing into the branch dicts; other values are kept. Returns ``batch_dict``."""
-    for key, val in batch_dict.items():
-        if isinstance(val, dict):
-            load_data_to_device(val, device)
-        elif isinstance(val, np.ndarray) and val.dtype.kind in 'fiub':
-            tensor = torch.from_numpy(np.ascontiguousarray(val))
-            if val.dtype.kind == 'f':
-                tensor = tensor.float()
-            elif val.dtype.kind in 'iu':
-                tensor = tensor.long()
-            batch_dict[key] = tensor.to(device)
-    return batch_dict
+        return PairProcessor.collate_batch(samples)

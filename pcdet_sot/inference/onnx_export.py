@@ -28,6 +28,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from ..datasets.processor.pair import BRANCHES
 from ..datasets.processor.pillarize import Pillarizer, data_info_from_config
 from .pfn import pfn_dense
 from .runner import sparse_vfe_applies, run_branch_modules, run_pair_modules
@@ -35,7 +36,6 @@ from .runner import sparse_vfe_applies, run_branch_modules, run_pair_modules
 INPUT_NAMES = ('template_voxels', 'template_num_points', 'template_coords',
                'search_voxels', 'search_num_points', 'search_coords', 'template_size')
 OUTPUT_NAMES = ('pred_boxes', 'pred_scores', 'has_foreground')
-BRANCHES = ('template', 'search')
 OPSET = 17
 
 

@@ -50,13 +50,13 @@ def box_differences(boxes_a, boxes_b, scores_a=None, scores_b=None):
 def reference_outputs(model, samples):
     """``model(batch_dict)`` (eval, the model's own forward) per sample: boxes (N, 7), has_foreground
     (N,), scores (N,)."""
-    from ..datasets.sot_dataset import SOTDatasetTemplate, load_data_to_device
+    from ..datasets.processor.pair import PairProcessor, load_data_to_device
 
     device = next(model.parameters()).device
     model.eval()
     boxes, fg, scores = [], [], []
     for sample in samples:
-        out = model(load_data_to_device(SOTDatasetTemplate.collate_batch([sample]), device))
+        out = model(load_data_to_device(PairProcessor.collate_batch([sample]), device))
         boxes.append(out['pred_boxes'][0].float().cpu().numpy())
         fg.append(bool(out['has_foreground'][0]))
         scores.append(float(out['pred_scores'][0]))
@@ -79,7 +79,7 @@ def runner_parity(model, runner, samples):
 def jittered_samples(processor, points, box, count, seed=0, jitter=1.0):
     """``count`` test-mode pairs from one scan: template = the points in ``box``, search centre =
     the box centre moved by up to ``jitter`` metres in x and y (``processor``: a
-    SOTDatasetTemplate, e.g. ``pcdet_sot.tracking.builder.build_processor``)."""
+    :class:`~pcdet_sot.datasets.processor.pair.PairProcessor`)."""
     from ..datasets.processor import search_center_of
 
     rng = np.random.default_rng(seed)

@@ -39,7 +39,7 @@ from dataclasses import dataclass, fields
 
 import torch
 
-from ..datasets.sot_dataset import SOTDatasetTemplate, load_data_to_device
+from ..datasets.processor.pair import PairProcessor, load_data_to_device
 from ..models.vfe.pillar_vfe import PillarVFE
 from .pfn import pfn_valid_points
 from .quantize import quantize_linear_int8
@@ -236,7 +236,7 @@ class TorchRunner:
     # -- the runner API -----------------------------------------------------------------------
     def predict(self, samples, template_keys=None, template_caches=None, collate=None):
         """Run the network on ``samples`` (``prepare_sample`` dicts, one per tracker), collated by
-        ``collate`` (the processor's ``collate_batch``; default SOTDatasetTemplate's).
+        ``collate`` (default :meth:`PairProcessor.collate_batch`).
 
         ``template_keys``: per sample a hashable id of its template's content, or None when it
         may not be reused; ``template_caches``: per sample the entry this method returned for
@@ -247,7 +247,7 @@ class TorchRunner:
         num = len(samples)
         keys = list(template_keys) if template_keys is not None else [None] * num
         caches = list(template_caches) if template_caches is not None else [None] * num
-        collate = collate or SOTDatasetTemplate.collate_batch
+        collate = collate or PairProcessor.collate_batch
         batch_dict = load_data_to_device(collate(samples), self.device)
         entries = [None] * num
         self.model.eval()

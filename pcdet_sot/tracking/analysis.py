@@ -15,7 +15,7 @@ import torch
 
 from ..config import cfg_from_list, cfg_from_yaml_file
 from ..datasets.processor import crop_axis_aligned, search_center_of
-from ..datasets.sot_dataset import SOTDatasetTemplate, load_data_to_device
+from ..datasets.processor.pair import PairProcessor, load_data_to_device
 from ..utils.box_utils import points_in_box
 
 
@@ -47,10 +47,11 @@ def search_area(processor, scan, center, margin=1.0):
     return crop_axis_aligned(scan, (-half, -half, -np.inf), (half, half, np.inf), shift)
 
 
-def object_samples(processor, tracklets, num, rng, min_points=10, margin=1.0):
+def object_samples(dataset, tracklets, num, rng, min_points=10, margin=1.0):
     """Up to ``num`` foreground :class:`SearchSample` of distinct random (tracklet, frame)
-    pairs whose ground-truth box holds at least ``min_points`` points."""
-    frame_dataset = processor.frame_dataset
+    pairs whose ground-truth box holds at least ``min_points`` points (``dataset``: a
+    ``SOTDatasetTemplate``, for its frames and its pair processor)."""
+    frame_dataset, processor = dataset.frame_dataset, dataset.processor
     pairs = [(t, k) for t, trk in enumerate(tracklets) for k in range(len(trk))]
     out = []
     for i in rng.permutation(len(pairs)):
@@ -69,12 +70,12 @@ def object_samples(processor, tracklets, num, rng, min_points=10, margin=1.0):
     return out
 
 
-def background_samples(processor, foreground, rng, min_points=10, tries=20):
+def background_samples(dataset, foreground, rng, min_points=10, tries=20):
     """One background :class:`SearchSample` per foreground sample where one is found: the
     same scan, centred 1-2 range half extents away in a random direction, with no labelled
     object (any class) whose footprint reaches into the area, and at least ``min_points`` points."""
+    frame_dataset, processor = dataset.frame_dataset, dataset.processor
     half = _range_half(processor)
-    frame_dataset = processor.frame_dataset
     out = []
     for fg in foreground:
         ann = frame_dataset.get_annotations(fg.seq)
@@ -98,7 +99,7 @@ def pillar_branch(processor, points_list, device='cpu'):
     (``voxels``, ``voxel_num_points``, ``voxel_coords`` with the sample index, ``batch_size``),
     collated exactly as the network's batches are."""
     pillars = [processor.pillarizer(p) for p in points_list]
-    batch = SOTDatasetTemplate.collate_batch([dict(template=p, search=p) for p in pillars])
+    batch = PairProcessor.collate_batch([dict(template=p, search=p) for p in pillars])
     return load_data_to_device(batch, device)['search']
 
 

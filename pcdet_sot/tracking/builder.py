@@ -10,35 +10,12 @@ another repository only needs a model config and a checkpoint, no dataset on dis
 import torch
 
 from ..config import cfg_from_list, cfg_from_yaml_file
-from ..datasets.frame_dataset import FrameDataset, empty_annotations
 from ..datasets.processor import data_info_from_config
-from ..datasets.sot_dataset import SOTDatasetTemplate
+from ..datasets.processor.pair import PairProcessor
 from ..inference import build_runner
 from .baselines import build_baseline
 from .motion import build_motion_model
 from .online_tracker import OnlineTracker
-
-
-class LiveScans(FrameDataset):
-    """A frame dataset with no recorded frames: scans arrive one by one through
-    ``tracker.track``. It lets the online tracker use the dataset's crop and pillarization
-    settings (``SOTDatasetTemplate``) without data on disk."""
-
-    def __init__(self, category):
-        self.CATEGORIES = {category: (category,)}
-
-    @property
-    def sequences(self):
-        return []
-
-    def frame_ids(self, seq):
-        raise KeyError(f'LiveScans has no recorded sequence {seq!r}')
-
-    def get_annotations(self, seq):
-        return empty_annotations()
-
-    def get_points(self, seq, frame):
-        raise KeyError(f'LiveScans has no recorded frame {frame} of sequence {seq!r}')
 
 
 def default_device():
@@ -46,8 +23,8 @@ def default_device():
 
 
 def build_processor(data_config):
-    """The test-mode ``SOTDatasetTemplate`` of ``data_config`` over :class:`LiveScans`."""
-    return SOTDatasetTemplate(data_config, LiveScans(data_config.CATEGORY), training=False)
+    """The test-mode :class:`PairProcessor` of ``data_config`` (crops, pillarization, collate)."""
+    return PairProcessor(data_config, training=False)
 
 
 def build_model(cfg, ckpt=None, device=None, logger=None):

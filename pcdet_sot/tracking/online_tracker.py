@@ -61,9 +61,9 @@ class OnlineTracker:
 
     Args:
         model: a ``Tracker3DTemplate`` (see :func:`pcdet_sot.models.build_network`).
-        processor: the ``SOTDatasetTemplate`` of the model's DATA_CONFIG; it supplies
-            ``crop_template`` / ``crop_search`` (the config's crop settings),
-            ``prepare_sample`` and ``collate_batch``.
+        processor: the :class:`~pcdet_sot.datasets.processor.pair.PairProcessor` of the
+            model's DATA_CONFIG (``pcdet_sot.tracking.builder.build_processor``): its crops,
+            ``prepare_sample`` and ``collate_batch``, as in training.
         template_mode: one of :data:`TEMPLATE_MODES`.
         device: torch device of the network (default: the device of its parameters).
         runner: what runs the network (``predict(samples, template_keys, template_caches)``,

@@ -23,11 +23,11 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from ...datasets.processor.pair import BRANCHES
 from ...registry import get_module
 from ...utils.checkpoint import load_checkpoint
 
 DATA_INFO_KEYS = ('point_cloud_range', 'voxel_size', 'grid_size', 'num_point_features')
-BRANCHES = ('template', 'search')
 
 
 class Tracker3DTemplate(nn.Module):
