@@ -1,12 +1,13 @@
 import logging
-import os
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-SHARED_DATA = Path(os.environ.get('PCDET_SOT_SHARED_DATA', REPO_ROOT.parent / 'shared' / 'data'))
-KITTI_TRACKING = SHARED_DATA / 'kitti_tracking' / 'training'
+sys.path.insert(0, str(REPO_ROOT / 'tools'))  # the tools import their shared modules; tests load tools
+
+from tool_utils import KITTI_TRAINING as KITTI_TRACKING, SHARED_DATA  # noqa: E402
 
 
 @pytest.fixture(scope='session')

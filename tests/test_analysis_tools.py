@@ -1,27 +1,20 @@
 """The analysis tools end to end on a tiny synthetic dataset and tiny models: ablation runner
 (trains two variants for one iteration each), robustness table, VFE histograms, t-SNE."""
-import importlib.util
 import json
 
 import numpy as np
 import pytest
 
-from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
+from pcdet_sot.config import cfg_from_yaml_file
 from pcdet_sot.datasets import build_dataloader
 from pcdet_sot.utils import checkpoint as ck
 import tiny_synthetic
+from tool_utils import load_tool
 
 MAX_PNG_BYTES = 300 * 1024
 
 
-def _load_tool(name):
-    spec = importlib.util.spec_from_file_location(f'pcdet_sot_tools_{name}', ROOT_DIR / 'tools' / f'{name}.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-ablate, robustness, histograms, tsne = (_load_tool(n) for n in ('ablate', 'eval_robustness', 'vfe_histograms',
+ablate, robustness, histograms, tsne = (load_tool(n) for n in ('ablate', 'eval_robustness', 'vfe_histograms',
                                                                  'tsne_features'))
 VARIANTS = {'d1111_pfe': ('1111:PFE', 'PillarVFE', [1, 1, 1, 1]),
             'd2111_pepfe': ('2,1,1,1:PE-PFE', 'PyramidPillarVFE', [2, 1, 1, 1])}

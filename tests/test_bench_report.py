@@ -1,12 +1,14 @@
-"""The one benchmark-section writer that every tools/bench_*.py uses."""
-import datetime
-import importlib.util
+"""The one benchmark-section writer that every tools/bench_*.py uses (tools/bench_report.py)."""
+import argparse
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
+import torch
 
-from pcdet_sot.utils.bench_report import BENCH_FILE, DATE, cpu_model, publish, replace_section, write_section
+from bench_report import BENCH_FILE, command, environment, footer, publish, replace_section, write_section
+from tool_utils import load_tool
 
 REPO = Path(__file__).resolve().parent.parent
 DOC = """# Benchmarks
@@ -66,21 +68,27 @@ def test_rewriting_every_section_of_the_real_file_with_its_own_body_changes_noth
 
 
 @pytest.mark.parametrize('tool', ['bench_iou', 'bench_data', 'bench_synthetic', 'bench_nuscenes', 'bench_tracker'])
-def test_bench_tools_use_the_shared_writer(tool):
-    source = (REPO / 'tools' / f'{tool}.py').read_text()
-    assert 'from pcdet_sot.utils.bench_report import' in source
-    assert 'def write_section' not in source and 'def cpu_model' not in source
-    spec = importlib.util.spec_from_file_location(tool, REPO / 'tools' / f'{tool}.py')
-    module = importlib.util.module_from_spec(spec)
+def test_bench_tools_print_by_default_and_write_only_with_the_flag(tool):
     try:
-        spec.loader.exec_module(module)  # imports resolve; main() is not run
+        module = load_tool(tool)  # imports resolve; main() is not run
     except ImportError as err:  # an optional extra (nuscenes-devkit) that is not installed
         pytest.skip(f'{tool}: {err}')
     assert module.SECTION.startswith('## ') and f'tools/{tool}.py' in module.SECTION
+    assert module.publish is publish and module.footer is footer  # the shared writer, not a copy
+    parser = argparse.ArgumentParser()
+    module.add_write_flag(parser)
+    assert parser.parse_args([]).write is False and parser.parse_args(['--write']).write is True
 
 
-def test_cpu_model_is_a_name():
-    assert isinstance(cpu_model(), str) and cpu_model()
+def test_footer_names_the_environment_and_the_command(monkeypatch):
+    monkeypatch.setattr('sys.argv', [str(REPO / 'tools' / 'bench_x.py'), '--runs', '3'])
+    monkeypatch.setenv('OMP_NUM_THREADS', '1')
+    monkeypatch.delenv('OMP_WAIT_POLICY', raising=False)
+    text = footer('scan 0000/000000')
+    assert f'numpy {np.__version__}' in text and f'torch {torch.__version__}' in text
+    assert 'Data: scan 0000/000000.' in text
+    assert command() == 'OMP_NUM_THREADS=1 python tools/bench_x.py --runs 3' and f'`{command()}`' in text
+    assert environment(packages=('numpy', 'no-such-package-xyz')) == environment(packages=('numpy',))
 
 
 def test_publish_prints_and_writes_only_when_asked(tmp_path, capsys):
@@ -89,7 +97,3 @@ def test_publish_prints_and_writes_only_when_asked(tmp_path, capsys):
     assert not bench.exists() and 'body one' in capsys.readouterr().out
     publish('## Speed (tools/bench_x.py)', 'body two\n', write=True, bench_file=bench)
     assert bench.read_text() == '# Benchmarks\n\n## Speed (tools/bench_x.py)\n\nbody two\n'
-
-
-def test_the_date_is_the_day_of_the_run():
-    assert DATE == datetime.date.today().isoformat()

@@ -1,20 +1,14 @@
 """tools/demo.py end to end on a small synthetic dataset (made by the demo itself)."""
-import importlib.util
 import json
-
-from pcdet_sot.config import ROOT_DIR
-
 
 import pytest
 
 from pcdet_sot.datasets.synthetic import stamp_path
+from tool_utils import load_tool
 
 
 def load_demo():
-    spec = importlib.util.spec_from_file_location('pcdet_sot_tools_demo', ROOT_DIR / 'tools' / 'demo.py')
-    demo = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(demo)
-    return demo
+    return load_tool('demo')
 
 
 def test_demo_makes_data_trains_tracks_and_plots(tmp_path):

@@ -1,15 +1,12 @@
 """MAC counts: the paper's backbone table (one 64 x 64 BEV map) and tools/count_flops.py."""
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
 from easydict import EasyDict
 
 from pcdet_sot.models.backbones_2d import PVTv2Siamese
 from pcdet_sot.models.model_utils.flops import count_module_macs
+from tool_utils import load_tool
 
-REPO = Path(__file__).resolve().parent.parent
 
 # "Blocks Number / GFLOPs" table of the paper (dims [64, 128, 320, 512], heads [1, 2, 5, 8]).
 # Its figures are MACs of one map with SMAT's MLP ratios [8, 8, 4, 4] (see docs/benchmarks.md).
@@ -54,9 +51,7 @@ def test_attention_is_counted():
 
 
 def test_count_flops_tool(capsys):
-    spec = importlib.util.spec_from_file_location('count_flops', REPO / 'tools' / 'count_flops.py')
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
+    tool = load_tool('count_flops')
     cost = tool.main(['--cfg_file', 'cfgs/synthetic_models/pillartrack_small_car.yaml', '--num_pillars', '64'])
     text = capsys.readouterr().out
     assert 'backbone per BEV map' in text and 'grid 32 x 32' in text

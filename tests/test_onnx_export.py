@@ -1,5 +1,4 @@
 """ONNX export (tools/export_onnx.py) and the ONNX Runtime tracker backend."""
-import importlib.util
 import io
 from pathlib import Path
 
@@ -17,16 +16,13 @@ from pcdet_sot.inference.onnx_export import default_pillar_budget, export_onnx, 
 from pcdet_sot.inference.parity import randomize_untrained_layers  # noqa: E402
 from pcdet_sot.tracking.builder import build_model  # noqa: E402
 from pcdet_sot.utils.checkpoint import checkpoint_state, save_checkpoint  # noqa: E402
+from tool_utils import load_tool  # noqa: E402
 
-REPO = Path(__file__).resolve().parent.parent
 SMALL = 'cfgs/synthetic_models/pillartrack_small_car.yaml'
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location('export_onnx', REPO / 'tools' / 'export_onnx.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_tool('export_onnx')
 
 
 @pytest.fixture(scope='module')

@@ -1,10 +1,7 @@
 """The built-in synthetic LiDAR world: ray casting, shapes, motion, KITTI output, realism."""
-import importlib.util
-
 import numpy as np
 import pytest
 
-from pcdet_sot.config import ROOT_DIR
 from pcdet_sot.datasets.kitti import KittiTrackingDataset, read_calib, read_velodyne
 from pcdet_sot.datasets.synthetic import (GENERATOR_VERSION, Lidar, LidarSpec, generate_dataset, generate_sequences,
                                          sequence_inputs, stale_sequences, stamp_path)
@@ -12,6 +9,7 @@ from pcdet_sot.datasets.synthetic.labels import occlusion_levels
 from pcdet_sot.datasets.synthetic.scene import Scene
 from pcdet_sot.datasets.synthetic.sensor import HIT_GROUND, HIT_NONE, PRIM_BOX, PRIM_CYLINDER, cast_rays
 from pcdet_sot.datasets.synthetic.shapes import CLASSES, SIZE_MEAN, object_template, place_templates, sample_size
+from tool_utils import load_tool
 from pcdet_sot.utils.box_utils import limit_period, points_in_box
 from pcdet_sot.utils.iou3d import boxes_iou3d_matrix
 
@@ -288,10 +286,7 @@ def test_sequences_made_piecewise_equal_the_whole_and_carry_stamps(tmp_path):
 
 
 def test_make_synthetic_cli(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location('pcdet_sot_tools_make_synthetic',
-                                                  ROOT_DIR / 'tools' / 'make_synthetic.py')
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
+    tool = load_tool('make_synthetic')
     tool.main(['--out', str(tmp_path), '--sequences', '2', '--frames', '1', '--seed', '1'])
     assert sorted(p.name for p in (tmp_path / 'training' / 'label_02').iterdir()) == ['0000.txt', '0001.txt']
     assert (tmp_path / 'training' / 'velodyne' / '0001' / '000000.bin').is_file()

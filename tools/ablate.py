@@ -20,7 +20,6 @@ then one-pass evaluation of the last checkpoint with ``tools/test.py``. The run 
 other tools. Writes ``ablation.md`` and ``ablation.json`` under ``--output_dir``.
 """
 import argparse
-import importlib.util
 import json
 import subprocess
 import sys
@@ -33,17 +32,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pcdet_sot.config import ROOT_DIR, cfg_from_list, cfg_from_yaml_file, set_experiment_names  # noqa: E402
 from pcdet_sot.utils import checkpoint as ckpt_utils  # noqa: E402
 from pcdet_sot.utils.common_utils import run_dir_of  # noqa: E402
+from tool_utils import load_tool, run_main  # noqa: E402
 
 VFE_NAMES = {'PFE': 'PillarVFE', 'PE-PFE': 'PyramidPillarVFE'}
 PAPER_VARIANTS = ('1111:PFE', '2111:PFE', '3111:PFE', '4111:PFE', '3463:PFE', '3463:PE-PFE', '3111:PE-PFE')
-
-
-def load_tool(name):
-    """A module of tools/ (not a package) by file name, e.g. ``load_tool('count_flops')``."""
-    spec = importlib.util.spec_from_file_location(f'pcdet_sot_tools_{name}', Path(__file__).resolve().parent / f'{name}.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def parse_variant(text):
@@ -188,4 +180,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

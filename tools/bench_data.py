@@ -1,6 +1,6 @@
 """Per-frame data preparation time on the real 123k-point KITTI scan, one core.
 
-    python tools/bench_data.py [--runs 300] [--no-write]
+    python tools/bench_data.py [--runs 300] [--write]
 
 For each class config (reference box: the frame-0 object of sequence 0000 of that class; the
 Van stands in for Car), one frame is: read the ``.bin`` scan, crop + canonicalize the
@@ -19,14 +19,13 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
+from pcdet_sot.config import cfg_from_yaml_file
 from pcdet_sot.datasets import KittiTrackingDataset, SOTDatasetTemplate
 from pcdet_sot.datasets.kitti import read_velodyne
-from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, publish
+from bench_report import add_write_flag, footer, publish
+from tool_utils import KITTI_TRAINING, run_main
 
 SECTION = '## Data preparation (tools/bench_data.py)'
-DEFAULT_ROOT = Path(os.environ.get('PCDET_SOT_SHARED_DATA', ROOT_DIR.parent / 'shared' / 'data')) / \
-    'kitti_tracking' / 'training'
 CLASSES = [('car', 'Van'), ('van', 'Van'), ('cyc', 'Cyclist'), ('ped', 'Pedestrian')]  # config, reference
 
 
@@ -84,8 +83,8 @@ def bench_class(root, cfg_name, ref_name, runs):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--runs', type=int, default=300)
-    parser.add_argument('--root', type=Path, default=DEFAULT_ROOT, help='KITTI tracking training folder')
-    add_no_write_flag(parser)
+    parser.add_argument('--root', type=Path, default=KITTI_TRAINING, help='KITTI tracking training folder')
+    add_write_flag(parser)
     args = parser.parse_args()
     if hasattr(os, 'sched_setaffinity'):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -119,10 +118,9 @@ benchmark thread, wall-clock median in brackets (the 2 cores were shared with ot
 
 Goal: <= 3 ms per frame for the 123k-point scan.
 
-Machine: {cpu_model()}, {os.cpu_count()} cores (1 used), numba {numba.__version__}, numpy {np.__version__}.
-Command: `python tools/bench_data.py --runs {args.runs}`. Date: {DATE}."""
-    publish(SECTION, body, write=not args.no_write)
+{footer(f'`velodyne/0000/000000.bin` and the labels of `{args.root}`', ' (1 used)')}"""
+    publish(SECTION, body, write=args.write)
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

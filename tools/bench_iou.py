@@ -1,6 +1,6 @@
 """Batched 3D IoU throughput (pairs/s) on one thread.
 
-    python tools/bench_iou.py [--pairs 100000] [--runs 7] [--no-write]
+    python tools/bench_iou.py [--pairs 100000] [--runs 7] [--write]
 
 Two workloads of random pairs: "overlapping" (b is a perturbed copy of a, as in tracking:
 almost every pair needs the full polygon clipping) and "uniform" (independent boxes spread
@@ -14,7 +14,8 @@ import time
 import numba
 import numpy as np
 
-from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, publish
+from bench_report import add_write_flag, footer, publish
+from tool_utils import run_main
 from pcdet_sot.utils.iou3d import boxes_iou3d
 
 SECTION = '## 3D IoU (tools/bench_iou.py)'
@@ -51,7 +52,7 @@ def main():
     parser.add_argument('--pairs', type=int, default=100_000)
     parser.add_argument('--runs', type=int, default=7)
     parser.add_argument('--seed', type=int, default=0)
-    add_no_write_flag(parser)
+    add_write_flag(parser)
     args = parser.parse_args()
 
     numba.set_num_threads(1)
@@ -65,7 +66,6 @@ def main():
         print(f'{name:12s} {args.pairs} pairs ({nonzero:.0%} overlapping): median {seconds * 1e3:.2f} ms '
               f'-> {args.pairs / seconds / 1e6:.2f} M pairs/s (1 thread)')
 
-    command = f'python tools/bench_iou.py --pairs {args.pairs} --runs {args.runs}'
     table = '\n'.join(f'| {name} | {nonzero:.0%} | {seconds * 1e3:.2f} | {rate / 1e6:.2f} |'
                       for name, nonzero, seconds, rate in rows)
     body = f"""
@@ -77,11 +77,10 @@ always); "uniform": independent boxes in a 20 m x 20 m area (most pairs rejected
 |---|---|---|---|
 {table}
 
-Machine: {cpu_model()}, 2 cores (1 thread used), numba {numba.__version__}, numpy {np.__version__}.
-Command: `{command}`. Date: {DATE}.
+{footer(f'random boxes, seed {args.seed}', ' (1 numba thread used)')}
 """
-    publish(SECTION, body, write=not args.no_write)
+    publish(SECTION, body, write=args.write)
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

@@ -1,17 +1,15 @@
 """Per-keyframe cost of NuScenesTrackingDataset through nuscenes-devkit, one process.
 
-    python tools/bench_nuscenes.py [--runs 200] [--no-write]
+    python tools/bench_nuscenes.py [--runs 200] [--write]
 
 No nuScenes data is needed: the tiny test database (tests/nuscenes_tiny.py) is written to a
-temporary folder and its scans are replaced by 34,720-point ones (the size of a real LIDAR_TOP
-keyframe). Timed per COORDINATE_FRAME: ``get_points`` (read the ``.pcd.bin`` through the
+temporary folder and its scans are replaced by ``SCAN_POINTS``-point random ones. Timed per COORDINATE_FRAME: ``get_points`` (read the ``.pcd.bin`` through the
 devkit, checks, and for ``global`` the sensor -> ego -> global transform) and the lazy label
 build of a scene (instance chains + devkit ``Box`` conversion), per annotation. The table goes
 to the ``## nuScenes data (tools/bench_nuscenes.py)`` section of
 docs/benchmarks.md.
 """
 import argparse
-import platform
 import sys
 import tempfile
 import time
@@ -22,7 +20,8 @@ from easydict import EasyDict
 
 from pcdet_sot.config import ROOT_DIR
 from pcdet_sot.datasets.nuscenes import NuScenesTrackingDataset
-from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, publish
+from bench_report import add_write_flag, footer, publish
+from tool_utils import run_main
 
 sys.path.insert(0, str(ROOT_DIR / 'tests'))
 from nuscenes_tiny import VERSION, write_tiny_nuscenes  # noqa: E402
@@ -61,28 +60,26 @@ def bench(runs):
 
 
 def section(rows, runs):
-    lines = [f'`NuScenesTrackingDataset` on the tiny test database with {SCAN_POINTS}-point scans (a real LIDAR_TOP',
-             'keyframe), page cache warm, medians after a warm-up, CPU time of the benchmark thread and',
+    lines = [f'`NuScenesTrackingDataset` on the tiny test database with {SCAN_POINTS}-point synthetic scans,',
+             'page cache warm, medians after a warm-up, CPU time of the benchmark thread and',
              'wall clock in brackets. get_points = read the `.pcd.bin` through the',
              "devkit's `LidarPointCloud` + size / finiteness checks (+ sensor -> ego -> global for `global`);",
              'labels = the lazy per-scene build (instance chains, devkit `Box` conversion), per annotation',
-             '(built once per scene and cached; v1.0-trainval has about 1.17 M annotations in 850 scenes).', '',
+             '(built once per scene and cached).', '',
              '| COORDINATE_FRAME | get_points (ms / keyframe) | labels (us / annotation) |', '|---|---|---|']
     lines += [f'| {f} | {pc:.2f} ({pw:.2f}) | {ac:.0f} ({aw:.0f}) |' for f, pc, pw, ac, aw in rows]
-    lines += ['', f'Machine: {cpu_model()}, numpy {np.__version__}, '
-                  f'Python {platform.python_version()} (2 shared cores).',
-              f'Command: `python tools/bench_nuscenes.py --runs {runs}`. Date: {DATE}.', '']
+    lines += ['', footer(f'the tiny synthetic nuScenes database of tests/nuscenes_tiny.py ({VERSION})'), '']
     return '\n'.join(lines)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--runs', type=int, default=200)
-    add_no_write_flag(parser)
+    add_write_flag(parser)
     args = parser.parse_args()
     text = section(bench(args.runs), args.runs)
-    publish(SECTION, text, write=not args.no_write)
+    publish(SECTION, text, write=args.write)
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

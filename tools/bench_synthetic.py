@@ -1,6 +1,6 @@
 """Synthetic data generation speed on one core: frames per second for ~120k-point frames.
 
-    python tools/bench_synthetic.py [--sequences 3] [--frames 100] [--no-write]
+    python tools/bench_synthetic.py [--sequences 3] [--frames 100] [--write]
 
 Per frame, each stage is timed in CPU time of the (only) benchmark thread: placing the scene's
 primitives in the LiDAR frame (``Scene.frame``), the ray cast + point post-processing
@@ -19,9 +19,10 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from pcdet_sot.datasets.synthetic import Lidar, generate_dataset, sequence_inputs
+from pcdet_sot.datasets.synthetic import GENERATOR_VERSION, Lidar, generate_dataset, sequence_inputs
 from pcdet_sot.datasets.synthetic.labels import label_lines
-from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, publish
+from bench_report import add_write_flag, footer, publish
+from tool_utils import run_main
 
 SECTION = '## Synthetic data generation (tools/bench_synthetic.py)'
 STAGES = ('frame', 'scan', 'labels', 'write')
@@ -61,7 +62,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--sequences', type=int, default=3)
     parser.add_argument('--frames', type=int, default=100)
-    add_no_write_flag(parser)
+    add_write_flag(parser)
     args = parser.parse_args()
     if hasattr(os, 'sched_setaffinity'):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -89,10 +90,9 @@ End to end, `generate_dataset(..., {args.sequences}, {args.frames})` (wall clock
 
 Goal: >= 10 frames/s on one core for 120k-point frames.
 
-Machine: {cpu_model()}, {os.cpu_count()} cores (1 used), numba {numba.__version__}, numpy {np.__version__}.
-Command: `python tools/bench_synthetic.py --sequences {args.sequences} --frames {args.frames}`. Date: {DATE}."""
-    publish(SECTION, body, write=not args.no_write)
+{footer(f'generated in a temporary folder, generator version {GENERATOR_VERSION}, seed 0', ' (1 used)')}"""
+    publish(SECTION, body, write=args.write)
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

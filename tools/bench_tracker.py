@@ -1,7 +1,7 @@
 """End-to-end tracking speed of two configs, batch 1, on a real KITTI frame, measured alternating.
 
     python tools/bench_tracker.py [--configs A.yaml B.yaml] [--frames 30] [--warmup 5]
-                                  [--threads 1 2] [--variants reference fast ...] [--no-write]
+                                  [--threads 1 2] [--variants reference fast ...] [--write]
 
 Each (config, variant) is an :class:`~pcdet_sot.tracking.online_tracker.OnlineTracker` started
 on the Van of ``velodyne/0000/000000.bin`` (frame 0 of sequence 0000 has no car) and fed that
@@ -24,40 +24,40 @@ nn.Linear, 1024 and 2048 square) at each thread count, so that each variant's ex
 (``torch.utils.flop_counter`` on one frame, as tools/count_flops.py counts; an int8 Linear
 counts as the Linear it replaces) is a fraction of what this machine's GEMM reaches. Weights are
 random (timing does not depend on them: the head finds no foreground, so every frame runs
-the network and the box stays). Results go to the ``## Tracker speed (tools/bench_tracker.py)``
-section of docs/benchmarks.md.
+the network and the box stays). The ``## Tracker speed (tools/bench_tracker.py)`` section is
+printed, and written into docs/benchmarks.md with ``--write``.
+
+:func:`measure` runs it, :func:`tabulate` makes the tables, :func:`render` the section.
 """
 import argparse
 import contextlib
 import copy
 import io
 import os
-import sys
 import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn as nn
 from torch.utils.flop_counter import FlopCounterMode
 
-from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
+from pcdet_sot.config import cfg_from_yaml_file
 from pcdet_sot.datasets import KittiTrackingDataset
 from pcdet_sot.inference.onnx_export import INPUT_NAMES, ExportableTracker, export_onnx, onnx_feeds
 from pcdet_sot.inference.onnx_runner import OnnxRunner
 from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers, runner_parity
-from pcdet_sot.inference.quantize import quantize_linear_int8
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
 from pcdet_sot.models.model_utils import flops as _flops  # noqa: F401  (registers the CPU attention formula)
 from pcdet_sot.tracking.builder import build_model, build_processor
 from pcdet_sot.tracking.online_tracker import OnlineTracker
-from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_flags, cpu_model, publish
+
+from bench_report import add_write_flag, cpu_flags, footer, publish
+from gemm_peak import gemm_dtype, gemm_throughput
+from tool_utils import KITTI_TRAINING, run_main
 
 SECTION = '## Tracker speed (tools/bench_tracker.py)'
 DEFAULT_CONFIGS = ('cfgs/kitti_models/pillartrack_car.yaml', 'cfgs/kitti_models/smat_car.yaml')
-DEFAULT_ROOT = Path(os.environ.get('PCDET_SOT_SHARED_DATA', ROOT_DIR.parent / 'shared' / 'data')) / \
-    'kitti_tracking' / 'training'
 FP, FIRST = 'first_and_previous', 'first'
 OFF = dict(inference_mode=False, sparse_vfe=False, cache_template=False)
 VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
@@ -98,43 +98,6 @@ class StageTimer:
             with self(name):
                 return fn(*args, **kwargs)
         return timed
-
-
-GEMM_DTYPES = ('float32', 'bfloat16', 'int8')
-
-
-def square_gemm(dtype, n):
-    """A function computing one (n, n) x (n, n) product: torch.matmul in ``float32`` / ``bfloat16``;
-    ``int8``: an nn.Linear(n, n) dynamically quantized as ``TEST.FAST_PATH.INT8`` does (the
-    activation quantization included) on n fp32 rows."""
-    if dtype == 'int8':
-        layer = quantize_linear_int8(nn.Sequential(nn.Linear(n, n, bias=False)))
-        x = torch.randn(n, n)
-        return lambda: layer(x)
-    a, b = (torch.randn(n, n, dtype=getattr(torch, dtype)) for _ in range(2))
-    return lambda: torch.matmul(a, b)
-
-
-def gemm_throughput(threads, sizes=(1024, 2048), repeats=7):
-    """``{(dtype name, threads): GFLOP/s}``: median of ``repeats`` square GEMMs, best size."""
-    out = {}
-    for num in threads:
-        torch.set_num_threads(num)
-        for dtype in GEMM_DTYPES:
-            best = 0.0
-            for n in sizes:
-                gemm = square_gemm(dtype, n)
-                with torch.inference_mode():
-                    for _ in range(2):
-                        gemm()
-                    times = []
-                    for _ in range(repeats):
-                        start = time.perf_counter()
-                        gemm()
-                        times.append(time.perf_counter() - start)
-                best = max(best, 2 * n ** 3 / float(np.median(times)) / 1e9)
-            out[(dtype, num)] = best
-    return out
 
 
 def load_frame(root, data_config, seq, frame, obj):
@@ -266,84 +229,25 @@ def short(cfg_file):
     return Path(cfg_file).stem
 
 
-def gemm_dtype(variant):
-    """The GEMM a variant's linear layers run on (its % of GEMM peak is against that one)."""
-    return 'int8' if 'int8' in variant else 'bfloat16' if 'bf16' in variant else 'float32'
-
-
-def goal_bounds(a, b, variants, gflops, gemm, threads, ms):
-    """What the measured work and GEMM peaks allow, whatever the implementation."""
+def goal_bounds(a, b, gflops, gemm, threads, ms):
+    """What the measured work and GEMM peaks allow at ``threads``: the GFLOP ratio of the two
+    configs and the share of each GEMM peak that 30 FPS of ``a`` would need."""
     reached = [100 * gflops[k] / (ms[k] / 1e3) / gemm[(gemm_dtype(k[1]), threads)] for k in ms]
-    ref = 'reference' if (a, 'reference') in gflops else next(v for v in variants if (a, v) in gflops)
+    ref = 'reference' if (a, 'reference') in gflops else next(v for (c, v) in gflops if c == a and (b, v) in gflops)
     work_a, work_b = gflops[(a, ref)], gflops[(b, ref)]
     need = 30 * work_a
     peaks = ', '.join(f"{100 * need / gemm[(dt, threads)]:.0f}% of the {name} peak"
                       for dt, name in (('float32', 'fp32'), ('bfloat16', 'bf16'), ('int8', 'int8')))
-    return (f'Bounds from the work itself ({ref}, {threads} thread(s)): {short(a)} does {work_a:.2f} GFLOP per frame and '
-            f'{short(b)} {work_b:.2f}, a GFLOP ratio of {work_b / work_a:.2f}x, because the two share the neck and the '
-            f'head and the head is most of the work. On a CPU that runs near its GEMM throughput the FPS ratio '
-            f'tends to the GFLOP ratio; the paper\'s 1.48x comes from a GPU bound by per-kernel latency (SMAT has '
-            f'more, smaller layers), so a faster CPU path moves the ratio away from 1.45x, not towards it. '
-            f'30 FPS means {need:.0f} GFLOP/s sustained over the whole network: {peaks} (the best square GEMMs '
-            f'measured above), against {min(reached):.0f}-{max(reached):.0f}% of their own peak reached by the variants '
-            f'at {threads} thread(s).')
+    return (f'Work ({ref}, {threads} thread(s)): {short(a)} {work_a:.2f} GFLOP per frame, {short(b)} {work_b:.2f}, '
+            f'a GFLOP ratio of {work_b / work_a:.2f}x. 30 FPS of {short(a)} means {need:.0f} GFLOP/s sustained '
+            f'over the whole network: {peaks} (the GEMM table above), against {min(reached):.0f}-'
+            f'{max(reached):.0f}% of their own peak reached by the variants at {threads} thread(s).')
 
 
-def block_tables(entries, gemm, threads, gflops, device):
-    ms = {(e.config, e.variant): 1e3 * float(np.median(e.times)) for e in entries}
-    lines = ['| config | variant | template mode | ms / frame | FPS | speed-up vs reference | '
-             'GFLOP / frame | GFLOP/s | % of GEMM peak |', '|---|---|---|---|---|---|---|---|---|']
-    for e in entries:
-        t = ms[(e.config, e.variant)]
-        ref = ms.get((e.config, 'reference'))
-        gf = gflops[(e.config, e.variant)]
-        peak = gemm[(gemm_dtype(e.variant), threads)]
-        rate = gf / (t / 1e3)
-        lines.append(f"| {short(e.config)} | {e.variant} | {VARIANTS[e.variant][2]} | {t:.1f} | {1e3 / t:.1f} | "
-                     f"{ref / t:.2f}x | {gf:.2f} | {rate:.1f} | {100 * rate / peak:.0f}% |" if ref else
-                     f"| {short(e.config)} | {e.variant} | {VARIANTS[e.variant][2]} | {t:.1f} | {1e3 / t:.1f} | - | "
-                     f"{gf:.2f} | {rate:.1f} | {100 * rate / peak:.0f}% |")
-    cfgs = list(dict.fromkeys(e.config for e in entries))
-    ratio_lines = []
-    if len(cfgs) == 2:
-        a, b = cfgs
-        for v in dict.fromkeys(e.variant for e in entries):
-            if (a, v) in ms and (b, v) in ms:
-                ratio_lines.append(f'{v}: {ms[(b, v)] / ms[(a, v)]:.2f}x '
-                                   f'(GFLOP ratio {gflops[(b, v)] / gflops[(a, v)]:.2f}x)')
-    stage_lines = []
-    if device.type == 'cpu':
-        stage_lines = ['| config | variant | ' + ' | '.join(STAGE_TITLES) + ' | total |',
-                       '|---|---|' + '---|' * (len(STAGES) + 1)]
-        for e in entries:
-            med = [1e3 * float(np.median([s.get(k, 0.0) for s in e.stages])) for k in STAGES]
-            stage_lines.append(f'| {short(e.config)} | {e.variant} | ' + ' | '.join(
-                f'{v:.1f}' if v >= 0.05 else '-' for v in med) + f' | {ms[(e.config, e.variant)]:.1f} |')
-    return '\n'.join(lines), ratio_lines, '\n'.join(stage_lines), ms
-
-
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('--configs', nargs=2, default=list(DEFAULT_CONFIGS))
-    parser.add_argument('--variants', nargs='+', default=DEFAULT_VARIANTS, choices=list(VARIANTS))
-    parser.add_argument('--frames', type=int, default=30, help='timed rounds (one frame per tracker each)')
-    parser.add_argument('--warmup', type=int, default=5)
-    parser.add_argument('--threads', type=int, nargs='+', default=[1, 2], help='torch / ORT intra-op threads')
-    parser.add_argument('--device', default='cpu')
-    parser.add_argument('--root', type=Path, default=DEFAULT_ROOT, help='KITTI tracking training folder')
-    parser.add_argument('--seq', default='0000')
-    parser.add_argument('--frame', type=int, default=0)
-    parser.add_argument('--object', default='Van', help='class of the tracked object (its first one in the frame)')
-    parser.add_argument('--parity_pairs', type=int, default=8, help='pairs for the output-difference table (0: none)')
-    parser.add_argument('--profile', type=int, default=3,
-                        help='frames of torch.profiler on the first config, reference and fast (0: none)')
-    add_no_write_flag(parser)
-    args = parser.parse_args()
-    device = torch.device(args.device)
-    variants = [v for v in args.variants if not (device.type != 'cpu' and VARIANTS[v][0] == 'onnx')]
+# ---------------------------------------------------------------------------------- measure
+def measure(args, device, variants):
+    """Run the benchmark; returns the raw measurements (no formatting)."""
     load_start = os.getloadavg()[0]
-    gemm = {}
-
     torch.manual_seed(0)
     configs, points_box_of = {}, {}
     for cfg_file in args.configs:
@@ -357,7 +261,7 @@ def main():
         processor.crop_search = timer.wrap(processor.crop_search, 'crop')
         processor.prepare_sample = timer.wrap(processor.prepare_sample, 'pillarize')
 
-    blocks, onnx_cache, summary, gflops_of = [], {}, {}, {}
+    gemm, blocks, profiles, onnx_cache = {}, {}, {}, {}
     for threads in args.threads:
         torch.set_num_threads(threads)
         entries = build_entries(configs, variants, threads, points_box_of, timer, device, onnx_cache)
@@ -368,25 +272,34 @@ def main():
         after = gemm_throughput([threads])
         gemm.update({k: max(before[k], after[k]) for k in before})
         torch.set_num_threads(threads)
-        table, ratios, stages, ms = block_tables(entries, gemm, threads, gflops, device)
-        statuses = Counter()
-        for e in entries:
-            statuses.update(e.status)
-        blocks.append((threads, table, ratios, stages, dict(statuses)))
+        blocks[threads] = dict(entries=entries, gflops=gflops)
         if args.profile and threads == args.threads[0]:
             profiles = {e.variant: profile_table(e, points_of[e.config], args.profile) for e in entries
                         if e.config == args.configs[0] and e.variant in ('reference', 'fast')}
-        summary[threads], gflops_of[threads] = ms, gflops
-        print(f'--- {threads} thread(s)\n{table}\nPillarTrack / SMAT speed: {"; ".join(ratios)}\n{stages}\n')
     load_end = os.getloadavg()[0]
     parity = parity_table(configs, variants, points_box_of, args.parity_pairs) if args.parity_pairs else ''
-    print(parity)
+    return dict(gemm=gemm, blocks=blocks, profiles=profiles, parity=parity, load=(load_start, load_end),
+                num_points=len(points_of[args.configs[0]]))
 
+
+# ---------------------------------------------------------------------------------- tabulate
+def tabulate(args, device, variants, measured):
+    """The tables and result lines of the measurements (markdown strings)."""
+    gemm = measured['gemm']
+    blocks, summary = [], {}
+    for threads, block in measured['blocks'].items():
+        table, ratios, stages, ms = block_tables(block['entries'], gemm, threads, block['gflops'], device)
+        statuses = Counter()
+        for e in block['entries']:
+            statuses.update(e.status)
+        blocks.append((threads, table, ratios, stages, dict(statuses)))
+        summary[threads] = ms
+        print(f'--- {threads} thread(s)\n{table}\nPillarTrack / SMAT speed: {"; ".join(ratios)}\n{stages}\n')
     gemm_table = '\n'.join(['| threads | fp32 GFLOP/s | bf16 GFLOP/s | int8 GOP/s |', '|---|---|---|---|'] + [
         f"| {t} | {gemm[('float32', t)]:.0f} | {gemm[('bfloat16', t)]:.0f} | {gemm[('int8', t)]:.0f} |"
         for t in args.threads])
-    goal_lines = []
     a, b = args.configs
+    goal_lines = []
     for threads, ms in summary.items():
         same = [v for v in variants if (a, v) in ms and (b, v) in ms]
         speed = max(ms[(b, v)] / ms[(a, v)] for v in same)
@@ -394,9 +307,17 @@ def main():
         goal_lines.append(f'- {threads} thread(s): {short(a)} / {short(b)} FPS ratio at most {speed:.2f}x over the '
                           f'variants (goal >= 1.45x); {short(a)} fastest in template mode {FP}: '
                           f'{1e3 / best_ms:.1f} FPS ({best}; goal >= 30 FPS)')
-    goal_lines.append('\n' + goal_bounds(a, b, variants, gflops_of[max(args.threads)], gemm, max(args.threads),
-                                         summary[max(args.threads)]))
-    scan = f'`velodyne/{args.seq}/{args.frame:06d}.bin` of `{args.root}` ({len(points_of[a])} points)'
+    top = max(args.threads)
+    goal_lines.append('\n' + goal_bounds(a, b, measured['blocks'][top]['gflops'], gemm, top, summary[top]))
+    return dict(blocks=blocks, gemm=gemm_table, goals='\n'.join(goal_lines))
+
+
+# ---------------------------------------------------------------------------------- render
+def render(args, device, measured, tables):
+    """The docs/benchmarks.md section: what was run, the tables, machine, environment, command."""
+    a = args.configs[0]
+    load_start, load_end = measured['load']
+    scan = f'`velodyne/{args.seq}/{args.frame:06d}.bin` of `{args.root}` ({measured["num_points"]} points)'
     load = (f'1-min load average {load_start:.1f} before the start and {load_end:.1f} at the end (this benchmark '
             f'included), {os.cpu_count()} cores.')
     if load_start > 0.5 * os.cpu_count():
@@ -410,12 +331,12 @@ are cumulative fast-path steps (`TEST.FAST_PATH`, pcdet_sot/inference/runner.py)
 (none), `+inference_mode`, `+sparse_vfe` (PFN on the valid points only), `fast`
 (the default: + template cache), `fast+bf16` (+ bf16 autocast of the neck and head), `fast+int8`
 (+ int8 dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
-Runtime, fixed pillar budget, fp32, worker threads not spinning between runs so that they do not
-slow the torch variants); `first:*` use template mode `first`, where the template branch runs once per
-tracklet with the cache. GFLOP / frame: `torch.utils.flop_counter` on one frame of that variant
-(matmuls, convolutions, attention, an int8 Linear as the Linear it replaces; the ONNX graph counted
-on its PyTorch twin); % of GEMM peak: against the best square GEMM (fp32 `torch.matmul`; bf16 for
-bf16 variants; for int8 variants an int8 dynamic-quantized `nn.Linear`) at the same thread count.
+Runtime, fixed pillar budget, fp32, worker threads not spinning between runs); `first:*` use
+template mode `first`, where the template branch runs once per tracklet with the cache.
+GFLOP / frame: `torch.utils.flop_counter` on one frame of that variant (matmuls, convolutions,
+attention, an int8 Linear as the Linear it replaces; the ONNX graph counted on its PyTorch twin);
+% of GEMM peak: against the best square GEMM (fp32 `torch.matmul`; bf16 for bf16 variants; for
+int8 variants an int8 dynamic-quantized `nn.Linear`) at the same thread count.
 
 {load}
 
@@ -423,43 +344,68 @@ GEMM throughput (`torch.matmul` fp32 / bf16 and an int8 dynamic-quantized `nn.Li
 rows, median of 7, best of 1024 / 2048 square, the better of the measurements just before and
 just after each thread count's block):
 
-{gemm_table}
+{tables['gemm']}
 """]
-    for threads, table, ratios, stages, statuses in blocks:
+    for threads, table, ratios, stages, statuses in tables['blocks']:
         parts.append(f"""### {threads} thread(s)
 
 {table}
 
-{short(a)} / {short(b)} speed (FPS ratio): {'; '.join(ratios)}. Frame status counts: {statuses}.
+{short(a)} / {short(args.configs[1])} speed (FPS ratio): {'; '.join(ratios)}. Frame status counts: {statuses}.
 
 Median ms per stage and frame:
 
 {stages}
 """)
-    env = ''.join(f'{k}={os.environ[k]} ' for k in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS') if k in os.environ)
-    for name, prof in (profiles.items() if args.profile else ()):
-        parts.append(f"""torch.profiler, {short(args.configs[0])} `{name}`, {args.threads[0]} thread(s), {args.profile} frames:
+    for name, prof in measured['profiles'].items():
+        parts.append(f"""torch.profiler, {short(a)} `{name}`, {args.threads[0]} thread(s), {args.profile} frames:
 ops by self CPU time.
 
 {prof}
 """)
-    if parity:
+    if measured['parity']:
         parts.append(f"""Output differences to the model's own forward (fp32, `torch.no_grad`), per network call, on
 {args.parity_pairs} pairs of the frame (search centre moved by up to 1 m), weights random with the zero-initialised
 output layers filled with noise (`pcdet_sot.inference.parity`) so that upstream differences reach the boxes:
 
-{parity}
+{measured['parity']}
 """)
-    parts.append(f"""Goals (KITTI Car, batch 1, CPU):
+    parts.append(f"""Goals (KITTI Car, batch 1, {device.type.upper()}):
 
-{chr(10).join(goal_lines)}
+{tables['goals']}
 
-Machine: {cpu_model()} ({', '.join(cpu_flags())}), {os.cpu_count()} cores, device {device}, torch
-{torch.__version__}, onnxruntime {__import__('onnxruntime').__version__}.
-Command: `{env}python {' '.join(sys.argv)}`. Date: {DATE}.""")
-    body = '\n'.join(parts)
-    publish(SECTION, body, write=not args.no_write)
+{footer(f'KITTI tracking {scan}', f' ({", ".join(cpu_flags())}), device {device}')}""")
+    return '\n'.join(parts)
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--configs', nargs=2, default=list(DEFAULT_CONFIGS))
+    parser.add_argument('--variants', nargs='+', default=DEFAULT_VARIANTS, choices=list(VARIANTS))
+    parser.add_argument('--frames', type=int, default=30, help='timed rounds (one frame per tracker each)')
+    parser.add_argument('--warmup', type=int, default=5)
+    parser.add_argument('--threads', type=int, nargs='+', default=[1, 2], help='torch / ORT intra-op threads')
+    parser.add_argument('--device', default='cpu')
+    parser.add_argument('--root', type=Path, default=KITTI_TRAINING, help='KITTI tracking training folder')
+    parser.add_argument('--seq', default='0000')
+    parser.add_argument('--frame', type=int, default=0)
+    parser.add_argument('--object', default='Van', help='class of the tracked object (its first one in the frame)')
+    parser.add_argument('--parity_pairs', type=int, default=8, help='pairs for the output-difference table (0: none)')
+    parser.add_argument('--profile', type=int, default=3,
+                        help='frames of torch.profiler on the first config, reference and fast (0: none)')
+    add_write_flag(parser)
+    return parser.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    device = torch.device(args.device)
+    variants = [v for v in args.variants if not (device.type != 'cpu' and VARIANTS[v][0] == 'onnx')]
+    measured = measure(args, device, variants)
+    tables = tabulate(args, device, variants, measured)
+    print(measured['parity'])
+    publish(SECTION, render(args, device, measured, tables), write=args.write)
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

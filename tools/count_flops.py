@@ -19,6 +19,7 @@ from pcdet_sot.datasets.processor.pillarize import data_info_from_config  # noqa
 from pcdet_sot.models import build_network  # noqa: E402
 from pcdet_sot.models.model_utils.dummy_inputs import random_pair_batch  # noqa: E402
 from pcdet_sot.models.model_utils.flops import count_module_macs  # noqa: E402
+from tool_utils import run_main  # noqa: E402
 
 PARTS = ('vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head')
 
@@ -69,4 +70,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

@@ -28,6 +28,7 @@ from pcdet_sot.tracking.bev_plot import plot_tracklet_bev
 from pcdet_sot.tracking.builder import build_model, tracker_factory
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils.common_utils import create_logger, run_dir_of, set_random_seed
+from tool_utils import run_main
 
 CLASS_CFGS = {'Car': 'cfgs/synthetic_models/pillartrack_small_car.yaml',
               'Pedestrian': 'cfgs/synthetic_models/pillartrack_small_ped.yaml'}
@@ -193,4 +194,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

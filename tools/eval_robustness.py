@@ -28,6 +28,7 @@ from pcdet_sot.tracking.analysis import check_checkpoint_args, checkpoint_labels
 from pcdet_sot.tracking.builder import build_model, tracker_factory  # noqa: E402
 from pcdet_sot.tracking.perturbation import PERTURBATIONS, PerturbedTracklets  # noqa: E402
 from pcdet_sot.utils import common_utils  # noqa: E402
+from tool_utils import run_main  # noqa: E402
 
 TITLES = {'none': 'Baseline', 'scale': 'Scale', 'translation': 'Translation', 'rotation': 'Rotation'}
 
@@ -127,4 +128,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

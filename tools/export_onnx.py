@@ -1,11 +1,11 @@
 """Export a tracker network to ONNX (batch 1, fixed pillar budget) and check it against PyTorch.
 
     python tools/export_onnx.py --cfg_file cfgs/kitti_models/pillartrack_car.yaml --ckpt CKPT
-    python tools/export_onnx.py --cfg_file ... --output model.onnx --pillar_budget 4096
+    python tools/export_onnx.py --cfg_file ... --output output/onnx/model.onnx --pillar_budget 4096
 
 Needs the ``onnx`` extra (onnx, onnxruntime). The graph's inputs and outputs are described in
 ``pcdet_sot/inference/onnx_export.py``; track with it through ``--set TEST.BACKEND onnx
-TEST.ONNX_FILE model.onnx`` (tools/test.py) or ``build_tracker(..., backend='onnx')``.
+TEST.ONNX_FILE <the printed .onnx path>`` (tools/test.py) or ``build_tracker(..., backend='onnx')``.
 
 Parity: ``--samples`` pairs from the real KITTI scan ``velodyne/0000/000000.bin`` (template = the
 Van of frame 0, search centre = its centre moved by up to +-1 m) run through ONNX Runtime and
@@ -17,7 +17,6 @@ network. Without the KITTI scan, random pillars are used.
 """
 import argparse
 import copy
-import os
 import sys
 import time
 from pathlib import Path
@@ -31,10 +30,10 @@ from pcdet_sot.inference.onnx_export import default_pillar_budget, export_onnx
 from pcdet_sot.inference.onnx_runner import OnnxRunner
 from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers, runner_parity
 from pcdet_sot.models.model_utils.dummy_inputs import random_pair_batch
+from pcdet_sot.datasets.processor.pair import BRANCHES
 from pcdet_sot.tracking.builder import build_model, build_processor
 
-DEFAULT_ROOT = Path(os.environ.get('PCDET_SOT_SHARED_DATA', ROOT_DIR.parent / 'shared' / 'data')) / \
-    'kitti_tracking' / 'training'
+from tool_utils import KITTI_TRAINING, run_main
 
 
 def kitti_samples(cfg, root, count, seed=0):
@@ -58,7 +57,7 @@ def random_samples(cfg, count, seed=0):
     for k in range(count):
         batch = random_pair_batch(info, num_pillars=64, max_points=8, seed=seed + k)
         sample = {b: {'voxels': batch[b]['voxels'].numpy(), 'voxel_num_points': batch[b]['voxel_num_points'].numpy(),
-                      'voxel_coords': batch[b]['voxel_coords'][:, 1:].numpy()} for b in ('template', 'search')}
+                      'voxel_coords': batch[b]['voxel_coords'][:, 1:].numpy()} for b in BRANCHES}
         sample.update(template_size=batch['template_size'][0].numpy(), search_center=np.zeros(3, np.float32),
                       search_heading=np.float32(0.0))
         samples.append(sample)
@@ -75,7 +74,7 @@ def main(argv=None):
     parser.add_argument('--samples', type=int, default=8, help='pairs for the parity check (0: skip it)')
     parser.add_argument('--tol', type=float, default=1e-3, help='max box-centre difference in metres')
     parser.add_argument('--threads', type=int, default=None, help='ONNX Runtime / torch threads')
-    parser.add_argument('--root', type=Path, default=DEFAULT_ROOT, help='KITTI tracking training folder')
+    parser.add_argument('--root', type=Path, default=KITTI_TRAINING, help='KITTI tracking training folder')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None)
     args = parser.parse_args(argv)
@@ -115,4 +114,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

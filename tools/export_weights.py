@@ -11,6 +11,7 @@ import argparse
 import torch
 
 from pcdet_sot.utils.checkpoint import export_weights, load_checkpoint
+from tool_utils import run_main
 
 DTYPES = {'float16': torch.float16, 'bfloat16': torch.bfloat16, 'float32': torch.float32}
 
@@ -30,4 +31,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

@@ -13,6 +13,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pcdet_sot.datasets.synthetic import generate_dataset  # noqa: E402
+from tool_utils import run_main  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -43,4 +44,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

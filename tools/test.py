@@ -28,6 +28,7 @@ from pcdet_sot.tracking.metrics import format_table
 from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils import common_utils
+from tool_utils import run_main
 
 
 def parse_config(argv=None):
@@ -151,4 +152,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

@@ -24,6 +24,7 @@ from pcdet_sot.train_utils import build_optimizer, build_scheduler, train_model
 from pcdet_sot.train_utils.train_loop import build_grad_scaler, create_tb_writer
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils import common_utils
+from tool_utils import run_main
 
 
 def parse_config(argv=None):
@@ -142,4 +143,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

@@ -37,6 +37,7 @@ from pcdet_sot.datasets import build_dataloader  # noqa: E402
 from pcdet_sot.tracking.analysis import (background_samples, check_checkpoint_args, load_cfg, checkpoint_labels, object_samples,  # noqa: E402
                                          pillar_branch, run_branch, search_area)
 from pcdet_sot.tracking.builder import build_model  # noqa: E402
+from tool_utils import run_main  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -168,4 +169,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

@@ -45,6 +45,7 @@ from pcdet_sot.tracking.analysis import object_samples, pillar_branch, run_branc
 from pcdet_sot.tracking.builder import build_model  # noqa: E402
 from pcdet_sot.tracking.perturbation import SimilarityTransform  # noqa: E402
 from pcdet_sot.utils.box_utils import points_in_box  # noqa: E402
+from tool_utils import run_main  # noqa: E402
 
 COLORS = {'original': 'black', 'scale': 'tab:orange', 'translation': 'tab:green', 'rotation': 'tab:purple'}
 NUM_BINS = 50
@@ -259,4 +260,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

@@ -1,14 +1,20 @@
-"""What every ``tools/bench_*.py`` shares: the machine's name and its own section of docs/benchmarks.md.
+"""What every ``tools/bench_*.py`` shares: the machine, the environment and the command of a
+run (:func:`footer`), and its own section of docs/benchmarks.md.
 
 Each benchmark owns one ``## <title>`` section; :func:`write_section` replaces that section
-(up to the next ``## `` heading) or appends it, and leaves every other section as it was.
+(up to the next ``## `` heading) or appends it, and leaves every other section as it was. A
+tool prints its section and writes it only with ``--write`` (:func:`add_write_flag`).
 """
 import datetime
+import importlib.metadata
+import os
 import platform
 import re
 import subprocess
+import sys
+from pathlib import Path
 
-from ..config import ROOT_DIR
+from pcdet_sot.config import ROOT_DIR
 
 BENCH_FILE = ROOT_DIR / 'docs' / 'benchmarks.md'
 DATE = datetime.date.today().isoformat()  # the day a benchmark ran, in its section
@@ -66,11 +72,40 @@ def write_section(heading, body, bench_file=BENCH_FILE):
     return bench_file
 
 
-def add_no_write_flag(parser):
-    parser.add_argument('--no-write', action='store_true', help='print only, leave docs/benchmarks.md alone')
+def environment(packages=('numpy', 'torch', 'numba', 'onnxruntime')):
+    """``Python 3.x, numpy a.b, torch c.d, ...``: the versions a published number depends on
+    (packages that are not installed are left out)."""
+    parts = [f'Python {platform.python_version()}']
+    for name in packages:
+        try:
+            parts.append(f'{name} {importlib.metadata.version(name)}')
+        except importlib.metadata.PackageNotFoundError:
+            continue
+    return ', '.join(parts)
 
 
-def publish(heading, body, write=True, bench_file=BENCH_FILE):
+def command(argv=None):
+    """The command line of this run, tool path relative to the repository, with the thread
+    settings of the environment that change timings."""
+    argv = list(sys.argv if argv is None else argv)
+    tool = Path(argv[0]).resolve()
+    tool = tool.relative_to(ROOT_DIR) if tool.is_relative_to(ROOT_DIR) else Path(argv[0])
+    env = ''.join(f'{k}={os.environ[k]} ' for k in ('OMP_NUM_THREADS', 'OMP_WAIT_POLICY') if k in os.environ)
+    return f"{env}python {' '.join([str(tool)] + argv[1:])}"
+
+
+def footer(data, machine_note=''):
+    """The closing lines of a section: machine, environment, data, command and date."""
+    return (f'Machine: {cpu_model()}, {os.cpu_count()} cores{machine_note}. Environment: {environment()}.\n'
+            f'Data: {data}.\nCommand: `{command()}`. Date: {DATE}.')
+
+
+def add_write_flag(parser):
+    parser.add_argument('--write', action='store_true', help='also write the section into docs/benchmarks.md '
+                                                            '(default: print it only)')
+
+
+def publish(heading, body, write=False, bench_file=BENCH_FILE):
     """Print a benchmark's section and, with ``write``, put it in ``bench_file``."""
     print(body)
     if write:

@@ -1,0 +1,56 @@
+"""What the tools share (tools/tool_utils.py): user mistakes print one line, a debug flag
+shows the traceback."""
+import subprocess
+import sys
+
+import pytest
+
+from tool_utils import DEBUG_ENV, DEBUG_FLAG, KITTI_TRAINING, SHARED_DATA, TOOLS_DIR, error_message, run_main
+
+
+def _fails(err):
+    def main():
+        raise err
+    return main
+
+
+@pytest.mark.parametrize('err, message', [(KeyError("config has no key 'FOO'"), "config has no key 'FOO'"),
+                                          (FileNotFoundError('label file missing: /x/0000.txt'),
+                                           'label file missing: /x/0000.txt'),
+                                          (ValueError('bad --set value'), 'bad --set value')])
+def test_a_user_mistake_prints_the_message_alone(err, message, capsys, monkeypatch):
+    monkeypatch.delenv(DEBUG_ENV, raising=False)
+    with pytest.raises(SystemExit) as exit_info:
+        run_main(_fails(err), argv=['tool.py'])
+    assert exit_info.value.code == 1
+    err_text = capsys.readouterr().err
+    assert err_text.splitlines()[0] == f'error: {message}' and 'Traceback' not in err_text
+    assert error_message(err) == message
+
+
+def test_debug_flag_or_variable_keeps_the_traceback(monkeypatch):
+    argv = ['tool.py', DEBUG_FLAG, '--cfg_file', 'x.yaml']
+    monkeypatch.delenv(DEBUG_ENV, raising=False)
+    with pytest.raises(KeyError):
+        run_main(_fails(KeyError('k')), argv=argv)
+    assert argv == ['tool.py', '--cfg_file', 'x.yaml']  # the flag is not left for argparse
+    monkeypatch.setenv(DEBUG_ENV, '1')
+    with pytest.raises(ValueError):
+        run_main(_fails(ValueError('v')), argv=['tool.py'])
+
+
+def test_a_bug_keeps_its_traceback(monkeypatch):
+    monkeypatch.delenv(DEBUG_ENV, raising=False)
+    with pytest.raises(TypeError):
+        run_main(_fails(TypeError('a bug, not a user mistake')), argv=['tool.py'])
+
+
+def test_a_tool_run_with_a_bad_path_prints_one_line(tmp_path):
+    out = subprocess.run([sys.executable, str(TOOLS_DIR / 'export_weights.py'), '--ckpt', str(tmp_path / 'none.pth'),
+                          '--out', str(tmp_path / 'w.pth')], capture_output=True, text=True)
+    assert out.returncode == 1 and 'Traceback' not in out.stderr
+    assert out.stderr.startswith('error: ') and 'none.pth' in out.stderr.splitlines()[0]
+
+
+def test_one_shared_data_path():
+    assert KITTI_TRAINING == SHARED_DATA / 'kitti_tracking' / 'training'

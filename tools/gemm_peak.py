@@ -1,0 +1,50 @@
+"""How fast this machine's GEMMs run (fp32 / bf16 ``torch.matmul``, an int8 dynamic-quantized
+``nn.Linear``): the peak that tools/bench_tracker.py holds each variant's FLOP/s against."""
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from pcdet_sot.inference.quantize import quantize_linear_int8
+
+GEMM_DTYPES = ('float32', 'bfloat16', 'int8')
+
+
+def square_gemm(dtype, n):
+    """A function computing one (n, n) x (n, n) product: torch.matmul in ``float32`` / ``bfloat16``;
+    ``int8``: an nn.Linear(n, n) dynamically quantized as ``TEST.FAST_PATH.INT8`` does (the
+    activation quantization included) on n fp32 rows."""
+    if dtype == 'int8':
+        layer = quantize_linear_int8(nn.Sequential(nn.Linear(n, n, bias=False)))
+        x = torch.randn(n, n)
+        return lambda: layer(x)
+    a, b = (torch.randn(n, n, dtype=getattr(torch, dtype)) for _ in range(2))
+    return lambda: torch.matmul(a, b)
+
+
+def gemm_throughput(threads, sizes=(1024, 2048), repeats=7):
+    """``{(dtype name, threads): GFLOP/s}``: median of ``repeats`` square GEMMs, best size."""
+    out = {}
+    for num in threads:
+        torch.set_num_threads(num)
+        for dtype in GEMM_DTYPES:
+            best = 0.0
+            for n in sizes:
+                gemm = square_gemm(dtype, n)
+                with torch.inference_mode():
+                    for _ in range(2):
+                        gemm()
+                    times = []
+                    for _ in range(repeats):
+                        start = time.perf_counter()
+                        gemm()
+                        times.append(time.perf_counter() - start)
+                best = max(best, 2 * n ** 3 / float(np.median(times)) / 1e9)
+            out[(dtype, num)] = best
+    return out
+
+
+def gemm_dtype(variant):
+    """The GEMM a variant's linear layers run on (its % of GEMM peak is against that one)."""
+    return 'int8' if 'int8' in variant else 'bfloat16' if 'bf16' in variant else 'float32'

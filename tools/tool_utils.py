@@ -1,0 +1,57 @@
+"""What the command-line tools share: the default path of the shared real data, how a tool's
+``main`` reports a user's mistake, and loading one tool from another (or from the tests).
+
+    from tool_utils import KITTI_TRAINING, run_main
+    if __name__ == '__main__':
+        run_main(main)
+"""
+import importlib.util
+import os
+import sys
+from pathlib import Path
+
+from pcdet_sot.config import ROOT_DIR
+
+TOOLS_DIR = Path(__file__).resolve().parent
+
+# the real KITTI labels / calib / scan next to the repository (PCDET_SOT_SHARED_DATA: elsewhere)
+SHARED_DATA = Path(os.environ.get('PCDET_SOT_SHARED_DATA', ROOT_DIR.parent / 'shared' / 'data'))
+KITTI_TRAINING = SHARED_DATA / 'kitti_tracking' / 'training'
+
+DEBUG_FLAG, DEBUG_ENV = '--debug', 'PCDET_SOT_DEBUG'
+# what a bad path, config key or value raises; anything else is a bug and keeps its traceback
+USER_ERRORS = (OSError, KeyError, ValueError, RuntimeError)
+
+
+def error_message(err):
+    """The message of ``err`` (a KeyError's without the quotes ``str`` adds)."""
+    if isinstance(err, KeyError) and len(err.args) == 1:
+        return str(err.args[0])
+    return str(err)
+
+
+def run_main(main, argv=None):
+    """Run ``main()``; a :data:`USER_ERRORS` exception prints ``error: <message>`` to stderr
+    and exits with status 1. With ``--debug`` on the command line (removed before ``main``
+    parses it) or ``PCDET_SOT_DEBUG=1`` the exception propagates with its traceback."""
+    argv = sys.argv if argv is None else argv
+    debug = os.environ.get(DEBUG_ENV, '') not in ('', '0')
+    if DEBUG_FLAG in argv[1:]:
+        argv.remove(DEBUG_FLAG)
+        debug = True
+    try:
+        return main()
+    except USER_ERRORS as err:
+        if debug:
+            raise
+        print(f'error: {error_message(err)}\n(run with {DEBUG_FLAG} or {DEBUG_ENV}=1 for the traceback)',
+              file=sys.stderr)
+        sys.exit(1)
+
+
+def load_tool(name):
+    """The module of ``tools/<name>.py`` (a fresh one per call; its ``main`` is not run)."""
+    spec = importlib.util.spec_from_file_location(f'pcdet_sot_tools_{name}', TOOLS_DIR / f'{name}.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
