@@ -91,3 +91,15 @@ def test_camera_lidar_round_trip_and_bottom_centre():
 def test_bad_box_shape_is_reported():
     with pytest.raises(ValueError, match='7 values'):
         bu.boxes_to_corners_3d(np.zeros((2, 6)))
+
+
+@pytest.mark.parametrize('bad', [np.zeros(6), np.r_[np.zeros(6), np.nan], np.r_[np.zeros(6), np.inf]])
+def test_check_box_is_the_one_box_check_of_every_tracker(bad):
+    from pcdet_sot.tracking.baselines import ConstantVelocityTracker, PreviousBoxTracker
+
+    with pytest.raises(ValueError, match='7 finite values'):
+        bu.check_box(bad)
+    for tracker in (PreviousBoxTracker(), ConstantVelocityTracker()):
+        with pytest.raises(ValueError, match='7 finite values'):
+            tracker.init(np.zeros((4, 4), np.float32), bad)
+    assert bu.check_box([1, 2, 3, 4, 5, 6, 7]).dtype == np.float64

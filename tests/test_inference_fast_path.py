@@ -209,10 +209,9 @@ def trained():
 
 def test_int8_boxes_are_close_to_fp32(real_frame, trained):
     """Per call, int8 (backbone, neck, head) vs the fp32 forward on 8 pairs of the real scan:
-    box centres within 5 cm on all pairs but one (measured <= 1.2 cm with the first shipped
-    weights, <= 3.7 cm with the current ones; int8 rounding can make a neighbouring query win
-    where two score within 1e-3, measured 0.23 m on 1 of the 8 pairs),
-    scores within 1e-2, the same foreground decisions, sizes exact."""
+    box centres within 5 cm on all pairs but one (int8 rounding can make a neighbouring query
+    win where two score nearly alike), scores within 1e-2, the same foreground decisions,
+    sizes exact."""
     model, processor = trained
     samples = _samples(processor, *real_frame, count=8)
     ref_boxes, ref_fg, ref_scores = reference_outputs(model, samples)

@@ -12,7 +12,6 @@ frame, see ``pcdet_sot/tracking/evaluator.py``) and ``summary.json`` under
 import argparse
 import copy
 import json
-import sys
 from pathlib import Path
 
 import torch

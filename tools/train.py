@@ -10,8 +10,6 @@ resumes from the newest readable one (model, optimizer, LR schedule).
 import argparse
 import copy
 import os
-import sys
-from pathlib import Path
 
 import torch
 

@@ -1,14 +1,13 @@
 """The PFN of :class:`~pcdet_sot.models.vfe.pillar_vfe.PillarVFE` at inference (eval mode).
 
 A PFN layer's own forward multiplies every one of the ``MAX_POINTS_PER_VOXEL`` slots of every
-pillar, most of them padding (a KITTI Car search area: about 3 points per pillar in 32 slots),
+pillar, most of them padding in a sparse search area,
 then gathers the valid rows for the BatchNorm and scatters them back for the max. Two
 inference forms of the same layers:
 
 - :func:`pfn_valid_points`: Linear, BatchNorm and LeakyReLU on the valid points only, then a
   per-pillar max: the same arithmetic on the same rows as the layer's forward. Only the GEMM's
-  blocking can differ with the row count, so the values agree to float rounding (bit for bit on
-  most frames measured, see docs/benchmarks.md);
+  blocking can differ with the row count, so the values agree to float rounding;
 - :func:`pfn_dense`: all slots with a mask and fixed shapes, the BatchNorm folded into the
   Linear (one affine map): the form the ONNX export uses (equal up to float rounding).
 """

@@ -9,9 +9,8 @@ activations stay fp32.
 
 Layers a module lists in its ``fp32_output_layers()`` (the set-prediction head: the last box
 regression and the class-logit Linear layers, see
-:meth:`pcdet_sot.models.heads.SetPredictionHead.fp32_output_layers`) stay fp32: they cost little
-and int8 there moves box centres by centimetres and flips the chosen query (measured in
-docs/benchmarks.md, "Inference fast path and ONNX export").
+:meth:`pcdet_sot.models.heads.SetPredictionHead.fp32_output_layers`) stay fp32: in int8 their
+rounding reaches the box coordinates and the query scores directly.
 """
 import copy
 import warnings

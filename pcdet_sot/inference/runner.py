@@ -9,22 +9,21 @@ key                default what it does
 ================== ======= =================================================================
 INFERENCE_MODE     True    ``torch.inference_mode`` instead of ``no_grad`` (exact)
 SPARSE_VFE         True    the PFN on the valid points only, not on every padded slot
-                           (:func:`pcdet_sot.inference.pfn.pfn_valid_points`; equal to float
-                           rounding: <= 1e-5 m on boxes)
+                           (:func:`pcdet_sot.inference.pfn.pfn_valid_points`; equal up to
+                           float rounding, the tolerance tests/test_inference_fast_path.py holds)
 CACHE_TEMPLATE     True    keep a tracker's template features while its template is unchanged
                            (template mode ``first``: computed once per tracklet; see
                            :meth:`pcdet_sot.tracking.online_tracker.OnlineTracker.template_key`)
                            (exact)
 BF16               False   ``torch.autocast`` to bfloat16 of the modules in BF16_MODULES
-                           (approximate: see docs/benchmarks.md)
-BF16_MODULES       neck,   which modules BF16 applies to; the backbone is left out by default
-                   head    because its convolutions run slower in bf16 on CPUs without AMX
+                           (approximate)
+BF16_MODULES       neck,   which modules BF16 applies to (the backbone's convolutions are left
+                   head    out by default)
 INT8               False   int8 dynamic quantization of the ``nn.Linear`` layers of the
                            modules in INT8_MODULES, on a copy of the model made once per
-                           runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate:
-                           see docs/benchmarks.md)
+                           runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate)
 INT8_MODULES       all 3   which modules INT8 applies to; default ``backbone_2d, neck, head``
-                           (each of them measured faster in int8). With INT8 and BF16 both on,
+                           With INT8 and BF16 both on,
                            no module may be in both lists
 ================== ======= =================================================================
 

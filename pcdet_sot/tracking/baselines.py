@@ -13,22 +13,15 @@ run through the same evaluator as the networks.
 """
 import numpy as np
 
-from ..utils.box_utils import points_in_box, rotate_points_z, world_to_box_points
+from ..utils.box_utils import check_box, points_in_box, rotate_points_z, world_to_box_points
 from .motion import ConstantVelocity
-
-
-def _box(box):
-    box = np.asarray(box, dtype=np.float64).reshape(-1)
-    if box.shape != (7,) or not np.all(np.isfinite(box)):
-        raise ValueError(f"box must be 7 finite values [x, y, z, dx, dy, dz, heading], got {box}")
-    return box
 
 
 class PreviousBoxTracker:
     """The object never moves: every prediction is the initial box."""
 
     def init(self, points, box):
-        self.box = _box(box).copy()
+        self.box = check_box(box).copy()
         self.last_status = 'ok'
         return self.box.copy()
 
@@ -59,7 +52,7 @@ class ConstantVelocityTracker:
         return np.asarray(points, dtype=np.float64)[inside, :2].mean(axis=0)
 
     def init(self, points, box):
-        self.box = _box(box).copy()
+        self.box = check_box(box).copy()
         self.motion.reset()
         centroid = self._centroid_xy(points, self.box)
         # centroid offset in the box frame (visible points sit on the sensor side of the box)

@@ -35,18 +35,12 @@ import numpy as np
 
 from ..datasets.processor.crop import boxes_from_search_frame, search_center_of
 from ..inference.runner import TorchRunner
+from ..utils.box_utils import check_box
 from .motion import build_motion_model
 
 TEMPLATE_MODES = ('first', 'previous', 'first_and_previous', 'all')
 STATUS_OK = 'ok'
 FALLBACKS = ('empty_search', 'empty_template', 'no_foreground')
-
-
-def _as_box(box):
-    box = np.asarray(box, dtype=np.float64).reshape(-1)
-    if box.shape != (7,) or not np.all(np.isfinite(box)):
-        raise ValueError(f"box must be 7 finite values [x, y, z, dx, dy, dz, heading], got {box}")
-    return box
 
 
 def _as_points(points):
@@ -96,7 +90,7 @@ class OnlineTracker:
     # -- the public API -----------------------------------------------------------------------
     def init(self, points, box):
         """Start tracking the object ``box`` (7,) in the scan ``points`` (N, C)."""
-        points, box = _as_points(points), _as_box(box)
+        points, box = _as_points(points), check_box(box)
         self.size = box[3:6].copy()
         self.prev_box = box.copy()
         self.motion.reset()

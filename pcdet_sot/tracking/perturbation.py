@@ -144,9 +144,6 @@ class PerturbedTracklets(FrameDataset):
             raise KeyError(f'PerturbedTracklets has no tracklet key {key!r} (keys look like "<seq>#<obj_id>")')
         return self._source[key]
 
-    def transform_of(self, key):
-        return self._lookup(key)[1]
-
     @property
     def sequences(self):
         return list(self._source)

@@ -52,7 +52,11 @@ def create_tb_writer(log_dir, logger=None):
 def train_one_epoch(model, optimizer, train_loader, lr_scheduler, accumulated_iter, optim_cfg,
                     load_data_to_device, tb_log=None, use_amp=False, scaler=None,
                     max_iters=None, epoch=0, show_pbar=True):
-    """One pass over ``train_loader`` (at most ``max_iters`` batches); returns the new iteration count."""
+    """One pass over ``train_loader`` (at most ``max_iters`` batches).
+
+    Returns ``(accumulated_iter, mean_loss)``: the iteration count after this epoch
+    (``accumulated_iter`` + the batches run) and the mean training loss over those batches.
+    """
     device = _device_of(model)
     grad_clip = float(optim_cfg.get('GRAD_NORM_CLIP', 0) or 0)
     total = len(train_loader) if max_iters is None else min(len(train_loader), max_iters)

@@ -17,6 +17,15 @@ def _as_boxes(boxes):
     return boxes
 
 
+def check_box(box):
+    """One box as 7 finite float64 values ``[x, y, z, dx, dy, dz, heading]``; anything else
+    raises a ValueError showing what was given (what a tracker's ``init`` accepts)."""
+    box = np.asarray(box, dtype=np.float64).reshape(-1)
+    if box.shape != (7,) or not np.all(np.isfinite(box)):
+        raise ValueError(f"box must be 7 finite values [x, y, z, dx, dy, dz, heading], got {box}")
+    return box
+
+
 def rotate_points_z(points_xy, angle):
     """Rotate ``(N, >=2)`` points about +z by ``angle`` (scalar); other columns kept."""
     cos, sin = np.cos(angle), np.sin(angle)

@@ -77,14 +77,6 @@ def set_random_seed(seed, deterministic=True):
         torch.backends.cudnn.benchmark = False
 
 
-def worker_init_fn(worker_id, seed=666):
-    """DataLoader worker seeding: distinct, reproducible streams per worker."""
-    worker_seed = seed + worker_id
-    random.seed(worker_seed)
-    np.random.seed(worker_seed)
-    torch.manual_seed(worker_seed)
-
-
 def get_dist_info():
     """``(rank, world_size)``; ``(0, 1)`` when torch.distributed is not initialised."""
     if dist.is_available() and dist.is_initialized():
@@ -159,17 +151,6 @@ def merge_results_dist(local_results, key):
 def shard_indices(num_items, rank, world_size):
     """Round-robin share of ``range(num_items)`` for ``rank``; shards are disjoint and cover all."""
     return list(range(rank, num_items, world_size))
-
-
-def reduce_mean(value):
-    """Mean of a float over all ranks (the value itself when not distributed)."""
-    if not is_dist():
-        return float(value)
-    tensor = torch.tensor(float(value), dtype=torch.float64)
-    if dist.get_backend() == 'nccl':
-        tensor = tensor.cuda()
-    dist.all_reduce(tensor)
-    return tensor.item() / dist.get_world_size()
 
 
 class AverageMeter:

@@ -223,9 +223,6 @@ class NuScenesTrackingDataset(FrameDataset):
             self._annotations[seq] = ann
         return self._annotations[seq]
 
-    def lidar_path(self, seq, frame):
-        return Path(self.nusc.get_sample_data_path(self.lidar_token(seq, frame)))
-
     def get_points(self, seq, frame):
         """``(N, 4)`` float32 x, y, z, intensity of the LIDAR_TOP keyframe, in the
         ``COORDINATE_FRAME``. A missing or corrupt file raises, naming it."""

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from .sensor import Lidar, LidarSpec
-from .stamp import GENERATOR_VERSION, stale_sequences, stamp_path
-from .writer import sequence_inputs, sequence_paths, write_sequence
+from .stamp import GENERATOR_VERSION, sequence_paths, stale_sequences, stamp_path
+from .writer import sequence_inputs, write_sequence
 
 __all__ = ['generate_dataset', 'generate_sequences', 'stale_sequences', 'stamp_path', 'GENERATOR_VERSION',
            'sequence_inputs', 'Lidar', 'LidarSpec']

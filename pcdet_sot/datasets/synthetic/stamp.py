@@ -18,6 +18,12 @@ from .sensor import LidarSpec
 GENERATOR_VERSION = 2
 
 
+def sequence_paths(root, seq):
+    """``(velodyne folder, label file, calib file)`` of sequence ``seq`` under ``root``."""
+    train = Path(root) / 'training'
+    return train / 'velodyne' / f'{seq:04d}', train / 'label_02' / f'{seq:04d}.txt', train / 'calib' / f'{seq:04d}.txt'
+
+
 def stamp_path(root, seq):
     return Path(root) / 'training' / 'synthetic' / f'{seq:04d}.json'
 
@@ -44,8 +50,6 @@ def stale_sequences(root, sequences, num_frames=100, seed=0, lidar_spec=None):
         ``{seq: reason}``; ``reason`` is ``'absent'`` when the sequence has no label file
         (nothing to lose by writing it), otherwise a sentence saying what differs.
     """
-    from .writer import sequence_paths  # writer imports this module for write_stamp
-
     want = stamp_contents(seed, num_frames, lidar_spec if lidar_spec is not None else LidarSpec())
     stale = {}
     for seq in sequences:

@@ -5,20 +5,13 @@
     OUT/training/calib/SSSS.txt             P0-P3, R_rect, Tr_velo_cam, Tr_imu_velo
     OUT/training/synthetic/SSSS.json        the stamp: generator version, seed, frames, sensor
 """
-from pathlib import Path
 
 import numpy as np
 
 from .calib import format_calibration, make_calibration
 from .labels import label_lines
 from .scene import Scene
-from .stamp import write_stamp
-
-
-def sequence_paths(root, seq):
-    """``(velodyne folder, label file, calib file)`` of sequence ``seq`` under ``root``."""
-    train = Path(root) / 'training'
-    return train / 'velodyne' / f'{seq:04d}', train / 'label_02' / f'{seq:04d}.txt', train / 'calib' / f'{seq:04d}.txt'
+from .stamp import sequence_paths, write_stamp
 
 
 def sequence_inputs(seed, seq, num_frames, lidar):
