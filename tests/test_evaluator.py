@@ -98,3 +98,19 @@ def test_build_baseline_names():
     assert isinstance(build_baseline('previous'), PreviousBoxTracker)
     with pytest.raises(ValueError, match='constant_velocity'):
         build_baseline('kalman')
+
+
+def test_progress_bar_names_the_classes_and_the_tracker(world, monkeypatch):
+    frames, tracklets = world
+    seen = []
+    real = evaluator.tqdm.tqdm
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get('desc'))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(evaluator.tqdm, 'tqdm', spy)
+    evaluator.evaluate(PreviousBoxTracker, frames, tracklets[:1], class_names=['Car'], show_pbar=False,
+                       tracker_name='previous')
+    assert seen == ['tracking Car with previous']
+    assert evaluator.progress_label() == 'tracking objects'

@@ -5,7 +5,8 @@ import sys
 
 import pytest
 
-from tool_utils import DEBUG_ENV, DEBUG_FLAG, KITTI_TRAINING, SHARED_DATA, TOOLS_DIR, error_message, run_main
+from tool_utils import (DEBUG_ENV, DEBUG_FLAG, KITTI_TRAINING, SHARED_DATA, TOOLS_DIR, error_message, load_tool,
+                        run_main)
 
 
 def _fails(err):
@@ -54,3 +55,24 @@ def test_a_tool_run_with_a_bad_path_prints_one_line(tmp_path):
 
 def test_one_shared_data_path():
     assert KITTI_TRAINING == SHARED_DATA / 'kitti_tracking' / 'training'
+
+
+def test_train_on_absent_synthetic_data_names_the_command_that_makes_it(tmp_path):
+    data = tmp_path / 'synthetic_kitti' / 'training'
+    cfg_file = 'cfgs/synthetic_models/pillartrack_small_car.yaml'
+    out = subprocess.run([sys.executable, str(TOOLS_DIR / 'train.py'), '--cfg_file', cfg_file,
+                          '--output_root', str(tmp_path / 'out'), '--set', 'DATA_CONFIG.DATA_PATH', str(data)],
+                         capture_output=True, text=True, cwd=TOOLS_DIR.parent)
+    assert out.returncode == 1 and 'Traceback' not in out.stderr, out.stderr
+    first = out.stderr.splitlines()[0]
+    assert first.startswith('error: ') and str(data) in first and (
+        f'python tools/make_synthetic.py --out {data.parent} --cfg_file {cfg_file} --modes train') in first
+
+
+def test_make_synthetic_for_a_config_makes_only_its_split(tmp_path):
+    tool = load_tool('make_synthetic')
+    made = tool.main(['--out', str(tmp_path), '--cfg_file', 'cfgs/synthetic_models/pillartrack_small_car.yaml',
+                      '--modes', 'test', '--frames', '1'])
+    assert made['sequences'] == tool.split_sequences('cfgs/synthetic_models/pillartrack_small_car.yaml', 'test')
+    written = sorted(p.name for p in (tmp_path / 'training' / 'label_02').iterdir())
+    assert written == [f'{s:04d}.txt' for s in made['sequences']]

@@ -28,6 +28,7 @@ from pcdet_sot.tracking.bev_plot import plot_tracklet_bev
 from pcdet_sot.tracking.builder import build_model, tracker_factory
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils.common_utils import create_logger, run_dir_of, set_random_seed
+from make_synthetic import ensure_sequences, split_sequences
 from tool_utils import run_main
 
 CLASS_CFGS = {'Car': 'cfgs/synthetic_models/pillartrack_small_car.yaml',
@@ -50,37 +51,6 @@ def parse_args(argv=None):
     parser.add_argument('--num_plots', type=int, default=2, help='BEV figures per class')
     parser.add_argument('--output_dir', default='output/demo')
     return parser.parse_args(argv)
-
-
-def split_sequences(cfg_file, mode):
-    """Sequence numbers of the split a config reads in ``mode`` ('train' or 'test')."""
-    data_cfg = cfg_from_yaml_file(cfg_file).DATA_CONFIG
-    return [int(s) for s in data_cfg.SPLITS[data_cfg.DATA_SPLIT[mode]]]
-
-
-def ensure_dataset(data_path, sequences, num_frames, logger):
-    """Make the synthetic sequences the demo reads that are absent; refuse ones made otherwise.
-
-    Only the splits in use are made (the test split with the shipped weights: 2 of 21
-    sequences), and a folder made by another generator version, seed or length is an error
-    rather than data read as if it were current.
-    """
-    from pcdet_sot.datasets.synthetic import generate_sequences, stale_sequences
-
-    stale = stale_sequences(data_path, sorted(sequences), num_frames, seed=0)
-    foreign = {seq: why for seq, why in stale.items() if why != 'absent'}
-    if foreign:
-        raise RuntimeError(f'{data_path} holds synthetic sequences the current generator does not make: '
-                           + '; '.join(f'{seq:04d}: {why}' for seq, why in sorted(foreign.items()))
-                           + f'. Remove {data_path} (the demo remakes what it needs) or pass --data_path DIR.')
-    absent = sorted(stale)
-    if not absent:
-        logger.info(f'synthetic dataset found: {data_path / "training"} (sequences {sorted(sequences)})')
-        return
-    logger.info(f'making synthetic KITTI-format sequences {absent} in {data_path} ...')
-    t0 = time.time()
-    generate_sequences(data_path, absent, num_frames=num_frames, seed=0, progress=True)
-    logger.info(f'{len(absent)} sequences ready in {time.time() - t0:.0f} s')
 
 
 def shipped_checkpoint(cfg_file):
@@ -116,7 +86,8 @@ def evaluate_class(category, cfg_file, ckpt, data_path, args, logger):
     for name, make in makers.items():
         t0 = time.time()
         records, summary, timing = evaluator.evaluate(make, test_set.frame_dataset, tracklets, class_names=[category],
-                                                      batch_size=args.batch_size if name == 'PillarTrack' else 1)
+                                                      batch_size=args.batch_size if name == 'PillarTrack' else 1,
+                                                      tracker_name=name)
         results[name] = dict(records=records, summary=summary, seconds=time.time() - t0, fps=timing.get('fps'))
         logger.info(f"{category} {name}: Success {summary['classes'][category]['success']:.2f}, "
                     f"Precision {summary['classes'][category]['precision']:.2f} "
@@ -166,7 +137,7 @@ def main(argv=None):
     for category in args.classes:
         for mode in ('train', 'test') if must_train[category] else ('test',):
             sequences.update(split_sequences(CLASS_CFGS[category], mode))
-    ensure_dataset(data_path, sequences, args.frames, logger)
+    ensure_sequences(data_path, sequences, args.frames, logger)
 
     per_class, plots, ckpts = {}, [], {}
     for category in args.classes:

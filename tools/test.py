@@ -18,7 +18,6 @@ import torch
 
 from pcdet_sot.config import cfg as default_cfg
 from pcdet_sot.config import cfg_from_list, cfg_from_yaml_file, log_config_to_file, set_experiment_names
-from pcdet_sot.datasets import build_dataloader
 from pcdet_sot.tracking import evaluator
 from pcdet_sot.tracking.baselines import BASELINES
 from pcdet_sot.tracking.bootstrap import format_intervals
@@ -27,7 +26,7 @@ from pcdet_sot.tracking.metrics import format_table
 from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils import common_utils
-from tool_utils import run_main
+from tool_utils import build_dataloader_or_hint, run_main
 
 
 def parse_config(argv=None):
@@ -80,7 +79,8 @@ def evaluate_one(args, cfg, test_set, tracklets, split, eval_dir, logger, ckpt=N
         make, mode = tracker_factory(cfg, baseline=args.tracker), None
     records, summary, timing = evaluator.evaluate(make, test_set.frame_dataset, tracklets,
                                                   class_names=class_names_of(test_set),
-                                                  batch_size=args.batch_size, logger=logger)
+                                                  batch_size=args.batch_size, logger=logger,
+                                                  tracker_name=cfg.MODEL.NAME if args.tracker == 'model' else args.tracker)
     counts = evaluator.fallback_counts(records)
     logger.info(f"{args.tracker}{' ' + str(ckpt) if ckpt else ''} on {test_set.category} "
                 f"({len(tracklets)} tracklets):\n{format_table(summary)}\n{format_intervals(summary)}")
@@ -116,8 +116,8 @@ def main(argv=None):
     eval_root = output_dir / 'eval'
     log_config_to_file(cfg, logger=logger)
 
-    test_set, _, _ = build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, workers=0, training=False,
-                                      split=args.split, logger=logger)
+    test_set, _, _ = build_dataloader_or_hint(args.cfg_file, cfg.DATA_CONFIG, 'test', batch_size=1, dist=False,
+                                              workers=0, split=args.split, logger=logger)
     split = args.split or cfg.DATA_CONFIG.get('DATA_SPLIT', {}).get('test', 'test')
     tracklets = test_set.tracklets[:args.max_tracklets] if args.max_tracklets else test_set.tracklets
 

@@ -55,3 +55,23 @@ def load_tool(name):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def missing_data_hint(cfg_file, data_config, mode):
+    """What to run when the data that ``cfg_file`` reads in ``mode`` ('train' / 'test') is absent."""
+    path = Path(str(data_config.get('DATA_PATH', '')))
+    if 'synthetic' in path.as_posix():
+        out = path.parent if path.name == 'training' else path
+        return (f'the synthetic data is made by: python tools/make_synthetic.py --out {out} '
+                f'--cfg_file {cfg_file} --modes {mode}')
+    return (f'DATA_CONFIG.DATA_PATH is {path}: put the dataset there or pass --set DATA_CONFIG.DATA_PATH DIR')
+
+
+def build_dataloader_or_hint(cfg_file, data_config, mode, **kwargs):
+    """``pcdet_sot.datasets.build_dataloader``; a missing data file names the command that makes it."""
+    from pcdet_sot.datasets import build_dataloader
+
+    try:
+        return build_dataloader(data_config, training=mode == 'train', **kwargs)
+    except FileNotFoundError as err:
+        raise FileNotFoundError(f'{error_message(err)}; {missing_data_hint(cfg_file, data_config, mode)}') from err

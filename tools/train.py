@@ -15,14 +15,14 @@ import torch
 
 from pcdet_sot.config import cfg as default_cfg
 from pcdet_sot.config import cfg_from_list, cfg_from_yaml_file, log_config_to_file, set_experiment_names
-from pcdet_sot.datasets import build_dataloader, load_data_to_device
+from pcdet_sot.datasets import load_data_to_device
 from pcdet_sot.datasets.processor import data_info_from_config
 from pcdet_sot.models import build_network
 from pcdet_sot.train_utils import build_optimizer, build_scheduler, train_model
 from pcdet_sot.train_utils.train_loop import build_grad_scaler, create_tb_writer
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils import common_utils
-from tool_utils import run_main
+from tool_utils import build_dataloader_or_hint, run_main
 
 
 def parse_config(argv=None):
@@ -91,8 +91,8 @@ def main(argv=None):
     else:
         device = torch.device('cpu')
 
-    train_set, train_loader, train_sampler = build_dataloader(
-        cfg.DATA_CONFIG, batch_size=batch_size, dist=dist_train, workers=args.workers, training=True,
+    train_set, train_loader, train_sampler = build_dataloader_or_hint(
+        args.cfg_file, cfg.DATA_CONFIG, 'train', batch_size=batch_size, dist=dist_train, workers=args.workers,
         logger=logger, seed=(args.seed + rank) if args.fix_random_seed else None)
 
     model = build_network(cfg.MODEL, data_info_from_config(cfg.DATA_CONFIG))

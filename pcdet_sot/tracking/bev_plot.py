@@ -20,7 +20,19 @@ def _box_outline(ax, box, label=None, **style):
     ax.plot([box[0], front[0]], [box[1], front[1]], color=style.get('color'), lw=style.get('lw', 1.0))
 
 
-def plot_tracklet_bev(out_path, scans, gt_boxes, predictions, frame_positions, title='', half_extent=None):
+def panel_window(boxes, min_half):
+    """``(cx, cy, half)`` of the square panel that holds every box of ``boxes`` (K, 7) whole,
+    with at least ``min_half`` metres around the first one's centre."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    corners = boxes_to_corners_3d(boxes)[:, :4, :2].reshape(-1, 2)
+    lo = np.minimum(corners.min(axis=0), boxes[0, :2] - min_half)
+    hi = np.maximum(corners.max(axis=0), boxes[0, :2] + min_half)
+    cx, cy = (lo + hi) / 2
+    return float(cx), float(cy), float((hi - lo).max()) / 2 + 0.5
+
+
+def plot_tracklet_bev(out_path, scans, gt_boxes, predictions, frame_positions, title='', half_extent=None,
+                      keep_in_view=None):
     """Save one figure with a panel per frame position.
 
     Args:
@@ -29,8 +41,11 @@ def plot_tracklet_bev(out_path, scans, gt_boxes, predictions, frame_positions, t
         gt_boxes: ``(T, 7)`` ground-truth boxes.
         predictions: ``{name: (T, 7) boxes}`` (e.g. the network and the baselines).
         frame_positions: which tracklet frames get a panel.
-        half_extent: smallest half size (m) of a panel (default: 2.5 x the box's larger side,
-            at least 3 m); panels grow to show every prediction, up to 25 m.
+        half_extent: smallest half size (m) of a panel around the truth (default: 2.5 x the
+            box's larger side, at least 3 m).
+        keep_in_view: names of ``predictions`` that every panel shows whole together with the
+            truth (default: the first one, the model); the others are drawn where they fall in
+            the panel, and the legend gives the distance of those outside it.
     """
     import matplotlib
     matplotlib.use('Agg')
@@ -38,14 +53,14 @@ def plot_tracklet_bev(out_path, scans, gt_boxes, predictions, frame_positions, t
 
     gt_boxes = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 7)
     predictions = {name: np.asarray(b, dtype=np.float64).reshape(-1, 7) for name, b in predictions.items()}
+    keep = list(predictions)[:1] if keep_in_view is None else list(keep_in_view)
+    unknown = [name for name in keep if name not in predictions]
+    if unknown:
+        raise KeyError(f'keep_in_view names {unknown} are not predictions ({", ".join(predictions)})')
     min_half = max(3.0, 2.5 * float(gt_boxes[0, 3:5].max())) if half_extent is None else half_extent
     fig, axes = plt.subplots(1, len(frame_positions), figsize=(4.2 * len(frame_positions), 4.4), squeeze=False)
     for ax, pos in zip(axes[0], frame_positions):
-        # the panel holds the ground truth and every prediction (at most 25 m around the truth)
-        centres = np.vstack([gt_boxes[pos, :2]] + [b[pos, :2] for b in predictions.values()])
-        lo, hi = centres.min(axis=0), centres.max(axis=0)
-        cx, cy = (lo + hi) / 2
-        half = min(max(min_half, float((hi - lo).max()) / 2 + min_half / 2), 25.0)
+        cx, cy, half = panel_window(np.vstack([gt_boxes[pos]] + [predictions[n][pos] for n in keep]), min_half)
         pts = np.asarray(scans[pos])
         near = (np.abs(pts[:, 0] - cx) < half) & (np.abs(pts[:, 1] - cy) < half)
         # returns below the box bottom + 0.2 m are drawn faint (ground)
@@ -56,13 +71,16 @@ def plot_tracklet_bev(out_path, scans, gt_boxes, predictions, frame_positions, t
         _box_outline(ax, gt_boxes[pos], label='ground truth', **GT_STYLE)
         for (name, boxes), style in zip(predictions.items(), PRED_STYLES):
             ax.plot(boxes[:pos + 1, 0], boxes[:pos + 1, 1], color=style['color'], lw=0.8, alpha=0.6)
-            _box_outline(ax, boxes[pos], label=name, **style)
+            outside = max(abs(boxes[pos, 0] - cx), abs(boxes[pos, 1] - cy)) > half
+            label = name if not outside else \
+                f'{name} (off panel, {np.hypot(*(boxes[pos, :2] - gt_boxes[pos, :2])):.1f} m from the truth)'
+            _box_outline(ax, boxes[pos], label=label, **style)
         ax.set_xlim(cx - half, cx + half)
         ax.set_ylim(cy - half, cy + half)
         ax.set_aspect('equal')
         ax.set_title(f'frame {pos}', fontsize=9)
         ax.tick_params(labelsize=7)
-    axes[0, 0].legend(fontsize=7, loc='upper left')
+        ax.legend(fontsize=6, loc='upper left')
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

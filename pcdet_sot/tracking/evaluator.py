@@ -62,10 +62,10 @@ def _step(runs, points_list, batched):
 
 
 def track_tracklets(make_tracker, frame_dataset, tracklets, indices=None, batch_size=1,
-                    show_pbar=True, timing=None):
+                    show_pbar=True, timing=None, label='tracking'):
     """Track ``tracklets[i]`` for ``i`` in ``indices`` (default all); returns their records.
 
-    ``timing``: optional dict that receives ``track_seconds`` (time inside ``track``, data
+    ``label``: the progress bar's text. ``timing``: optional dict that receives ``track_seconds`` (time inside ``track``, data
     loading excluded) and ``track_frames`` (frames tracked after the first).
     """
     indices = list(range(len(tracklets))) if indices is None else list(indices)
@@ -73,7 +73,7 @@ def track_tracklets(make_tracker, frame_dataset, tracklets, indices=None, batch_
         raise ValueError(f'batch_size must be >= 1, got {batch_size}')
     queue, active, records = deque(indices), [], []
     track_seconds, track_frames = 0.0, 0
-    pbar = tqdm.tqdm(total=sum(len(tracklets[i]) for i in indices), desc='tracking', leave=False,
+    pbar = tqdm.tqdm(total=sum(len(tracklets[i]) for i in indices), desc=label, leave=False,
                      dynamic_ncols=True, disable=not show_pbar)
     while queue or active:
         while queue and len(active) < batch_size:
@@ -137,9 +137,16 @@ def summarize_records(records, class_names=()):
     return metrics.summary()
 
 
+def progress_label(class_names=(), tracker_name=None):
+    """``'tracking Car with PillarTrack'``: what the evaluation's progress bar says."""
+    return ' '.join(['tracking', '/'.join(class_names) or 'objects'] + ([f'with {tracker_name}'] if tracker_name else []))
+
+
 def evaluate(make_tracker, frame_dataset, tracklets, class_names=(), batch_size=1, show_pbar=True,
-             logger=None):
+             logger=None, tracker_name=None):
     """One-pass evaluation, sharded across ranks when torch.distributed is initialised.
+
+    The progress bar reads ``tracking <classes> with <tracker_name>``.
 
     Returns ``(records, summary, timing)`` on every rank: all records of all tracklets in
     single-process order, :func:`summarize_records` of them with the 95% bootstrap intervals of
@@ -151,7 +158,8 @@ def evaluate(make_tracker, frame_dataset, tracklets, class_names=(), batch_size=
     mine = shard_indices(len(tracklets), rank, world_size)
     timing = {}
     local = track_tracklets(make_tracker, frame_dataset, tracklets, mine, batch_size=batch_size,
-                            show_pbar=show_pbar and rank == 0, timing=timing)
+                            show_pbar=show_pbar and rank == 0, timing=timing,
+                            label=progress_label(class_names, tracker_name))
     records = merge_results_dist(local, key=_record_key) if world_size > 1 else local
     expected = sum(len(t) for t in tracklets)
     if len(records) != expected:
