@@ -29,13 +29,15 @@ def test_demo_makes_data_trains_tracks_and_plots(tmp_path):
     assert len(pngs) == 1 and pngs[0].read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
 
-def test_demo_with_shipped_weights_makes_only_the_test_split_and_refuses_stale_data(tmp_path):
+def test_demo_with_shipped_weights_makes_only_the_test_split_and_refuses_stale_data(tmp_path, capsys):
     demo = load_demo()
     assert demo.shipped_checkpoint(demo.CLASS_CFGS['Pedestrian']).is_file()
     data, out = tmp_path / 'synthetic', tmp_path / 'demo'
     args = ['--data_path', str(data), '--frames', '4', '--classes', 'Pedestrian', '--max_tracklets', '2',
             '--num_plots', '0', '--output_dir', str(out)]
     demo.main(args)
+    printed = capsys.readouterr().out
+    assert 'x100; motion model constant_velocity, tracklets with >= 1 point(s) in the first box' in printed
     assert sorted(p.stem for p in (data / 'training' / 'label_02').iterdir()) == ['0019', '0020']
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['checkpoints']['Pedestrian'].endswith('checkpoints/synthetic/pillartrack_small_ped.pth')

@@ -53,6 +53,17 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
+def protocol_of(cfg_file):
+    """Which evaluation protocol ``cfg_file`` sets: its motion model and tracklet filter."""
+    cfg = cfg_from_yaml_file(cfg_file)
+    motion = cfg.get('TEST', {}).get('MOTION_MODEL', 'none')
+    min_points = int(cfg.DATA_CONFIG.get('EVAL_MIN_FIRST_BOX_POINTS', 0))
+    tracklets = 'every tracklet' if min_points == 0 else f'tracklets with >= {min_points} point(s) in the first box'
+    paper = ' (the paper\'s protocol)' if motion == 'none' and min_points == 0 else \
+        '; the paper\'s protocol is none / every tracklet: tools/bench_accuracy.py'
+    return f'motion model {motion}, {tracklets}{paper}'
+
+
 def shipped_checkpoint(cfg_file):
     return SHIPPED / f'{Path(cfg_file).stem}.pth'
 
@@ -154,7 +165,8 @@ def main(argv=None):
         plots += save_plots(category, test_set, tracklets, results, output_dir, args.num_plots)
 
     table = format_comparison(per_class)
-    print('\nOne-pass tracking on the synthetic test split (Success / Precision, x100):\n' + table + '\n')
+    print(f'\nOne-pass tracking on the synthetic test split (Success / Precision, x100; '
+          f'{protocol_of(CLASS_CFGS[args.classes[0]])}):\n' + table + '\n')
     summary = {category: {name: {'summary': res['summary'], 'seconds': res['seconds'], 'fps': res['fps']}
                           for name, res in results.items()} for category, results in per_class.items()}
     with open(output_dir / 'summary.json', 'w') as f:
