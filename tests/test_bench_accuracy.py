@@ -38,7 +38,7 @@ def test_table_paper_protocol_first_then_the_further_rows(tiny, capsys):
     assert [r['row'] for r in rows] == [r[0] for r in tool.ROWS]
     every, filtered = rows[0]['tracklets'], rows[2]['tracklets']
     assert every >= filtered >= 1 and rows[1]['tracklets'] == rows[3]['tracklets'] == every
-    assert all(0 <= r['success'] <= 100 for r in rows)
+    assert rows[3]['success'] != rows[4]['success']  # the two baselines are different trackers
     text = capsys.readouterr().out
     lines = [line for line in text.splitlines() if line.startswith('| Car |')]
     assert lines[0].startswith('| Car | PillarTrack, paper protocol') and len(lines) == len(tool.ROWS)

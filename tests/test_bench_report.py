@@ -97,3 +97,50 @@ def test_publish_prints_and_writes_only_when_asked(tmp_path, capsys):
     assert not bench.exists() and 'body one' in capsys.readouterr().out
     publish('## Speed (tools/bench_x.py)', 'body two\n', write=True, bench_file=bench)
     assert bench.read_text() == '# Benchmarks\n\n## Speed (tools/bench_x.py)\n\nbody two\n'
+
+
+def test_bench_tracker_writes_only_what_it_measured():
+    tool = load_tool('bench_tracker')
+    args = tool.parse_args(['--threads', '1', '--variants', 'reference', 'fast', '--parity_pairs', '0',
+                            '--profile', '0'])
+    a, b = args.configs
+    entries = []
+    for cfg, scale in ((a, 1.0), (b, 1.2)):
+        for variant, speed in (('reference', 1.0), ('fast', 0.8)):
+            e = tool.Entry(cfg, variant, tracker=None, runner=None, flop_fn=None)
+            e.times = [0.1 * scale * speed] * 3
+            e.stages = [dict(crop=0.001, network=0.05)] * 3
+            e.status.update(ok=3)
+            entries.append(e)
+    measured = dict(gemm={(dt, 1): 100.0 for dt in ('float32', 'bfloat16', 'int8')},
+                    blocks={1: dict(entries=entries, gflops={(e.config, e.variant): 2.0 for e in entries})},
+                    profiles={}, parity='', load=(0.0, 0.0), num_points=123)
+    device = torch.device('cpu')
+    tables = tool.tabulate(args, device, list(args.variants), measured)
+    body = tool.render(args, device, measured, tables)
+    assert 'FPS ratio at most 1.20x' in body and 'a GFLOP ratio of 1.00x' in body
+    for unmeasured in ('tends to the GFLOP ratio', 'GPU', 'per-kernel latency', 'because'):
+        assert unmeasured not in body
+    assert f'torch {torch.__version__}' in body and 'Command: `' in body and 'Data: KITTI tracking' in body
+
+
+def test_bench_tracker_measure_runs_end_to_end_on_small_configs(kitti_root, monkeypatch):
+    """The measure step on the small configs, one frame, the GEMM peaks stubbed (nothing is timed
+    for a report here: this checks the plumbing of measure -> tabulate -> render)."""
+    tool = load_tool('bench_tracker')
+    monkeypatch.setattr(tool, 'gemm_throughput',
+                        lambda threads: {(dt, t): 1.0 for dt in ('float32', 'bfloat16', 'int8') for t in threads})
+    args = tool.parse_args(['--configs', 'cfgs/synthetic_models/pillartrack_small_car.yaml',
+                            'cfgs/synthetic_models/smat_small_car.yaml', '--root', str(kitti_root),
+                            '--threads', '1', '--frames', '1', '--warmup', '0', '--variants', 'reference', 'fast',
+                            '--parity_pairs', '1', '--profile', '1'])
+    device = torch.device('cpu')
+    measured = tool.measure(args, device, list(args.variants))
+    entries = measured['blocks'][1]['entries']
+    assert [(tool.short(e.config), e.variant) for e in entries] == [
+        ('pillartrack_small_car', 'reference'), ('pillartrack_small_car', 'fast'),
+        ('smat_small_car', 'reference'), ('smat_small_car', 'fast')]
+    assert all(len(e.times) == 1 and sum(e.status.values()) == 1 for e in entries)
+    assert set(measured['profiles']) == {'reference', 'fast'} and '| fast |' in measured['parity']
+    body = tool.render(args, device, measured, tool.tabulate(args, device, list(args.variants), measured))
+    assert '### 1 thread(s)' in body and 'pillartrack_small_car / smat_small_car' in body

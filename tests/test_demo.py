@@ -41,6 +41,7 @@ def test_demo_with_shipped_weights_makes_only_the_test_split_and_refuses_stale_d
     assert sorted(p.stem for p in (data / 'training' / 'label_02').iterdir()) == ['0019', '0020']
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['checkpoints']['Pedestrian'].endswith('checkpoints/synthetic/pillartrack_small_ped.pth')
+    assert summary['environment'].startswith('Python ') and 'numpy ' in summary['environment']
     stamp_path(data, 20).unlink()
     with pytest.raises(RuntimeError, match=r'0020: .*0020.txt has no stamp.*Remove'):
         demo.main(args)

@@ -69,6 +69,7 @@ def test_test_tool_is_deterministic_and_writes_json(run):
     assert first[name]['summary'] == second[name]['summary']
     summary = json.loads((eval_dir / 'summary.json').read_text())
     assert summary['tracklets'] == 3 and summary['summary']['classes']['Car']['frames'] == len(records_1)
+    assert f'numpy {np.__version__}' in summary['environment'] and 'torch ' in summary['environment']
     assert first[name]['fps_rank0'] > 0
     assert all(r['status'] == 'init' for r in records_1 if r['frame_index'] == 0)
     # batched tracking gives the same boxes up to float rounding

@@ -244,6 +244,39 @@ def goal_bounds(a, b, gflops, gemm, threads, ms):
             f'{max(reached):.0f}% of their own peak reached by the variants at {threads} thread(s).')
 
 
+def block_tables(entries, gemm, threads, gflops, device):
+    ms = {(e.config, e.variant): 1e3 * float(np.median(e.times)) for e in entries}
+    lines = ['| config | variant | template mode | ms / frame | FPS | speed-up vs reference | '
+             'GFLOP / frame | GFLOP/s | % of GEMM peak |', '|---|---|---|---|---|---|---|---|---|']
+    for e in entries:
+        t = ms[(e.config, e.variant)]
+        ref = ms.get((e.config, 'reference'))
+        gf = gflops[(e.config, e.variant)]
+        peak = gemm[(gemm_dtype(e.variant), threads)]
+        rate = gf / (t / 1e3)
+        lines.append(f"| {short(e.config)} | {e.variant} | {VARIANTS[e.variant][2]} | {t:.1f} | {1e3 / t:.1f} | "
+                     f"{ref / t:.2f}x | {gf:.2f} | {rate:.1f} | {100 * rate / peak:.0f}% |" if ref else
+                     f"| {short(e.config)} | {e.variant} | {VARIANTS[e.variant][2]} | {t:.1f} | {1e3 / t:.1f} | - | "
+                     f"{gf:.2f} | {rate:.1f} | {100 * rate / peak:.0f}% |")
+    cfgs = list(dict.fromkeys(e.config for e in entries))
+    ratio_lines = []
+    if len(cfgs) == 2:
+        a, b = cfgs
+        for v in dict.fromkeys(e.variant for e in entries):
+            if (a, v) in ms and (b, v) in ms:
+                ratio_lines.append(f'{v}: {ms[(b, v)] / ms[(a, v)]:.2f}x '
+                                   f'(GFLOP ratio {gflops[(b, v)] / gflops[(a, v)]:.2f}x)')
+    stage_lines = []
+    if device.type == 'cpu':
+        stage_lines = ['| config | variant | ' + ' | '.join(STAGE_TITLES) + ' | total |',
+                       '|---|---|' + '---|' * (len(STAGES) + 1)]
+        for e in entries:
+            med = [1e3 * float(np.median([s.get(k, 0.0) for s in e.stages])) for k in STAGES]
+            stage_lines.append(f'| {short(e.config)} | {e.variant} | ' + ' | '.join(
+                f'{v:.1f}' if v >= 0.05 else '-' for v in med) + f' | {ms[(e.config, e.variant)]:.1f} |')
+    return '\n'.join(lines), ratio_lines, '\n'.join(stage_lines), ms
+
+
 # ---------------------------------------------------------------------------------- measure
 def measure(args, device, variants):
     """Run the benchmark; returns the raw measurements (no formatting)."""

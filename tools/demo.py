@@ -28,6 +28,7 @@ from pcdet_sot.tracking.bev_plot import plot_tracklet_bev
 from pcdet_sot.tracking.builder import build_model, tracker_factory
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils.common_utils import create_logger, run_dir_of, set_random_seed
+from bench_report import environment
 from make_synthetic import ensure_sequences, split_sequences
 from tool_utils import run_main
 
@@ -166,11 +167,12 @@ def main(argv=None):
 
     table = format_comparison(per_class)
     print(f'\nOne-pass tracking on the synthetic test split (Success / Precision, x100; '
-          f'{protocol_of(CLASS_CFGS[args.classes[0]])}):\n' + table + '\n')
+          f'{protocol_of(CLASS_CFGS[args.classes[0]])}; {environment()}):\n' + table + '\n')
     summary = {category: {name: {'summary': res['summary'], 'seconds': res['seconds'], 'fps': res['fps']}
                           for name, res in results.items()} for category, results in per_class.items()}
     with open(output_dir / 'summary.json', 'w') as f:
-        json.dump({'checkpoints': ckpts, 'results': summary, 'seconds': time.time() - t_start}, f, indent=2)
+        json.dump({'checkpoints': ckpts, 'results': summary, 'seconds': time.time() - t_start,
+                   'environment': environment()}, f, indent=2)
     logger.info('BEV figures: ' + ', '.join(str(p) for p in plots))
     logger.info(f'demo done in {time.time() - t_start:.0f} s; results in {output_dir}')
     return per_class

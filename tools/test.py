@@ -26,6 +26,7 @@ from pcdet_sot.tracking.metrics import format_table
 from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils import common_utils
+from bench_report import environment
 from tool_utils import build_dataloader_or_hint, run_main
 
 
@@ -93,7 +94,7 @@ def evaluate_one(args, cfg, test_set, tracklets, split, eval_dir, logger, ckpt=N
            'ckpt': str(ckpt) if ckpt else None, 'template_mode': mode, 'category': test_set.category,
            'split': split, 'tracklets': len(tracklets), 'status_counts': counts,
            'world_size': world_size, 'batch_size': args.batch_size,
-           'fps_rank0': timing.get('fps') if args.infer_time else None}
+           'fps_rank0': timing.get('fps') if args.infer_time else None, 'environment': environment()}
     if rank == 0:
         eval_dir.mkdir(parents=True, exist_ok=True)
         with open(eval_dir / 'results.json', 'w') as f:
