@@ -39,6 +39,7 @@ def test_table_paper_protocol_first_then_the_further_rows(tiny, capsys):
     every, filtered = rows[0]['tracklets'], rows[2]['tracklets']
     assert every >= filtered >= 1 and rows[1]['tracklets'] == rows[3]['tracklets'] == every
     assert rows[3]['success'] != rows[4]['success']  # the two baselines are different trackers
+    assert all(r['success_interval'][0] <= r['success'] <= r['success_interval'][1] for r in rows)
     text = capsys.readouterr().out
     lines = [line for line in text.splitlines() if line.startswith('| Car |')]
     assert lines[0].startswith('| Car | PillarTrack, paper protocol') and len(lines) == len(tool.ROWS)

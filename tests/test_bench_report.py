@@ -67,7 +67,8 @@ def test_rewriting_every_section_of_the_real_file_with_its_own_body_changes_noth
         assert replace_section(text, heading, body) == text, heading
 
 
-@pytest.mark.parametrize('tool', ['bench_iou', 'bench_data', 'bench_synthetic', 'bench_nuscenes', 'bench_tracker'])
+@pytest.mark.parametrize('tool', ['bench_iou', 'bench_data', 'bench_synthetic', 'bench_nuscenes', 'bench_tracker',
+                                  'bench_accuracy', 'bench_replay', 'replay_fidelity'])
 def test_bench_tools_print_by_default_and_write_only_with_the_flag(tool):
     try:
         module = load_tool(tool)  # imports resolve; main() is not run

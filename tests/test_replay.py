@@ -1,9 +1,7 @@
 """KITTI replay (pcdet_sot/datasets/synthetic/replay*.py, oxts.py, fidelity.py; tools/make_replay.py,
 tools/replay_fidelity.py) on small folders built from the real labels of ../shared/data."""
-import importlib.util
 import json
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,17 +14,10 @@ from pcdet_sot.datasets.synthetic.replay import ReplaySequence, stale_replay_seq
 from pcdet_sot.datasets.synthetic.replay_folder import make_replay, replay_sources
 from pcdet_sot.datasets.tracklets import build_tracklets
 from pcdet_sot.utils.box_utils import points_in_box
+from tool_utils import load_tool
 
-REPO = Path(__file__).resolve().parent.parent
 SEQS = (19, 20)
 FRAMES = 4
-
-
-def _tool(name):
-    spec = importlib.util.spec_from_file_location(name, REPO / 'tools' / f'{name}.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _tiny_source(dst, kitti_root, seqs=SEQS, frames=FRAMES):
@@ -44,7 +35,7 @@ def replayed(kitti_root, tmp_path_factory):
     root = tmp_path_factory.mktemp('replay')
     src = _tiny_source(root / 'src', kitti_root)
     calib = kitti_root / 'calib' / '0000.txt'
-    summary = _tool('make_replay').main(['--kitti', str(src), '--out', str(root / 'out'), '--calib', str(calib)])
+    summary = load_tool('make_replay').main(['--kitti', str(src), '--out', str(root / 'out'), '--calib', str(calib)])
     return src, root / 'out', calib, summary
 
 
@@ -170,8 +161,8 @@ def test_oxts_keeps_the_scenery_still_in_the_world(kitti_root, tmp_path):
 def test_fidelity_tool_on_the_real_scan(kitti_root, tmp_path):
     """The sim-vs-real table of the shared real scan: the three labelled objects of frame 0
     with both counts, every one within 0.5-2x of the real count, and ground within 0.2 m."""
-    tool = _tool('replay_fidelity')
-    results, ok = tool.main(['--kitti', str(kitti_root), '--no-write'])
+    tool = load_tool('replay_fidelity')
+    results, ok = tool.main(['--kitti', str(kitti_root)])
     assert [(seq, frame) for seq, frame, _ in results] == [(0, 0)]
     boxes = results[0][2]['boxes']
     assert sorted(b['name'] for b in boxes) == ['Cyclist', 'Pedestrian', 'Van']

@@ -56,7 +56,9 @@ def row_config(cfg_file, data_path, motion_model, min_points):
 
 
 def evaluate_rows(category, cfg_file, ckpt, data_path, batch_size, rows=ROWS):
-    """``[{'row', 'tracklets', 'frames', 'success', 'precision'}]`` of one class, in ``rows`` order."""
+    """``[{'row', 'tracklets', 'frames', 'success', 'precision', 'success_interval',
+    'precision_interval'}]`` of one class, in ``rows`` order (intervals: the evaluator's 95%
+    bootstrap over tracklets)."""
     model, out = None, []
     for label, tracker, motion, min_points in rows:
         cfg = row_config(cfg_file, data_path, motion, min_points)
@@ -71,7 +73,9 @@ def evaluate_rows(category, cfg_file, ckpt, data_path, batch_size, rows=ROWS):
                                            tracker_name=name)
         result = summary['classes'][category]
         out.append(dict(row=label, tracklets=len(test_set.tracklets), frames=result['frames'],
-                        success=result['success'], precision=result['precision']))
+                        success=result['success'], precision=result['precision'],
+                        success_interval=result.get('success_interval'),
+                        precision_interval=result.get('precision_interval')))
     return out
 
 
@@ -85,12 +89,18 @@ def data_stamp(data_path, sequences):
             f"{'/'.join(map(str, values['num_frames']))} frames each (stamps in `training/synthetic/`)")
 
 
+def _interval(ci):
+    return '-' if ci is None else f'[{ci[0]:.1f}, {ci[1]:.1f}]'
+
+
 def table(per_class):
-    lines = ['| class | row | tracklets | frames | Success | Precision |', '|---|---|---|---|---|---|']
+    lines = ['| class | row | tracklets | frames | Success | 95% interval | Precision | 95% interval |',
+             '|---|---|---|---|---|---|---|---|']
     for category, rows in per_class.items():
         for r in rows:
             lines.append(f"| {category} | {r['row']} | {r['tracklets']} | {r['frames']} | {r['success']:.2f} | "
-                         f"{r['precision']:.2f} |")
+                         f"{_interval(r['success_interval'])} | {r['precision']:.2f} | "
+                         f"{_interval(r['precision_interval'])} |")
     return '\n'.join(lines)
 
 
@@ -126,6 +136,7 @@ class: the network under the paper's protocol first (`TEST.MOTION_MODEL none`, e
 then with the constant-velocity search (`TEST.MOTION_MODEL constant_velocity`) and with the
 first-box-point filter (`DATA_CONFIG.EVAL_MIN_FIRST_BOX_POINTS 1`: tracklets with a LiDAR point
 in their first box) as further rows, then the two baselines of `pcdet_sot/tracking/baselines.py`.
+Intervals: 95% bootstrap over tracklets (`pcdet_sot/tracking/bootstrap.py`).
 Checkpoints: {checkpoints}; configs: {', '.join(f'`{f}`' for f in cfg_files)}.
 
 {table(per_class)}

@@ -1,7 +1,7 @@
 """The paper's KITTI table on the KITTI replay: trained small models and both baselines on the
 replay test split (sequences 19-20), with 95% bootstrap intervals over tracklets.
 
-    python tools/bench_replay.py [--classes car ped] [--rerun] [--no-write]
+    python tools/bench_replay.py [--classes car ped] [--rerun] [--write]
 
 Each run is one ``tools/test.py`` process (one torch thread) on the checkpoints that the
 training commands of docs/benchmarks.md leave in ``output/kitti_replay_models/<cfg>/<tag>/``;
@@ -13,8 +13,9 @@ its ``results.json`` is reused unless ``--rerun``. Rows:
   tracklets whose first box holds a replayed point: the same runs, restricted to them).
 
 Differences are paired by tracklet (pcdet_sot/tracking/bootstrap.py). BEV plots of the worst
-tracklets of PillarTrack go to docs/figures/replay_*.png. Writes the
-``## KITTI replay: the paper's table (tools/bench_replay.py)`` section of docs/benchmarks.md.
+tracklets of PillarTrack go to docs/figures/replay_*.png. Prints the
+``## KITTI replay: the paper's table (tools/bench_replay.py)`` section, and writes it into
+docs/benchmarks.md with ``--write``.
 """
 import argparse
 import json
@@ -34,7 +35,8 @@ from pcdet_sot.datasets.synthetic.replay import stale_replay_sequences  # noqa: 
 from pcdet_sot.tracking.bev_plot import plot_tracklet_bev  # noqa: E402
 from pcdet_sot.tracking.bootstrap import bootstrap_interval, paired_difference  # noqa: E402
 from pcdet_sot.tracking.metrics import precision_auc, success_auc  # noqa: E402
-from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, publish  # noqa: E402
+from bench_report import add_write_flag, footer, publish  # noqa: E402
+from tool_utils import run_main  # noqa: E402
 from pcdet_sot.utils.box_utils import points_in_box  # noqa: E402
 
 SECTION = "## KITTI replay: the paper's table (tools/bench_replay.py)"
@@ -196,7 +198,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--classes', nargs='+', default=list(CLASSES), choices=list(CLASSES))
     parser.add_argument('--rerun', action='store_true', help='evaluate again even where results.json exists')
-    add_no_write_flag(parser)
+    add_write_flag(parser)
     args = parser.parse_args(argv)
     data_cfg = cfg_from_yaml_file(cfg_path(MODELS['PillarTrack'][0], 'car')).DATA_CONFIG
     root = (REPO / data_cfg.DATA_PATH).parent
@@ -222,10 +224,9 @@ def main(argv=None):
               f"{stamp['generator_version']}, seed {stamp['seed']}; the real labels of all 21 sequences, calibration "
               f"0000 for every sequence, no oxts: scenery fixed relative to the sensor). Every number above: the "
               f"paper's numbers are on real scans, ours on replayed scans of the same labels.",
-              '', f'Machine: {cpu_model()}, {os.cpu_count()} cores, numpy {np.__version__}. '
-                  f'Command: `python tools/bench_replay.py`. Date: {DATE}.']
-    publish(SECTION, '\n'.join(lines), write=not args.no_write)
+              '', footer(f"`{root}`, replay version {stamp['replay_version']}")]
+    publish(SECTION, '\n'.join(lines), write=args.write)
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

@@ -17,6 +17,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pcdet_sot.datasets.synthetic.replay_folder import make_replay  # noqa: E402
+from tool_utils import run_main  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -45,4 +46,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)

@@ -1,16 +1,16 @@
 """Sim-vs-real: every real scan of a KITTI tracking folder against its replayed twin.
 
-    python tools/replay_fidelity.py --kitti ../shared/data/kitti_tracking/training [--no-write]
+    python tools/replay_fidelity.py --kitti ../shared/data/kitti_tracking/training [--write]
 
 For each ``velodyne/SSSS/FFFFFF.bin`` present, the same frame is rendered by the KITTI replay
 (pcdet_sot/datasets/synthetic/replay.py, the sensor and seed that tools/make_replay.py uses)
 and both scans are measured alike (pcdet_sot/datasets/synthetic/fidelity.py): points inside
 each labelled box, points per range ring, ground height under each box. Goal: every labelled
-object within 0.5-2x of its real point count. Writes the
-``## KITTI replay fidelity (tools/replay_fidelity.py)`` section of docs/benchmarks.md.
+object within 0.5-2x of its real point count. Prints the
+``## KITTI replay fidelity (tools/replay_fidelity.py)`` section, and writes it into
+docs/benchmarks.md with ``--write``.
 """
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -23,7 +23,8 @@ from pcdet_sot.datasets.synthetic.fidelity import POINT_RATIO_GOAL, compare_fram
 from pcdet_sot.datasets.synthetic.replay import ReplaySequence, replay_lidar_spec  # noqa: E402
 from pcdet_sot.datasets.synthetic.replay_folder import replay_sources  # noqa: E402
 from pcdet_sot.datasets.synthetic.sensor import Lidar  # noqa: E402
-from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, publish  # noqa: E402
+from bench_report import add_write_flag, footer, publish  # noqa: E402
+from tool_utils import run_main  # noqa: E402
 
 SECTION = '## KITTI replay fidelity (tools/replay_fidelity.py)'
 
@@ -80,9 +81,7 @@ def render(results, kitti_dir):
     lines.append(f'Ground: the median height of the points below box bottom + 0.5 m in a 0.5-2.5 m ring '
                  f'around each box, measured alike in both scans.')
     lines.append('')
-    lines.append(f'Machine: {cpu_model()}, {os.cpu_count()} cores, numpy {np.__version__}. '
-                 f'Data: {kitti_dir} (real labels, calibration and scans). '
-                 f'Command: `python tools/replay_fidelity.py --kitti {kitti_dir}`. Date: {DATE}.')
+    lines.append(footer(f'{kitti_dir} (real labels, calibration and scans)'))
     return '\n'.join(lines), met == total
 
 
@@ -91,13 +90,13 @@ def main(argv=None):
     parser.add_argument('--kitti', required=True, help='KITTI tracking folder with label_02/, calib/, velodyne/')
     parser.add_argument('--calib', default=None, help='calibration for sequences without calib/SSSS.txt')
     parser.add_argument('--seed', type=int, default=0)
-    add_no_write_flag(parser)
+    add_write_flag(parser)
     args = parser.parse_args(argv)
     results = measure(args.kitti, args.calib, args.seed)
     body, ok = render(results, args.kitti)
-    publish(SECTION, body, write=not args.no_write)
+    publish(SECTION, body, write=args.write)
     return results, ok
 
 
 if __name__ == '__main__':
-    main()
+    run_main(main)
