@@ -1,76 +1,22 @@
 import numpy as np
 import pytest
-import torch
-from easydict import EasyDict
 
-from pcdet_sot.config import cfg_from_yaml_file
-from pcdet_sot.datasets.sot_dataset import SOTDatasetTemplate
 from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES, OnlineTracker, track_batch
-from toy_world import ToyFrames
-
-SIZE = np.array([4.0, 1.8, 1.5])
-
-
-class CentroidNet(torch.nn.Module):
-    """Test double of a tracker network: the box centre is the mean of the search points
-    (search frame), with a wrong size on purpose; records the template sizes it saw."""
-
-    def __init__(self, foreground=True):
-        super().__init__()
-        self.dummy = torch.nn.Parameter(torch.zeros(1))
-        self.foreground = foreground
-        self.calls, self.template_points = 0, []
-
-    def forward(self, batch_dict):
-        self.calls += 1
-        out = []
-        for branch in ('search', 'template'):
-            d = batch_dict[branch]
-            mask = torch.arange(d['voxels'].shape[1])[None] < d['voxel_num_points'][:, None]
-            sums = torch.zeros(batch_dict['batch_size'], 4)
-            counts = torch.zeros(batch_dict['batch_size'])
-            sums.index_add_(0, d['voxel_coords'][:, 0], (d['voxels'] * mask[..., None]).sum(1))
-            counts.index_add_(0, d['voxel_coords'][:, 0], mask.sum(1).float())
-            out.append((sums, counts))
-        (s_sum, s_cnt), (_, t_cnt) = out
-        self.template_points.append(t_cnt.tolist())
-        centre = s_sum[:, :3] / s_cnt[:, None]
-        b = batch_dict['batch_size']
-        batch_dict['pred_boxes'] = torch.cat([centre, torch.ones(b, 3), batch_dict['search_heading'][:, None]], 1)
-        batch_dict['pred_scores'] = torch.ones(b)
-        batch_dict['has_foreground'] = torch.full((b,), self.foreground)
-        return batch_dict
-
+from tracker_doubles import SIZE, CentroidNet, car_box, car_scan, make_processor
 
 @pytest.fixture(scope='module')
 def processor():
-    cfg = cfg_from_yaml_file('cfgs/dataset_configs/kitti_tracking_car.yaml')
-    cfg.DATA_PROCESSOR.MAX_NUMBER_OF_VOXELS = EasyDict(train=2048, test=2048)
-    return SOTDatasetTemplate(cfg, ToyFrames(num_sequences=1, objects_per_sequence=1, seed=0), training=False)
-
-
-def _scan(centre, heading=0.3, n=400, seed=0, fill=1.0):
-    """Points filling ``fill`` of a car-sized box at ``centre`` (no ground, so the centroid is
-    the centre)."""
-    rng = np.random.default_rng(seed)
-    local = rng.uniform(-0.5, 0.5, (n, 3)) * SIZE * fill
-    c, s = np.cos(heading), np.sin(heading)
-    xyz = np.c_[local[:, 0] * c - local[:, 1] * s, local[:, 0] * s + local[:, 1] * c, local[:, 2]] + centre
-    return np.c_[xyz, np.zeros(n)].astype(np.float32)
-
-
-def _box(centre, heading=0.3):
-    return np.r_[centre, SIZE, heading]
+    return make_processor()
 
 
 def test_follows_the_object_and_keeps_the_first_size(processor):
     net = CentroidNet()
     tracker = OnlineTracker(net, processor, 'first_and_previous')
     start = np.array([10.0, 5.0, -0.8])
-    tracker.init(_scan(start), _box(start))
+    tracker.init(car_scan(start), car_box(start))
     for k in range(1, 6):
         centre = start + np.array([0.8, -0.4, 0.0]) * k
-        box = tracker.track(_scan(centre, seed=k))
+        box = tracker.track(car_scan(centre, seed=k))
         assert tracker.last_status == 'ok'
         np.testing.assert_allclose(box[:3], centre, atol=0.12)
         np.testing.assert_allclose(box[3:6], SIZE)  # the network's size (1, 1, 1) is ignored
@@ -78,13 +24,13 @@ def test_follows_the_object_and_keeps_the_first_size(processor):
     assert net.calls == 5
 
 
-def test_fallbacks_keep_the_previous_box(processor):
+def test_fallbacks_keep_the_previouscar_box(processor):
     net = CentroidNet()
     tracker = OnlineTracker(net, processor, 'first')
     start = np.array([0.0, 0.0, -0.8])
-    first = tracker.init(_scan(start), _box(start))
+    first = tracker.init(car_scan(start), car_box(start))
     # the only points are 10 m away: outside the +-3.2 m search area
-    box = tracker.track(_scan(start + [10.0, 0, 0]))
+    box = tracker.track(car_scan(start + [10.0, 0, 0]))
     assert tracker.last_status == 'empty_search' and net.calls == 0
     np.testing.assert_array_equal(box, first)
     box = tracker.track(np.zeros((0, 4), np.float32))
@@ -92,8 +38,8 @@ def test_fallbacks_keep_the_previous_box(processor):
 
     quiet = CentroidNet(foreground=False)
     tracker = OnlineTracker(quiet, processor, 'first')
-    tracker.init(_scan(start), _box(start))
-    box = tracker.track(_scan(start + [1.0, 0, 0]))
+    tracker.init(car_scan(start), car_box(start))
+    box = tracker.track(car_scan(start + [1.0, 0, 0]))
     assert tracker.last_status == 'no_foreground' and quiet.calls == 1
     np.testing.assert_array_equal(box, first)
 
@@ -101,8 +47,8 @@ def test_fallbacks_keep_the_previous_box(processor):
 def test_empty_first_template(processor):
     net = CentroidNet()
     tracker = OnlineTracker(net, processor, 'first')
-    tracker.init(_scan(np.array([20.0, 0, 0])), _box(np.array([0.0, 0.0, -0.8])))
-    box = tracker.track(_scan(np.array([0.5, 0, -0.8])))
+    tracker.init(car_scan(np.array([20.0, 0, 0])), car_box(np.array([0.0, 0.0, -0.8])))
+    box = tracker.track(car_scan(np.array([0.5, 0, -0.8])))
     assert tracker.last_status == 'empty_template' and net.calls == 0
     np.testing.assert_allclose(box[:3], [0, 0, -0.8])
 
@@ -111,12 +57,12 @@ def test_template_modes(processor):
     """Frame k holds 100 * (k + 1) points in the box: the template sizes tell the mode
     (points fill 80 % of the box, so a prediction a few cm off still crops all of them)."""
     centres = [np.array([0.3 * k, 0.0, -0.8]) for k in range(4)]
-    scans = [_scan(c, n=100 * (k + 1), seed=k, fill=0.8) for k, c in enumerate(centres)]
+    scans = [car_scan(c, n=100 * (k + 1), seed=k, fill=0.8) for k, c in enumerate(centres)]
     seen = {}
     for mode in TEMPLATE_MODES:
         net = CentroidNet()
         tracker = OnlineTracker(net, processor, mode)
-        tracker.init(scans[0], _box(centres[0]))
+        tracker.init(scans[0], car_box(centres[0]))
         for scan in scans[1:]:
             tracker.track(scan)
         seen[mode] = [t[0] for t in net.template_points]
@@ -131,12 +77,12 @@ def test_track_batch_equals_one_by_one(processor):
     nets = [CentroidNet(), CentroidNet()]
     single = [OnlineTracker(nets[0], processor) for _ in starts]
     batched = [OnlineTracker(nets[1], processor) for _ in starts]
-    scan0 = np.concatenate([_scan(s, seed=i) for i, s in enumerate(starts)])
+    scan0 = np.concatenate([car_scan(s, seed=i) for i, s in enumerate(starts)])
     for t_single, t_batched, s in zip(single, batched, starts):
-        t_single.init(scan0, _box(s))
-        t_batched.init(scan0, _box(s))
+        t_single.init(scan0, car_box(s))
+        t_batched.init(scan0, car_box(s))
     for k in range(1, 4):
-        scan = np.concatenate([_scan(s + [0.5 * k, 0.2 * k, 0], seed=10 * k + i) for i, s in enumerate(starts)])
+        scan = np.concatenate([car_scan(s + [0.5 * k, 0.2 * k, 0], seed=10 * k + i) for i, s in enumerate(starts)])
         one = [t.track(scan) for t in single]
         many = track_batch(batched, [scan] * len(batched))
         np.testing.assert_allclose(np.stack(one), np.stack(many), atol=1e-5)
@@ -148,9 +94,9 @@ def test_bad_use_raises(processor):
         OnlineTracker(CentroidNet(), processor, 'last')
     tracker = OnlineTracker(CentroidNet(), processor)
     with pytest.raises(RuntimeError, match='init'):
-        tracker.track(_scan(np.zeros(3)))
+        tracker.track(car_scan(np.zeros(3)))
     with pytest.raises(ValueError, match='7 finite values'):
-        tracker.init(_scan(np.zeros(3)), [0, 0, 0, 1, 1, np.nan, 0])
+        tracker.init(car_scan(np.zeros(3)), [0, 0, 0, 1, 1, np.nan, 0])
     with pytest.raises(ValueError, match='share one model'):
         a, b = OnlineTracker(CentroidNet(), processor), OnlineTracker(CentroidNet(), processor)
         track_batch([a, b], [None, None])
@@ -166,11 +112,11 @@ def test_constant_velocity_motion_model_centres_the_search_and_coasts(processor)
     lagging = OnlineTracker(CentroidNet(), processor, 'first')
     kept = OnlineTracker(CentroidNet(), processor, 'first', motion_model='constant_velocity')
     for tracker in (lagging, kept):
-        tracker.init(_scan(start, heading=0.0), _box(start, heading=0.0))
+        tracker.init(car_scan(start, heading=0.0), car_box(start, heading=0.0))
     errors = {'lagging': [], 'kept': []}
     for k in range(1, 9):
         centre = start + step * k
-        scan = _scan(centre, heading=0.0, seed=k)
+        scan = car_scan(centre, heading=0.0, seed=k)
         guess = kept.prev_box[:2] + kept.motion.velocity
         np.testing.assert_allclose(kept.search_center()[:2], guess)
         for name, tracker in (('lagging', lagging), ('kept', kept)):

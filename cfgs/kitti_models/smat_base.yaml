@@ -68,6 +68,7 @@ OPTIMIZATION:
 
 TEST:
   TEMPLATE_MODE: first_and_previous
+  MAX_TEMPLATES: 16               # template mode all: the first crop and the latest 15 (memory stays bounded)
   MOTION_MODEL: none              # none: search at the previous box (paper); constant_velocity (pcdet_sot/tracking/motion.py)
   BACKEND: torch                  # torch, or onnx (ONNX Runtime; see pcdet_sot/inference/__init__.py)
   ONNX_FILE: null                 # tools/export_onnx.py output; null: export in memory when the tracker is built

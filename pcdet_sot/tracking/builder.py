@@ -16,7 +16,7 @@ from ..datasets.sot_dataset import SOTDatasetTemplate
 from ..inference import build_runner
 from .baselines import build_baseline
 from .motion import build_motion_model
-from .online_tracker import OnlineTracker
+from .online_tracker import DEFAULT_MAX_TEMPLATES, OnlineTracker
 
 
 class LiveScans(FrameDataset):
@@ -68,7 +68,8 @@ def tracker_factory(cfg, model=None, processor=None, template_mode=None, baselin
     ``template_mode`` (default ``cfg.TEST.TEMPLATE_MODE``, else ``first_and_previous``). The
     trackers share one network runner: ``backend`` (default ``cfg.TEST.BACKEND``, else
     ``torch``) and the ``TEST.FAST_PATH`` options (see :func:`pcdet_sot.inference.build_runner`).
-    Their motion model is ``cfg.TEST.MOTION_MODEL`` (default ``none``, the paper's protocol).
+    Their motion model is ``cfg.TEST.MOTION_MODEL`` (default ``none``, the paper's protocol);
+    template mode ``all`` stacks at most ``cfg.TEST.MAX_TEMPLATES`` crops.
     """
     if baseline is not None:
         build_baseline(baseline)  # an unknown name fails here, not at the first tracklet
@@ -78,7 +79,13 @@ def tracker_factory(cfg, model=None, processor=None, template_mode=None, baselin
     motion = test_cfg.get('MOTION_MODEL', 'none')
     build_motion_model(motion)  # an unknown name fails here, not at the first tracklet
     runner = build_runner(cfg, model, backend=backend)
-    return lambda: OnlineTracker(model, processor, mode, runner=runner, motion_model=motion)
+    max_templates = test_cfg.get('MAX_TEMPLATES', DEFAULT_MAX_TEMPLATES)
+
+    def make():
+        return OnlineTracker(model, processor, mode, runner=runner, motion_model=motion, max_templates=max_templates)
+
+    make()  # a bad TEST setting fails here, not at the first tracklet
+    return make
 
 
 def build_tracker(cfg_file, ckpt, device=None, template_mode=None, set_cfgs=None, backend=None):

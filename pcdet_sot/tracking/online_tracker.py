@@ -8,13 +8,20 @@ Per step (docs/architecture.md, SPEC "Tracker step"):
 1. template: canonical points (``crop_template``) of the reference boxes chosen by the
    template mode: ``first`` (the first frame with its given box), ``previous`` (the previous
    frame cropped by the previous prediction), ``first_and_previous`` (both stacked) or
-   ``all`` (every frame so far);
+   ``all`` (the first crop and the latest ``max_templates - 1``: config key
+   ``TEST.MAX_TEMPLATES``, default :data:`DEFAULT_MAX_TEMPLATES`);
 2. search area: ``crop_search`` around the motion model's guess of the centre (x, y; z
    absolute): the previous predicted centre with ``motion_model='none'`` (the paper's
    protocol), moved by the estimated velocity with ``'constant_velocity'``
    (:mod:`pcdet_sot.tracking.motion`);
 3. the network predicts a box in the search frame; it is shifted back by the search centre
    and given the first frame's size.
+
+Scans must have the config's ``DATA_CONFIG.NUM_POINT_FEATURES`` columns. Points with a NaN or
+inf in any column are dropped before anything else (init and track alike); how many is in
+:attr:`OnlineTracker.last_dropped_points` (the latest scan) and
+:attr:`OnlineTracker.dropped_points` (since ``init``), and the first scan of a tracklet with
+such points logs a warning. A failed ``init`` leaves the tracker as it was.
 
 The head's foreground score of the chosen query is kept in :attr:`OnlineTracker.last_score`
 (None when the network was not run). Fallbacks, each recorded in :attr:`OnlineTracker.last_status`: the previous box is kept when
@@ -24,6 +31,10 @@ the search area has no points (``'empty_search'``), when the template has no poi
 a predicted box that holds no points is not added to the templates: the previous-frame part
 of the template then stays the latest crop that had points.
 
+Memory stays bounded on an endless run: a tracker keeps the first crop and only the later crops
+its template mode stacks (none for ``first``, the latest for ``previous`` and
+``first_and_previous``, at most ``max_templates - 1`` for ``all``).
+
 :func:`track_batch` advances several trackers with one network call; ``tracker.track`` is
 ``track_batch([tracker], [points])[0]``.
 
@@ -31,6 +42,10 @@ The network runs through a runner (:class:`pcdet_sot.inference.runner.TorchRunne
 ``TEST.FAST_PATH`` options by default, or the ONNX Runtime one); a tracker keeps the template
 features the runner returns while :meth:`OnlineTracker.template_key` stays the same.
 """
+from collections import deque
+
+import logging
+
 import numpy as np
 
 from ..datasets.processor.crop import boxes_from_search_frame, search_center_of
@@ -40,20 +55,33 @@ from .motion import build_motion_model
 TEMPLATE_MODES = ('first', 'previous', 'first_and_previous', 'all')
 STATUS_OK = 'ok'
 FALLBACKS = ('empty_search', 'empty_template', 'no_foreground')
+LOGGER = logging.getLogger(__name__)
+DEFAULT_MAX_TEMPLATES = 16  # template mode 'all': crops stacked at most (TEST.MAX_TEMPLATES)
 
 
 def _as_box(box):
     box = np.asarray(box, dtype=np.float64).reshape(-1)
-    if box.shape != (7,) or not np.all(np.isfinite(box)):
-        raise ValueError(f"box must be 7 finite values [x, y, z, dx, dy, dz, heading], got {box}")
+    if box.shape != (7,) or not np.all(np.isfinite(box)) or np.any(box[3:6] <= 0):
+        raise ValueError(f"box must be 7 finite values [x, y, z, dx, dy, dz, heading] with positive sizes, got {box}")
     return box
 
 
-def _as_points(points):
+def point_columns(num_features):
+    """The column names of a scan with ``num_features`` columns, for messages."""
+    names = ['x', 'y', 'z', 'intensity'][:num_features]
+    return ', '.join(names + [f'feature {i}' for i in range(4, num_features)])
+
+
+def clean_points(points, num_features):
+    """``points`` as float32 (N, num_features) with the rows holding a NaN or inf (any column)
+    dropped; returns ``(points, number of rows dropped)``. Raises on a wrong shape."""
     points = np.asarray(points, dtype=np.float32)
-    if points.ndim != 2 or points.shape[1] < 3:
-        raise ValueError(f"points must be (N, C>=3), got shape {points.shape}")
-    return points
+    if points.ndim != 2 or points.shape[1] != num_features:
+        raise ValueError(f"points must be (N, {num_features}): [{point_columns(num_features)}] as the config's "
+                         f"DATA_CONFIG.NUM_POINT_FEATURES = {num_features} says, got shape {points.shape}")
+    finite = np.isfinite(points).all(axis=1)
+    dropped = int(points.shape[0] - np.count_nonzero(finite))
+    return (points[finite] if dropped else points), dropped
 
 
 class OnlineTracker:
@@ -71,40 +99,51 @@ class OnlineTracker:
             ``model`` with the default fast path. With a runner, ``model`` may be None.
         motion_model: a name of :data:`~pcdet_sot.tracking.motion.MOTION_MODELS`: where the
             search area is centred and where a fallback frame puts the box.
+        max_templates: template mode ``all`` stacks at most this many crops (the first and the
+            latest ``max_templates - 1``); the other modes need at most two.
     """
 
     def __init__(self, model, processor, template_mode='first_and_previous', device=None, runner=None,
-                 motion_model='none'):
+                 motion_model='none', max_templates=DEFAULT_MAX_TEMPLATES):
         if template_mode not in TEMPLATE_MODES:
             raise ValueError(f"unknown template mode '{template_mode}'; valid: {', '.join(TEMPLATE_MODES)}")
+        if isinstance(max_templates, bool) or not isinstance(max_templates, int) or max_templates < 2:
+            raise ValueError(f"max_templates (TEST.MAX_TEMPLATES) must be an int >= 2 (the first crop and at "
+                             f"least one later one), got {max_templates!r}")
         if model is None and runner is None:
             raise ValueError('OnlineTracker needs a model or a runner')
         self.runner = runner if runner is not None else TorchRunner(model, device=device)
         self.model = model.eval() if model is not None else None
         self.processor = processor
         self.template_mode = template_mode
+        self._num_later = {'first': 0, 'all': max_templates - 1}.get(template_mode, 1)
         self.motion = build_motion_model(motion_model)
         self.device = getattr(self.runner, 'device', None)
         self.template_cache = None
         self.last_status = None
         self.last_score = None
+        self.last_dropped_points = 0
+        self.dropped_points = 0
         self._first_template = None
-        self._templates = []
+        self._later = deque(maxlen=self._num_later)  # (crop id, points) of the later crops kept
         self.prev_box = None
         self.size = None
 
     # -- the public API -----------------------------------------------------------------------
     def init(self, points, box):
-        """Start tracking the object ``box`` (7,) in the scan ``points`` (N, C)."""
-        points, box = _as_points(points), _as_box(box)
+        """Start tracking the object ``box`` (7,) in the scan ``points`` (N, C); on an error
+        the tracker is left as it was."""
+        box = _as_box(box)
+        points, dropped = self._clean(points)
+        first_template = self._crop_template(points, box)
+        self.dropped_points = 0
+        self._count_dropped(dropped)
         self.size = box[3:6].copy()
         self.prev_box = box.copy()
         self.motion.reset()
-        self._first_template = self._crop_template(points, box)
-        self._templates = [self._first_template] if len(self._first_template) else []
-        self._serials = [0] if len(self._first_template) else []  # crop ids, for template_key
-        self._next_serial = 1
-        self._prev_is_first = True
+        self._first_template = first_template
+        self._later.clear()
+        self._next_serial = 1  # crop ids, for template_key (the first crop is 0)
         self.template_cache = None
         self.last_status = STATUS_OK
         self.last_score = None
@@ -115,21 +154,26 @@ class OnlineTracker:
         return track_batch([self], [points])[0]
 
     # -- the steps, used by track_batch -------------------------------------------------------
+    def _clean(self, points):
+        return clean_points(points, self.processor.num_point_features)
+
+    def _count_dropped(self, dropped):
+        if dropped and not self.dropped_points:
+            LOGGER.warning(f'{dropped} points with NaN or inf values dropped from a scan (counted in '
+                           f'tracker.last_dropped_points / dropped_points; later scans of this tracklet not logged)')
+        self.last_dropped_points = dropped
+        self.dropped_points += dropped
+
     def _crop_template(self, points, box):
         return self.processor.crop_template(points, box)
 
     def _template_parts(self):
         """``[(crop id, points)]`` of the crops the template mode stacks for the next step."""
         first = (0, self._first_template)
-        latest = list(zip(self._serials, self._templates))[-1:]
-        if self.template_mode == 'first':
-            parts = [first]
-        elif self.template_mode == 'previous':
-            parts = latest
-        elif self.template_mode == 'first_and_previous':
-            parts = [first] if self._prev_is_first else [first] + latest
-        else:
-            parts = list(zip(self._serials, self._templates))
+        if self.template_mode == 'previous':
+            parts = list(self._later)[-1:] or [first]
+        else:  # first: no later crops are kept; first_and_previous: the latest; all: the latest n - 1
+            parts = [first] + list(self._later)
         return [(i, p) for i, p in parts if len(p)]
 
     def template_points(self):
@@ -149,11 +193,12 @@ class OnlineTracker:
         """World offset of the search frame: the motion model's guess of (x, y), z kept absolute."""
         return search_center_of(self.motion.predict(self.prev_box)[:3])
 
-    def prepare(self, points):
-        """The network sample for ``points``, or None when a fallback applies (status set)."""
+    def prepare(self, points, dropped=0):
+        """The network sample for ``points`` (cleaned by :func:`clean_points`, ``dropped`` rows
+        removed), or None when a fallback applies (status set)."""
         if self.prev_box is None:
             raise RuntimeError('call tracker.init(points, box) before tracker.track(points)')
-        points = _as_points(points)
+        self._count_dropped(dropped)
         self._pending_points = points
         self.last_score = None
         template = self.template_points()
@@ -183,11 +228,9 @@ class OnlineTracker:
             box = boxes_from_search_frame(pred_box, self.search_center())[0]
             box[3:6] = self.size
         crop = self._crop_template(points, box)
-        if len(crop):
-            self._templates.append(crop)
-            self._serials.append(self._next_serial)
+        if len(crop) and self._num_later:
+            self._later.append((self._next_serial, crop))
             self._next_serial += 1
-            self._prev_is_first = False
         self.motion.update(self.prev_box, box)
         self.prev_box = box
         return box.copy()
@@ -206,7 +249,10 @@ def track_batch(trackers, points_list):
     if any(t.model is not model or t.processor is not processor
            or t.runner.signature() != runner.signature() for t in trackers):
         raise ValueError('track_batch needs trackers that share one model and processor (and runner settings)')
-    samples = [t.prepare(p) for t, p in zip(trackers, points_list)]
+    if any(t.prev_box is None for t in trackers):
+        raise RuntimeError('call tracker.init(points, box) before tracker.track(points)')
+    cleaned = [t._clean(p) for t, p in zip(trackers, points_list)]  # every scan checked before any tracker moves
+    samples = [t.prepare(p, dropped) for t, (p, dropped) in zip(trackers, cleaned)]
     active = [i for i, s in enumerate(samples) if s is not None]
     preds = {}
     if active:
