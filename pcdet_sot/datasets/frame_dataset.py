@@ -43,6 +43,10 @@ class FrameDataset(abc.ABC):
     def get_points(self, seq, frame):
         """``(N, C>=4)`` float32 points of one frame (``(0, C)`` when the scan is missing)."""
 
+    def describe(self):
+        """Which data this is, for messages (subclasses add their path)."""
+        return f"{type(self).__name__} split '{getattr(self, 'split', '?')}'"
+
     def get_frame(self, seq, frame):
         """dict ``points (N, 4) float32``, ``boxes (K, 7)``, ``obj_ids (K,)``, ``names (K,)``."""
         ann = self.get_annotations(seq)

@@ -73,6 +73,9 @@ class SOTDatasetTemplate(Dataset):
             self.crop_cache = CropCache(cache_cfg['PATH'], self._region_half_extent(), frame_dataset)
         self.tracklets = frame_dataset.filter_tracklets(build_tracklets(frame_dataset, self.category), training)
         self.samples = [(t, i) for t, trk in enumerate(self.tracklets) for i in range(len(trk))]
+        if training and not self.samples:
+            raise ValueError(f"empty training set: no {self.category} frames in {frame_dataset.describe()}; "
+                             f"check DATA_PATH, SPLITS / DATA_SPLIT and CATEGORY")
         self.rng = np.random.default_rng(seed)
         self.logger.info(f"{type(frame_dataset).__name__} {self.category}: {len(self.tracklets)} tracklets, "
                          f"{len(self.samples)} frames ({'train' if training else 'test'} mode)")

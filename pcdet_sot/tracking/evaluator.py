@@ -8,7 +8,11 @@ gives one record::
      'category': str, 'frame': int, 'frame_index': int (position in the tracklet),
      'pred_box': [7 floats], 'gt_box': [7 floats], 'iou': float, 'distance': float,
      'status': 'init' | 'ok' | 'empty_search' | 'empty_template' | 'no_foreground',
-     'score': float | None (the network's foreground score; None for baselines / fallbacks)}
+     'score': float | None (the network's foreground score; None for baselines / fallbacks),
+     'num_points': int (points in the frame's scan)}
+
+An evaluation in which every scan is empty (no velodyne files for the split) is an error, not a
+table of numbers computed on empty clouds.
 
 Distributed: tracklets are sharded round-robin across ranks, the records are gathered and
 merged by ``(tracklet, frame_index)``, each exactly once (a duplicate raises), so the summary
@@ -37,7 +41,7 @@ class _Run:
     def __init__(self, index, tracklet, tracker):
         self.index, self.tracklet, self.tracker = index, tracklet, tracker
         self.pos = 0
-        self.pred_boxes, self.statuses, self.scores = [], [], []
+        self.pred_boxes, self.statuses, self.scores, self.num_points = [], [], [], []
 
     @property
     def done(self):
@@ -52,7 +56,8 @@ class _Run:
                  'category': str(t.category), 'frame': int(t.frames[k]), 'frame_index': k,
                  'pred_box': [float(v) for v in pred[k]], 'gt_box': [float(v) for v in gt[k]],
                  'iou': float(ious[k]), 'distance': float(distances[k]),
-                 'status': self.statuses[k], 'score': self.scores[k]} for k in range(len(t))]
+                 'status': self.statuses[k], 'score': self.scores[k], 'num_points': self.num_points[k]}
+                for k in range(len(t))]
 
 
 def _step(runs, points_list, batched):
@@ -84,6 +89,7 @@ def track_tracklets(make_tracker, frame_dataset, tracklets, indices=None, batch_
             run = _Run(i, tracklet, make_tracker())
             points = frame_dataset.get_points(tracklet.seq, tracklet.frames[0])
             run.pred_boxes.append(np.asarray(run.tracker.init(points, tracklet.boxes[0]), dtype=np.float64))
+            run.num_points.append(len(points))
             run.statuses.append('init')
             run.scores.append(None)
             run.pos = 1
@@ -100,8 +106,9 @@ def track_tracklets(make_tracker, frame_dataset, tracklets, indices=None, batch_
         boxes = _step(active, points_list, batched)
         track_seconds += time.perf_counter() - t0
         track_frames += len(active)
-        for run, box in zip(active, boxes):
+        for run, box, points in zip(active, boxes, points_list):
             run.pred_boxes.append(np.asarray(box, dtype=np.float64).reshape(7))
+            run.num_points.append(len(points))
             run.statuses.append(getattr(run.tracker, 'last_status', None) or 'ok')
             run.scores.append(getattr(run.tracker, 'last_score', None))
             run.pos += 1
@@ -156,6 +163,9 @@ def evaluate(make_tracker, frame_dataset, tracklets, class_names=(), batch_size=
     expected = sum(len(t) for t in tracklets)
     if len(records) != expected:
         raise RuntimeError(f'evaluation produced {len(records)} frame records, expected {expected}')
+    if records and not any(rec['num_points'] for rec in records):
+        raise ValueError(f'no scans to evaluate on: all {expected} frames of the {len(tracklets)} tracklets of '
+                         f'{frame_dataset.describe()} have empty point clouds (are the velodyne scans there?)')
     summary = add_intervals(summarize_records(records, class_names), records)
     timing['fps'] = (timing['track_frames'] / timing['track_seconds']) if timing.get('track_seconds') else None
     if logger is not None:

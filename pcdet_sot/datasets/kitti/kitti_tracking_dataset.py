@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from pcdet_sot.config import ROOT_DIR
+from pcdet_sot.datasets.data_stamps import check_stamps
 from pcdet_sot.datasets.frame_dataset import FrameDataset, empty_annotations
 from pcdet_sot.datasets.kitti.reader import read_calib, read_tracking_labels, read_velodyne
 
@@ -34,6 +35,8 @@ class KittiTrackingDataset(FrameDataset):
     root unless absolute; ``root_path`` overrides it), ``SPLITS`` (split -> sequence numbers),
     ``EVAL_MIN_FIRST_BOX_POINTS`` (default 0: every tracklet is evaluated, KITTI's protocol).
     Labels and calibrations are read on first use per sequence; points lazily per frame.
+    Generated data (stamps under ``DATA_PATH/synthetic/`` and the like) of another generator
+    version is refused when the dataset is built (:mod:`pcdet_sot.datasets.data_stamps`).
     """
     CATEGORIES = {'Car': ('Car',), 'Pedestrian': ('Pedestrian',), 'Van': ('Van',),
                   'Cyclist': ('Cyclist',), 'All': ('Car', 'Pedestrian', 'Van', 'Cyclist')}
@@ -54,6 +57,7 @@ class KittiTrackingDataset(FrameDataset):
         if not label_dir.is_dir():
             raise FileNotFoundError(f"KITTI tracking labels not found: {label_dir} "
                                     f"(DATA_PATH / root_path must hold label_02/, calib/, velodyne/)")
+        check_stamps(self.root_path, self._sequences, lambda seq: label_dir / f'{seq}.txt')
         self._annotations = {}
         self._calibs = {}
         self._frame_ids = {}
@@ -62,6 +66,9 @@ class KittiTrackingDataset(FrameDataset):
     @property
     def sequences(self):
         return list(self._sequences)
+
+    def describe(self):
+        return f"KittiTrackingDataset split '{self.split}' at {self.root_path} (sequences {', '.join(self._sequences)})"
 
     def _check_seq(self, seq):
         if seq not in self._sequences:

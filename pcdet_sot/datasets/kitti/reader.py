@@ -1,6 +1,7 @@
 """Readers for the KITTI tracking layout: ``velodyne/SSSS/FFFFFF.bin``, ``label_02/SSSS.txt``,
 ``calib/SSSS.txt``. Every malformed input raises :class:`KittiFormatError` naming the file
-(and the line or key)."""
+(and the line or key): a wrong column count, a non-numeric, NaN or inf value, a non-positive
+box size (DontCare lines keep KITTI's -1 / -10 / -1000 placeholders), bytes that are not UTF-8."""
 import os
 from dataclasses import dataclass
 
@@ -52,21 +53,39 @@ class Calibration:
         return boxes_camera_to_lidar(boxes_cam, self.r_rect, self.tr_velo_to_cam)
 
 
+def text_lines(path):
+    """``(line number, text)`` of each non-blank line of a text file; bytes that are not UTF-8
+    raise :class:`KittiFormatError` naming the line (KITTI's text files are plain ASCII)."""
+    with open(path, 'rb') as f:
+        data = f.read()
+    for line_no, raw in enumerate(data.splitlines(), 1):
+        try:
+            text = raw.decode('utf-8')
+        except UnicodeDecodeError as err:
+            raise KittiFormatError(f"{path}, line {line_no}: byte {raw[err.start]:#04x} at column {err.start + 1} "
+                                   f"is not UTF-8 text (a KITTI text file is plain ASCII)") from None
+        if text.strip():
+            yield line_no, text
+
+
+def _check_finite(path, line_no, what, values):
+    values = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(values).all():
+        raise KittiFormatError(f"{path}, line {line_no}: {what} holds NaN or inf ({values.tolist()})")
+
+
 def read_calib(path):
     """Parse a KITTI calibration file in either key style into a :class:`Calibration`."""
     path = os.fspath(path)
     entries = {}
-    with open(path) as f:
-        for line_no, line in enumerate(f, 1):
-            parts = line.split()
-            if not parts:
-                continue
-            key = parts[0].rstrip(':')
-            try:
-                entries[key] = (line_no, np.array([float(v) for v in parts[1:]], dtype=np.float64))
-            except ValueError as err:
-                raise KittiFormatError(f"{path}, line {line_no}: key '{key}' has a non-numeric "
-                                       f"value ({err})") from None
+    for line_no, line in text_lines(path):
+        parts = line.split()
+        key = parts[0].rstrip(':')
+        try:
+            entries[key] = (line_no, np.array([float(v) for v in parts[1:]], dtype=np.float64))
+        except ValueError as err:
+            raise KittiFormatError(f"{path}, line {line_no}: key '{key}' has a non-numeric "
+                                   f"value ({err})") from None
     values = {}
     for name, spellings in CALIB_KEYS.items():
         found = [s for s in spellings if s in entries]
@@ -78,6 +97,7 @@ def read_calib(path):
         if vals.size != shape[0] * shape[1]:
             raise KittiFormatError(f"{path}, line {line_no}: key '{found[0]}' has {vals.size} "
                                    f"values, expected {shape[0] * shape[1]}")
+        _check_finite(path, line_no, f"key '{found[0]}'", vals)
         values[name] = vals.reshape(shape)
     return Calibration(**values)
 
@@ -111,6 +131,10 @@ def _parse_label_line(path, line_no, parts):
         numbers = [float(v) for v in parts[3:4] + parts[5:]]
     except ValueError as err:
         raise KittiFormatError(f"{path}, line {line_no}: non-numeric value ({err})") from None
+    _check_finite(path, line_no, 'the label', numbers)
+    h_w_l = numbers[6:9]
+    if parts[2] != 'DontCare' and min(h_w_l) <= 0:
+        raise KittiFormatError(f"{path}, line {line_no}: {parts[2]} box size h, w, l = {h_w_l} is not positive")
     return frame, track_id, parts[2], occluded, numbers
 
 
@@ -119,14 +143,10 @@ def read_tracking_labels(path, calib):
     :class:`TrackingLabel` records (LiDAR boxes via ``calib``)."""
     path = os.fspath(path)
     rows = []
-    with open(path) as f:
-        for line_no, line in enumerate(f, 1):
-            parts = line.split()
-            if not parts:
-                continue
-            row = _parse_label_line(path, line_no, parts)
-            if row[2] != 'DontCare':
-                rows.append(row)
+    for line_no, line in text_lines(path):
+        row = _parse_label_line(path, line_no, line.split())
+        if row[2] != 'DontCare':
+            rows.append(row)
     if not rows:
         return []
     numbers = np.array([r[4] for r in rows], dtype=np.float64)  # truncated, alpha, bbox4, hwl, xyz, ry

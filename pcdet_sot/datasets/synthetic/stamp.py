@@ -3,7 +3,8 @@
 A generated sequence ``SSSS`` gets ``training/synthetic/SSSS.json``, written after its scans
 and labels, so an interrupted write leaves no stamp. Anything that needs "the data the current
 generator makes" (the demo, the numbers in docs/benchmarks.md) checks the stamps instead of
-trusting that a folder with ``label_02/`` in it is current.
+trusting that a folder with ``label_02/`` in it is current; every dataset built on the folder
+refuses sequences of another generator version (:mod:`pcdet_sot.datasets.data_stamps`).
 """
 import dataclasses
 import json
@@ -35,6 +36,16 @@ def write_stamp(root, seq, seed, num_frames, lidar_spec):
     tmp = path.with_suffix('.json.tmp')
     tmp.write_text(json.dumps(stamp_contents(seed, num_frames, lidar_spec), indent=1))
     tmp.replace(path)
+
+
+def version_problem(stamp):
+    """What is wrong with a stamp for a dataset reading it (the seed and length are the user's
+    choice, the generator version is not): None when it is current
+    (:data:`pcdet_sot.datasets.data_stamps.STAMP_KINDS`)."""
+    have = stamp.get('generator_version')
+    if have != GENERATOR_VERSION:
+        return f'generator_version {have!r}, the current generator is version {GENERATOR_VERSION}'
+    return None
 
 
 def stale_sequences(root, sequences, num_frames=100, seed=0, lidar_spec=None):
