@@ -5,6 +5,10 @@ section starts from. Its path is resolved, in order: as an absolute path; relati
 directory of the file that names it; relative to the package's ``cfgs/`` root; relative to
 the repository root (so OpenPCDet's ``cfgs/dataset_configs/x.yaml`` spelling works). Nested
 dicts merge key by key; lists and scalars replace.
+
+After layering (and after ``--set``) every key is checked against the keys the modules declare
+(:mod:`pcdet_sot.config_schema`): a key no module reads or a value of the wrong type is an error
+naming the file that wrote it. A key given twice in one mapping of a YAML file is an error.
 """
 import ast
 from pathlib import Path
@@ -19,6 +23,21 @@ BASE_KEY = '_BASE_CONFIG_'
 
 class ConfigError(ValueError):
     pass
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping (the last would win)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            line = key_node.start_mark.line + 1
+            if key in seen:
+                raise ConfigError(f"{key_node.start_mark.name}, line {line}: duplicate key '{key}' "
+                                  f"(first given at line {seen[key]})")
+            seen[key] = line
+        return super().construct_mapping(node, deep)
 
 
 def resolve_config_path(name, including_file=None):
@@ -49,20 +68,23 @@ def merge_new_config(config, new_config):
     return config
 
 
-def _expand_bases(node, source_file, stack):
-    """Replace every ``_BASE_CONFIG_`` in ``node`` (recursively) by the merged base file."""
+def _expand_bases(node, source_file, stack, origins, prefix=()):
+    """Replace every ``_BASE_CONFIG_`` in ``node`` (recursively) by the merged base file;
+    ``origins[key path] = file`` records which file wrote each key."""
     if isinstance(node, list):
-        return [_expand_bases(v, source_file, stack) for v in node]
+        return [_expand_bases(v, source_file, stack, {}, prefix) for v in node]
     if not isinstance(node, dict):
         return node
     result = {}
     if BASE_KEY in node:
         base_path = resolve_config_path(node[BASE_KEY], source_file)
-        result = _load_yaml_tree(base_path, stack)
+        result, base_origins = _load_yaml_tree(base_path, stack)
+        origins.update({prefix + k: f for k, f in base_origins.items()})
     for key, val in node.items():
         if key == BASE_KEY:
             continue
-        val = _expand_bases(val, source_file, stack)
+        origins[prefix + (key,)] = source_file
+        val = _expand_bases(val, source_file, stack, origins, prefix + (key,))
         if isinstance(val, dict) and isinstance(result.get(key), dict):
             merge_new_config(result[key], val)
         else:
@@ -71,27 +93,38 @@ def _expand_bases(node, source_file, stack):
 
 
 def _load_yaml_tree(path, stack=()):
+    """``(tree, origins)`` of a config file, bases expanded."""
     path = Path(path).resolve()
     if path in stack:
         chain = ' -> '.join(str(p) for p in (*stack, path))
         raise ConfigError(f"circular _BASE_CONFIG_ chain: {chain}")
     try:
         with open(path) as f:
-            data = yaml.safe_load(f)
+            data = yaml.load(f, Loader=_UniqueKeyLoader)
     except yaml.YAMLError as err:
         raise ConfigError(f"cannot parse YAML file {path}: {err}") from err
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path} must hold a mapping at the top, got {type(data).__name__}")
-    return _expand_bases(data, path, (*stack, path))
+    origins = {}
+    return _expand_bases(data, path, (*stack, path), origins), origins
 
 
-def cfg_from_yaml_file(cfg_file, config=None):
-    """Load ``cfg_file`` (bases expanded) and merge it into ``config`` (default: a new EasyDict)."""
+def cfg_from_yaml_file(cfg_file, config=None, check=True):
+    """Load ``cfg_file`` (bases expanded) and merge it into ``config`` (default: a new EasyDict).
+
+    ``check``: refuse keys that no module reads and values of the wrong type
+    (:func:`pcdet_sot.config_schema.check_config`); False only for YAML that is not a pcdet_sot
+    config.
+    """
     config = EasyDict() if config is None else config
     path = resolve_config_path(cfg_file)
-    merge_new_config(config, EasyDict(_load_yaml_tree(path)))
+    tree, origins = _load_yaml_tree(path)
+    merge_new_config(config, EasyDict(tree))
+    if check:
+        from .config_schema import check_config
+        check_config(config, origins, default_origin=str(path))
     return config
 
 
@@ -131,8 +164,9 @@ def _coerce(key, old, new_text):
                       f"current value {old!r} ({type(old).__name__})")
 
 
-def cfg_from_list(cfg_list, config):
-    """Apply ``--set KEY.SUB value KEY2 value2 ...`` to ``config`` in place."""
+def cfg_from_list(cfg_list, config, check=True):
+    """Apply ``--set KEY.SUB value KEY2 value2 ...`` to ``config`` in place, then check the whole
+    config as :func:`cfg_from_yaml_file` does (``check``)."""
     if len(cfg_list) % 2 != 0:
         raise ConfigError(f"--set takes KEY VALUE pairs, got an odd number of items: {cfg_list}")
     for key, value in zip(cfg_list[0::2], cfg_list[1::2]):
@@ -146,6 +180,9 @@ def cfg_from_list(cfg_list, config):
             if depth < len(parts) - 1:
                 node = node[part]
         node[parts[-1]] = _coerce(key, node[parts[-1]], value)
+    if check:
+        from .config_schema import check_config
+        check_config(config, {tuple(k.split('.')): '--set' for k in cfg_list[0::2]})
     return config
 
 

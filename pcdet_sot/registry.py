@@ -21,6 +21,7 @@ FAMILY_PACKAGES = {
 ENTRY_POINT_GROUP = 'pcdet_sot.plugins'
 
 _plugins_loaded = False
+_config_keys = {}  # class -> CONFIG_KEYS given to register() (for classes one cannot edit)
 
 
 class RegistryError(KeyError):
@@ -42,12 +43,13 @@ def get_family(family):
     return importlib.import_module(FAMILY_PACKAGES[family]).__all__
 
 
-def register(family, name=None, obj=None, override=False):
+def register(family, name=None, obj=None, override=False, config_keys=None):
     """Add ``obj`` to a family under ``name`` (default: its ``__name__``).
 
     Usable as a decorator (``@register('HEAD')``) or as a call
     (``register('HEAD', 'MyHead', MyHead)``). Registering a name that already exists raises
-    unless ``override=True``.
+    unless ``override=True``. ``config_keys``: the keys its config section may hold (see
+    :mod:`pcdet_sot.config_schema`), for a class without a ``CONFIG_KEYS`` attribute.
     """
     _check_family(family)
 
@@ -59,9 +61,16 @@ def register(family, name=None, obj=None, override=False):
                                 f"({table[key].__module__}.{table[key].__qualname__}); "
                                 f"pass override=True to replace it")
         table[key] = target
+        if config_keys is not None:
+            _config_keys[target] = dict(config_keys)
         return target
 
     return _add(obj) if obj is not None else _add
+
+
+def registered_config_keys(cls):
+    """The ``config_keys`` given to :func:`register` for ``cls``, or None."""
+    return _config_keys.get(cls)
 
 
 def load_plugins(force=False):

@@ -22,7 +22,7 @@ def test_base_config_resolves_relative_to_including_file(tmp_path, monkeypatch):
         NEW: true
     """)
     monkeypatch.chdir(tmp_path)  # the working directory must not matter
-    cfg = C.cfg_from_yaml_file(child)
+    cfg = C.cfg_from_yaml_file(child, check=False)  # keys of no module: the layering alone
     assert cfg.DATA.SUB.X == 1 and cfg.DATA.SUB.Y == 5  # dicts merge
     assert cfg.DATA.RANGE == [9]                         # lists replace
     assert cfg.LR == 0.1 and cfg.NEW is True
@@ -37,7 +37,7 @@ def test_nested_base_config_and_cfgs_root_fallback(tmp_path, monkeypatch):
           SIZE: [0.2, 0.2]
     """)
     monkeypatch.setattr(C, 'CFG_ROOT', root)
-    cfg = C.cfg_from_yaml_file(child)
+    cfg = C.cfg_from_yaml_file(child, check=False)
     assert cfg.DATA_CONFIG.PATH == 'x' and cfg.DATA_CONFIG.SIZE == [0.2, 0.2]
 
 
@@ -57,15 +57,15 @@ def test_circular_base_is_reported(tmp_path):
 def test_cfg_from_list_types_and_unknown_keys(tmp_path):
     cfg = C.cfg_from_yaml_file(write(tmp_path / 'c.yaml', """
         MODEL: {VFE: {NAME: PillarVFE, USE_NORM: true}, DEPTHS: [3, 1, 1, 1], LR: 0.001, K: 64}
-    """))
+    """), check=False)
     C.cfg_from_list(['MODEL.VFE.NAME', 'PyramidPillarVFE', 'MODEL.DEPTHS', '[3,4,6,3]',
-                     'MODEL.LR', '1e-4', 'MODEL.K', '32', 'MODEL.VFE.USE_NORM', 'False'], cfg)
+                     'MODEL.LR', '1e-4', 'MODEL.K', '32', 'MODEL.VFE.USE_NORM', 'False'], cfg, check=False)
     assert cfg.MODEL.VFE.NAME == 'PyramidPillarVFE'
     assert cfg.MODEL.DEPTHS == [3, 4, 6, 3]
     assert cfg.MODEL.LR == pytest.approx(1e-4) and isinstance(cfg.MODEL.LR, float)
     assert cfg.MODEL.K == 32 and isinstance(cfg.MODEL.K, int)
     assert cfg.MODEL.VFE.USE_NORM is False
-    C.cfg_from_list(['MODEL.DEPTHS', '2,1,1,1'], cfg)  # OpenPCDet's comma spelling
+    C.cfg_from_list(['MODEL.DEPTHS', '2,1,1,1'], cfg, check=False)  # OpenPCDet's comma spelling
     assert cfg.MODEL.DEPTHS == [2, 1, 1, 1]
     with pytest.raises(C.ConfigError, match=r"unknown key 'DEPTH' under MODEL; valid keys: DEPTHS"):
         C.cfg_from_list(['MODEL.DEPTH', '[1]'], cfg)
@@ -79,7 +79,7 @@ def test_cfg_from_list_types_and_unknown_keys(tmp_path):
 
 def test_experiment_names_follow_openpcdet(tmp_path, monkeypatch):
     root = tmp_path / 'cfgs'
-    f = write(root / 'kitti_models' / 'pillartrack_car.yaml', "A: 1\n")
+    f = write(root / 'kitti_models' / 'pillartrack_car.yaml', "TEST: {MAX_TEMPLATES: 8}\n")
     monkeypatch.setattr(C, 'CFG_ROOT', root)
     cfg = C.cfg_from_yaml_file(f)
     C.set_experiment_names(cfg, f)

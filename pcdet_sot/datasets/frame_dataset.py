@@ -23,6 +23,9 @@ class FrameDataset(abc.ABC):
     :meth:`get_annotations` and :meth:`get_points`.
     """
     CATEGORIES = {}
+    #: the DATA_CONFIG keys a subclass reads (pcdet_sot.config_schema); the processor's are
+    #: SOTDatasetTemplate.CONFIG_KEYS
+    CONFIG_KEYS = {'DATA_PATH': str, 'EVAL_MIN_FIRST_BOX_POINTS': int}
 
     @property
     @abc.abstractmethod

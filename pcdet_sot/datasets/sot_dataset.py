@@ -18,9 +18,9 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from pcdet_sot.datasets.processor import (CropCache, Pillarizer, SearchAugmentor, boxes_to_search_frame,
-                                          crop_axis_aligned, crop_search, crop_template, data_info_from_config,
-                                          enlarge_box, search_center_of)
+from pcdet_sot.datasets.processor import (AUGMENTOR_KEYS, PILLARIZE_KEYS, CropCache, Pillarizer, SearchAugmentor,
+                                          boxes_to_search_frame, crop_axis_aligned, crop_search, crop_template,
+                                          data_info_from_config, enlarge_box, search_center_of)
 from pcdet_sot.datasets.tracklets import Tracklet, build_tracklets
 
 BRANCHES = ('template', 'search')
@@ -41,6 +41,10 @@ class SOTDatasetTemplate(Dataset):
     pair. Test: one item per tracklet (the :class:`Tracklet`; ``iter_frames`` loads its scans).
     """
     MAX_DRAWS = 100
+    CONFIG_KEYS = {**PILLARIZE_KEYS, 'DATA_SPLIT': {'train': str, 'test': str}, 'CATEGORY': str,
+                   'SEARCH_OFFSET': [float], 'TEMPLATE_FRAME_RANGE': int, 'TEMPLATE_SCALE': float,
+                   'TEMPLATE_OFFSET': float, 'RESAMPLE_POINTS_THRESHOLD': int,
+                   'CROP_CACHE': {'ENABLED': bool, 'PATH': str}, 'DATA_AUGMENTOR': AUGMENTOR_KEYS}
 
     def __init__(self, dataset_cfg, frame_dataset, training, logger=None, seed=None):
         self.dataset_cfg = dataset_cfg

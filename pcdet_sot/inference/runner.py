@@ -82,6 +82,10 @@ class FastPathOptions:
         return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False)
 
 
+FAST_PATH_KEYS = (bool, {f.name.upper(): [str] if f.name.endswith('_modules') else bool
+                         for f in fields(FastPathOptions)})  # TEST.FAST_PATH (pcdet_sot.config_schema)
+
+
 def sparse_vfe_applies(vfe):
     """The valid-points PFN reproduces ``vfe.forward`` only for PillarVFE and subclasses that keep its
     forward (PyramidPillarVFE changes only the encoding)."""

@@ -146,7 +146,7 @@ def _check_constructor(family, cls):
                         f"{' and '.join(problems)}; Tracker3DTemplate calls it with {list(passed)}")
 
 
-def register_from_openpcdet(family, cls, name=None, override=False):
+def register_from_openpcdet(family, cls, name=None, override=False, config_keys=None):
     """Register an OpenPCDet-convention class (``VFE`` or ``MAP_TO_BEV``) in our registry.
 
     The class must take OpenPCDet's constructor keywords (checked here against
@@ -155,7 +155,8 @@ def register_from_openpcdet(family, cls, name=None, override=False):
     ``pillar_features``, ``voxel_coords``, ``batch_size`` -> ``spatial_features`` for a
     MAP_TO_BEV), which our tracker runs on each of the template and search branch dicts.
     ``name`` defaults to the class name; pass another one when ours has the same name (their
-    ``PillarVFE`` next to ours). Returns ``cls``.
+    ``PillarVFE`` next to ours). ``config_keys``: the keys its config section may hold
+    (:mod:`pcdet_sot.config_schema`; without them the section is not checked). Returns ``cls``.
     """
     if family not in TRACKER_BUILD_KWARGS:
         raise registry.RegistryError(
@@ -169,4 +170,4 @@ def register_from_openpcdet(family, cls, name=None, override=False):
     if family == 'VFE' and not callable(getattr(cls, 'get_output_feature_dim', None)):
         raise TypeError(f"{_describe(cls)} has no get_output_feature_dim(); the tracker reads "
                         f"{TRACKER_READS['VFE']} to size MAP_TO_BEV")
-    return registry.register(family, name, cls, override=override)
+    return registry.register(family, name, cls, override=override, config_keys=config_keys)

@@ -14,9 +14,16 @@ from ..datasets.frame_dataset import FrameDataset, empty_annotations
 from ..datasets.processor import data_info_from_config
 from ..datasets.sot_dataset import SOTDatasetTemplate
 from ..inference import build_runner
+from ..inference.runner import FAST_PATH_KEYS
 from .baselines import build_baseline
 from .motion import build_motion_model
 from .online_tracker import DEFAULT_MAX_TEMPLATES, OnlineTracker
+
+
+#: every key of the TEST section (pcdet_sot.config_schema): the tracker's, and the runner's
+#: (BACKEND, ONNX_FILE, ONNX_THREADS, FAST_PATH: pcdet_sot.inference)
+TEST_KEYS = {'TEMPLATE_MODE': str, 'MOTION_MODEL': str, 'MAX_TEMPLATES': int, 'BACKEND': str,
+             'ONNX_FILE': (str, None), 'ONNX_THREADS': (int, None), 'FAST_PATH': FAST_PATH_KEYS}
 
 
 class LiveScans(FrameDataset):

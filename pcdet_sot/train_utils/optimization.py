@@ -22,6 +22,12 @@ from torch.optim import lr_scheduler
 
 OPTIMIZERS = ('adamw', 'adam', 'sgd')
 SCHEDULERS = ('multistep', 'cosine', 'onecycle')
+#: every key of the OPTIMIZATION section (pcdet_sot.config_schema): those above, the clipping of
+#: the epoch loop (train_loop.py) and what tools/train.py reads
+OPTIMIZATION_KEYS = {'OPTIMIZER': str, 'LR': float, 'WEIGHT_DECAY': float, 'MOMENTUM': float, 'BETAS': [float],
+                     'SCHEDULER': str, 'DECAY_STEP_LIST': [int], 'LR_DECAY': float, 'LR_CLIP': float,
+                     'PCT_START': float, 'DIV_FACTOR': float, 'GRAD_NORM_CLIP': (float, None),
+                     'BATCH_SIZE_PER_GPU': int, 'NUM_EPOCHS': int, 'USE_AMP': bool, 'FIND_UNUSED_PARAMETERS': bool}
 
 
 def build_optimizer(model, optim_cfg):

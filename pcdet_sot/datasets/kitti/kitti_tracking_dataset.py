@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from pcdet_sot.config import ROOT_DIR
+from pcdet_sot.config_schema import MapOf
 from pcdet_sot.datasets.data_stamps import check_stamps
 from pcdet_sot.datasets.frame_dataset import FrameDataset, empty_annotations
 from pcdet_sot.datasets.kitti.reader import read_calib, read_tracking_labels, read_velodyne
@@ -40,6 +41,7 @@ class KittiTrackingDataset(FrameDataset):
     """
     CATEGORIES = {'Car': ('Car',), 'Pedestrian': ('Pedestrian',), 'Van': ('Van',),
                   'Cyclist': ('Cyclist',), 'All': ('Car', 'Pedestrian', 'Van', 'Cyclist')}
+    CONFIG_KEYS = {'SPLITS': MapOf([(int, str)])}
 
     def __init__(self, dataset_cfg, split='test', root_path=None, logger=None):
         self.dataset_cfg = dataset_cfg

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from pcdet_sot.config import ROOT_DIR
+from pcdet_sot.config_schema import MapOf
 from pcdet_sot.datasets.frame_dataset import FrameDataset, empty_annotations
 from pcdet_sot.datasets.nuscenes.box_conversion import (boxes_to_lidar, read_lidar_top, sensor_to_global,
                                                         transform_points)
@@ -97,6 +98,7 @@ class NuScenesTrackingDataset(FrameDataset):
     CATEGORIES = {'car': ('car',), 'pedestrian': ('pedestrian',), 'truck': ('truck',),
                   'trailer': ('trailer',), 'bus': ('bus',),
                   'all': ('car', 'pedestrian', 'truck', 'trailer', 'bus')}
+    CONFIG_KEYS = {'VERSION': str, 'SCENES': MapOf([str]), 'COORDINATE_FRAME': str}
 
     def __init__(self, dataset_cfg, split='val', root_path=None, logger=None):
         require_devkit()  # the install hint, even when a database is already loaded

@@ -11,6 +11,7 @@
 import numpy as np
 from easydict import EasyDict
 
+from pcdet_sot.config_schema import Module
 from pcdet_sot.utils.box_utils import limit_period, rotate_points_z
 
 
@@ -38,6 +39,10 @@ def _scaling(cfg, points, box, rng):
 
 
 AUGMENTATIONS = {'random_flip_y': _flip_y, 'random_rotation': _rotation, 'random_scaling': _scaling}
+AUGMENTATION_KEYS = {'random_flip_y': {'PROBABILITY': float}, 'random_rotation': {'ROT_RANGE': [float]},
+                     'random_scaling': {'SCALE_RANGE': [float]}}
+AUGMENTOR_KEYS = {'DISABLE_AUG_LIST': [str],  # DATA_CONFIG.DATA_AUGMENTOR (pcdet_sot.config_schema)
+                  'AUG_CONFIG_LIST': [Module('DATA_AUGMENTOR', table=AUGMENTATION_KEYS)]}
 
 
 class SearchAugmentor:

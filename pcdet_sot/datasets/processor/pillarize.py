@@ -62,6 +62,12 @@ def compute_grid_size(point_cloud_range, voxel_size):
     return grid
 
 
+#: the DATA_CONFIG keys read here (pcdet_sot.config_schema)
+PILLARIZE_KEYS = {'POINT_CLOUD_RANGE': [float], 'NUM_POINT_FEATURES': int,
+                  'DATA_PROCESSOR': {'VOXEL_SIZE': [float], 'MAX_POINTS_PER_VOXEL': int,
+                                     'MAX_NUMBER_OF_VOXELS': (int, {'train': int, 'test': int})}}
+
+
 def data_info_from_config(data_config):
     """What the model builder needs: ``point_cloud_range (6,)``, ``voxel_size (3,)``,
     ``grid_size (3,)`` (nx, ny, nz), ``num_point_features``."""

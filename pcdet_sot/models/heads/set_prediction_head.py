@@ -58,6 +58,12 @@ class SetPredictionHead(nn.Module):
     ``dec_coords`` (B, K, 5), ``dec_logits`` (B, K, 2), ``proposal_index`` (B, K).
     """
 
+    CONFIG_KEYS = {'HIDDEN_DIM': int, 'NUM_HEADS': int, 'FFN_DIM': int, 'NUM_ENCODER_LAYERS': int,
+                   'NUM_DECODER_LAYERS': int, 'DROPOUT': float, 'NUM_PROPOSALS': int, 'SCORE_THRESH': float,
+                   'MATCHER': {'CLS_COST': float, 'CENTER_COST': float, 'ANGLE_COST': float},
+                   'LOSS_CONFIG': {'CLS_WEIGHT': float, 'REG_WEIGHT': float, 'CODE_WEIGHTS': [float],
+                                   'FOCAL_ALPHA': float, 'FOCAL_GAMMA': float, 'ENCODER_AUX_WEIGHT': float}}
+
     def __init__(self, model_cfg, input_channels, feature_strides, point_cloud_range, voxel_size, **kwargs):
         super().__init__()
         self.model_cfg = model_cfg

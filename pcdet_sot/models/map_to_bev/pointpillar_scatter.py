@@ -11,6 +11,8 @@ class PointPillarScatter(nn.Module):
     pillars, the last one included, get an all-zero map.
     """
 
+    CONFIG_KEYS = {'NUM_BEV_FEATURES': int}
+
     def __init__(self, model_cfg, grid_size, **kwargs):
         super().__init__()
         self.model_cfg = model_cfg

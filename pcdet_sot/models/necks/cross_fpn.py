@@ -17,6 +17,8 @@ class CrossFPN(nn.Module):
     Out: ``fused_features``, a list of (B, NUM_CHANNELS, H_i, W_i) on the search grid.
     """
 
+    CONFIG_KEYS = {'NUM_CHANNELS': int, 'NUM_HEADS': int, 'FFN_DIM': int, 'DROPOUT': float, 'USE_POS_EMBED': bool}
+
     def __init__(self, model_cfg, input_channels, feature_strides=None, **kwargs):
         super().__init__()
         self.model_cfg = model_cfg

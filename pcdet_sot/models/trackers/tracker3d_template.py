@@ -23,6 +23,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from ...config_schema import Module
 from ...registry import get_module
 from ...utils.checkpoint import load_checkpoint
 
@@ -35,6 +36,7 @@ class Tracker3DTemplate(nn.Module):
     branch_modules = ('vfe', 'map_to_bev', 'backbone_2d')
     _sections = {'vfe': ('VFE', 'VFE'), 'map_to_bev': ('MAP_TO_BEV', 'MAP_TO_BEV'),
                  'backbone_2d': ('BACKBONE_2D', 'BACKBONE_2D'), 'neck': ('NECK', 'NECK'), 'head': ('HEAD', 'HEAD')}
+    CONFIG_KEYS = {section: Module(family) for section, family in _sections.values()}  # MODEL.VFE, ...
 
     def __init__(self, model_cfg, data_info):
         super().__init__()

@@ -62,6 +62,8 @@ class PillarVFE(VFETemplate):
     batch_dict in: ``voxels`` (M, P, C) float, ``voxel_num_points`` (M,), ``voxel_coords``
     (M, 4) ``[sample, z, y, x]``. Out: ``pillar_features`` (M, NUM_FILTERS[-1]).
     """
+    CONFIG_KEYS = {'NUM_FILTERS': [int], 'USE_NORM': bool, 'WITH_DISTANCE': bool,
+                   **{key: bool for key in _ABS_XYZ_KEYS}}
 
     def __init__(self, model_cfg, num_point_features, voxel_size, point_cloud_range, grid_size=None, **kwargs):
         super().__init__(model_cfg=model_cfg)

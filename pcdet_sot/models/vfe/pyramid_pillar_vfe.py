@@ -27,6 +27,8 @@ def pyramid_encode(features, bits):
 class PyramidPillarVFE(PillarVFE):
     """PillarVFE config plus ``BITS`` (3: scales [8, 4, 2] and the residual, 4 outputs/channel)."""
 
+    CONFIG_KEYS = {'BITS': int}
+
     def __init__(self, model_cfg, num_point_features, voxel_size, point_cloud_range, grid_size=None, **kwargs):
         self.bits = int(model_cfg.get('BITS', 3))
         super().__init__(model_cfg, num_point_features, voxel_size, point_cloud_range, grid_size, **kwargs)
