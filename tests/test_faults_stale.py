@@ -75,15 +75,47 @@ def test_a_folder_without_stamps_is_not_checked(tiny):
 
 
 def test_a_new_stamp_kind_plugs_in(tiny, monkeypatch):
-    """Bad input: a second generator's stamps (``DATA_PATH/replay/SSSS.json``) whose own check
+    """Bad input: a second generator's stamps (``DATA_PATH/my_sim/SSSS.json``) whose own check
     rejects sequence 0. Expected: once registered with register_stamp_kind, build_dataloader
     refuses it, naming the stamp and the reason."""
     data_dir, cfg_file = tiny
     monkeypatch.setattr(data_stamps, 'STAMP_KINDS', dict(data_stamps.STAMP_KINDS))
-    (data_dir / 'replay').mkdir()
+    (data_dir / 'my_sim').mkdir()
     for seq, version in ((0, 'r1'), (1, 'r2')):
-        (data_dir / 'replay' / f'{seq:04d}.json').write_text(json.dumps({'replay_version': version}))
-    register_stamp_kind('replay', lambda stamp: None if stamp['replay_version'] == 'r2' else 'replay made by r1')
+        (data_dir / 'my_sim' / f'{seq:04d}.json').write_text(json.dumps({'replay_version': version}))
+    register_stamp_kind('my_sim', lambda stamp, label_file: None if stamp['replay_version'] == 'r2'
+                        else 'replay made by r1')
     cfg = cfg_from_yaml_file(cfg_file)
-    with pytest.raises(StaleDataError, match=r'0000: .*replay/0000\.json: replay made by r1'):
+    with pytest.raises(StaleDataError, match=r'0000: .*my_sim/0000\.json: replay made by r1'):
         build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=True)
+
+
+def test_the_kitti_replay_stamps_are_checked(tiny):
+    """Bad input: a KITTI replay folder (stamps in ``DATA_PATH/replay/``) whose label file of
+    sequence 1 was edited after its scans were rendered, then one stamped by replay version 0.
+    Expected: StaleDataError naming the sequence and the reason; with current stamps it builds."""
+    import hashlib
+
+    from pcdet_sot.datasets.synthetic.replay import REPLAY_VERSION, replay_lidar_spec, replay_stamp_contents
+
+    data_dir, cfg_file = tiny
+    shutil.rmtree(data_dir / 'synthetic')
+    (data_dir / 'replay').mkdir()
+
+    def stamp(seq, **changes):
+        label = (data_dir / 'label_02' / f'{seq:04d}.txt').read_bytes()
+        contents = dict(replay_stamp_contents(0, 16, replay_lidar_spec(), hashlib.sha256(label).hexdigest()), **changes)
+        (data_dir / 'replay' / f'{seq:04d}.json').write_text(json.dumps(contents))
+    for seq in (0, 1, 2):
+        stamp(seq)
+    cfg = cfg_from_yaml_file(cfg_file)
+    build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=True)
+    label = data_dir / 'label_02' / '0001.txt'
+    label.write_text(label.read_text().replace(' Car ', ' Van ', 1))
+    with pytest.raises(StaleDataError, match=r'0001: .*0001\.txt changed since its scans were rendered'):
+        build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=True)
+    stamp(1)
+    stamp(0, replay_version=0)
+    with pytest.raises(StaleDataError, match=rf'0000: .*replay_version 0 \(current: {REPLAY_VERSION}\)'):
+        build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=True)
+

@@ -2,20 +2,21 @@
 
 A generator that writes KITTI-layout sequences also writes ``DATA_PATH/<folder>/SSSS.json``, one
 stamp per sequence, last (so an interrupted write leaves none). :data:`STAMP_KINDS` maps each
-such folder to the function that says what is wrong with one stamp (``problem(stamp dict) ->
-None | str``, as ``'module:function'``, imported on first use). A dataset calls
+such folder to the function that says what is wrong with one stamp (``problem(stamp dict,
+label_file) -> None | str``, as ``'module:function'``, imported on first use). A dataset calls
 :func:`check_stamps` when it is built, so every entry point (tools/train.py, tools/test.py, the
 demo, ``build_dataloader``) refuses stale data. A folder with no stamp folder (real KITTI) is not
 checked; in a stamped folder a labelled sequence without a stamp is stale too.
 
-A new generator plugs in with one line: ``register_stamp_kind('replay',
-'my_package.replay.stamp:version_problem')``.
+A new generator plugs in with one line: ``register_stamp_kind('my_sim',
+'my_package.my_sim.stamp:stamp_problem')`` (or an entry in :data:`STAMP_KINDS`).
 """
 import importlib
 import json
 from pathlib import Path
 
-STAMP_KINDS = {'synthetic': 'pcdet_sot.datasets.synthetic.stamp:version_problem'}
+STAMP_KINDS = {'synthetic': 'pcdet_sot.datasets.synthetic.stamp:version_problem',
+               'replay': 'pcdet_sot.datasets.synthetic.replay:replay_stamp_problem'}
 
 
 class StaleDataError(RuntimeError):
@@ -56,7 +57,7 @@ def stale_stamped(data_path, sequences, label_file):
                 stamp = json.loads(path.read_text())
             except (json.JSONDecodeError, UnicodeDecodeError) as err:
                 raise StaleDataError(f'{path}: not a JSON stamp ({err})') from err
-            why = problem(stamp) if isinstance(stamp, dict) else 'not a JSON object'
+            why = problem(stamp, Path(label_file(seq))) if isinstance(stamp, dict) else 'not a JSON object'
             if why:
                 stale[seq] = f'{path}: {why}'
     return stale

@@ -33,7 +33,7 @@ from .replay_scenery import replay_scenery
 from .scene import FRAME_DT, FrameInput
 from .sensor import Lidar, LidarSpec
 from .shapes import KITTI_SHAPES, SHAPE_MIN_SIZE, object_template, place_templates
-from .stamp import stamp_contents
+from .stamp import GENERATOR_VERSION, stamp_contents
 
 # Bump whenever a change alters what a (source folder, seed) pair renders to.
 REPLAY_VERSION = 1
@@ -241,6 +241,17 @@ def write_replay_sequence(out_root, label_file, calib_file, oxts_file, seq, seed
                               indent=1))
     tmp.replace(stamp)
     return {'frames': replay.num_frames, 'points': counts, 'poses': 'none' if oxts_file is None else 'oxts'}
+
+
+def replay_stamp_problem(stamp, label_file):
+    """What is wrong with a replay stamp for a dataset reading it
+    (:data:`pcdet_sot.datasets.data_stamps.STAMP_KINDS`): another replay or generator version, or
+    a label file edited since its scans were rendered; None when current (the seed is the user's)."""
+    wrong = [f'{key} {stamp.get(key)!r} (current: {want})' for key, want in
+             (('replay_version', REPLAY_VERSION), ('generator_version', GENERATOR_VERSION)) if stamp.get(key) != want]
+    if Path(label_file).is_file() and stamp.get('labels_sha256') != _sha256(label_file):
+        wrong.append(f'{label_file} changed since its scans were rendered')
+    return ', '.join(wrong) or None
 
 
 def stale_replay_sequences(root, sequences, seed=0, lidar_spec=None):

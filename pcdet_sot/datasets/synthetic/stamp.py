@@ -38,7 +38,7 @@ def write_stamp(root, seq, seed, num_frames, lidar_spec):
     tmp.replace(path)
 
 
-def version_problem(stamp):
+def version_problem(stamp, label_file=None):
     """What is wrong with a stamp for a dataset reading it (the seed and length are the user's
     choice, the generator version is not): None when it is current
     (:data:`pcdet_sot.datasets.data_stamps.STAMP_KINDS`)."""

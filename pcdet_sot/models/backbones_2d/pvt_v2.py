@@ -104,8 +104,8 @@ class PVTv2Siamese(nn.Module):
     with one (B, EMBED_DIMS[i], H_i, W_i) map per stage (strides ``feature_strides``).
     """
 
-    CONFIG_KEYS = {**{key: [int] for key in _LIST_KEYS}, 'MLP_RATIOS': [float], 'DROP_PATH_RATE': float, 'DROP_RATE': float,
-                   'ATTN_DROP_RATE': float, 'QKV_BIAS': bool}
+    CONFIG_KEYS = {**{key: [int] for key in _LIST_KEYS}, 'MLP_RATIOS': [float], 'DROP_PATH_RATE': float,
+                   'DROP_RATE': float, 'ATTN_DROP_RATE': float, 'QKV_BIAS': bool}
 
     def __init__(self, model_cfg, input_channels, **kwargs):
         super().__init__()
