@@ -47,8 +47,9 @@ class FrameDataset(abc.ABC):
         """``(N, C>=4)`` float32 points of one frame (``(0, C)`` when the scan is missing)."""
 
     def describe(self):
-        """Which data this is, for messages (subclasses add their path)."""
-        return f"{type(self).__name__} split '{getattr(self, 'split', '?')}'"
+        """Which data this is, for messages: class, split and ``root_path`` where there is one."""
+        root = getattr(self, 'root_path', None)
+        return f"{type(self).__name__} split '{getattr(self, 'split', '?')}'" + (f' at {root}' if root else '')
 
     def get_frame(self, seq, frame):
         """dict ``points (N, 4) float32``, ``boxes (K, 7)``, ``obj_ids (K,)``, ``names (K,)``."""

@@ -69,9 +69,6 @@ class KittiTrackingDataset(FrameDataset):
     def sequences(self):
         return list(self._sequences)
 
-    def describe(self):
-        return f"KittiTrackingDataset split '{self.split}' at {self.root_path} (sequences {', '.join(self._sequences)})"
-
     def _check_seq(self, seq):
         if seq not in self._sequences:
             raise KeyError(f"sequence {seq!r} is not in split '{self.split}' "
