@@ -30,3 +30,4 @@ def make_tiny_dataset(root):
           DECAY_STEP_LIST: [1]
         """))
     return data_dir, cfg_file
+

@@ -23,6 +23,9 @@ class FrameDataset(abc.ABC):
     :meth:`get_annotations` and :meth:`get_points`.
     """
     CATEGORIES = {}
+    #: the DATA_CONFIG keys a subclass reads (pcdet_sot.config_schema); the processor's are
+    #: SOTDatasetTemplate.CONFIG_KEYS
+    CONFIG_KEYS = {'DATA_PATH': str, 'EVAL_MIN_FIRST_BOX_POINTS': int}
 
     @property
     @abc.abstractmethod
@@ -42,6 +45,11 @@ class FrameDataset(abc.ABC):
     @abc.abstractmethod
     def get_points(self, seq, frame):
         """``(N, C>=4)`` float32 points of one frame (``(0, C)`` when the scan is missing)."""
+
+    def describe(self):
+        """Which data this is, for messages: class, split and ``root_path`` where there is one."""
+        root = getattr(self, 'root_path', None)
+        return f"{type(self).__name__} split '{getattr(self, 'split', '?')}'" + (f' at {root}' if root else '')
 
     def get_frame(self, seq, frame):
         """dict ``points (N, 4) float32``, ``boxes (K, 7)``, ``obj_ids (K,)``, ``names (K,)``."""

@@ -10,8 +10,8 @@ import logging
 import numpy as np
 from torch.utils.data import Dataset
 
-from pcdet_sot.datasets.processor import (CropCache, SearchAugmentor, boxes_to_search_frame, crop_axis_aligned,
-                                          enlarge_box, search_center_of)
+from pcdet_sot.datasets.processor import (AUGMENTOR_KEYS, PILLARIZE_KEYS, CropCache, SearchAugmentor,
+                                          boxes_to_search_frame, crop_axis_aligned, enlarge_box, search_center_of)
 from pcdet_sot.datasets.processor.pair import BRANCHES, PairProcessor, load_data_to_device  # noqa: F401
 from pcdet_sot.datasets.tracklets import Tracklet, build_tracklets
 
@@ -30,6 +30,10 @@ class SOTDatasetTemplate(Dataset):
     pair. Test: one item per tracklet (the :class:`Tracklet`; ``iter_frames`` loads its scans).
     """
     MAX_DRAWS = 100
+    CONFIG_KEYS = {**PILLARIZE_KEYS, 'DATA_SPLIT': {'train': str, 'test': str}, 'CATEGORY': str,
+                   'SEARCH_OFFSET': [float], 'TEMPLATE_FRAME_RANGE': int, 'TEMPLATE_SCALE': float,
+                   'TEMPLATE_OFFSET': float, 'RESAMPLE_POINTS_THRESHOLD': int,
+                   'CROP_CACHE': {'ENABLED': bool, 'PATH': str}, 'DATA_AUGMENTOR': AUGMENTOR_KEYS}
 
     def __init__(self, dataset_cfg, frame_dataset, training, logger=None, seed=None):
         self.dataset_cfg = dataset_cfg
@@ -55,6 +59,9 @@ class SOTDatasetTemplate(Dataset):
             self.crop_cache = CropCache(cache_cfg['PATH'], self._region_half_extent(), frame_dataset)
         self.tracklets = frame_dataset.filter_tracklets(build_tracklets(frame_dataset, self.category), training)
         self.samples = [(t, i) for t, trk in enumerate(self.tracklets) for i in range(len(trk))]
+        if training and not self.samples:
+            raise ValueError(f"empty training set: no {self.category} frames in {frame_dataset.describe()}; "
+                             f"check DATA_PATH, SPLITS / DATA_SPLIT and CATEGORY")
         self.rng = np.random.default_rng(seed)
         self.logger.info(f"{type(frame_dataset).__name__} {self.category}: {len(self.tracklets)} tracklets, "
                          f"{len(self.samples)} frames ({'train' if training else 'test'} mode)")

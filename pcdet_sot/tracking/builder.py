@@ -13,9 +13,16 @@ from ..config import cfg_from_list, cfg_from_yaml_file
 from ..datasets.processor import data_info_from_config
 from ..datasets.processor.pair import PairProcessor
 from ..inference import build_runner
+from ..inference.runner import FAST_PATH_KEYS
 from .baselines import build_baseline
 from .motion import build_motion_model
-from .online_tracker import OnlineTracker
+from .online_tracker import DEFAULT_MAX_TEMPLATES, OnlineTracker
+
+
+#: every key of the TEST section (pcdet_sot.config_schema): the tracker's, and the runner's
+#: (BACKEND, ONNX_FILE, ONNX_THREADS, FAST_PATH: pcdet_sot.inference)
+TEST_KEYS = {'TEMPLATE_MODE': str, 'MOTION_MODEL': str, 'MAX_TEMPLATES': int, 'BACKEND': str,
+             'ONNX_FILE': (str, None), 'ONNX_THREADS': (int, None), 'FAST_PATH': FAST_PATH_KEYS}
 
 
 def default_device():
@@ -45,7 +52,8 @@ def tracker_factory(cfg, model=None, processor=None, template_mode=None, baselin
     ``template_mode`` (default ``cfg.TEST.TEMPLATE_MODE``, else ``first_and_previous``). The
     trackers share one network runner: ``backend`` (default ``cfg.TEST.BACKEND``, else
     ``torch``) and the ``TEST.FAST_PATH`` options (see :func:`pcdet_sot.inference.build_runner`).
-    Their motion model is ``cfg.TEST.MOTION_MODEL`` (default ``none``, the paper's protocol).
+    Their motion model is ``cfg.TEST.MOTION_MODEL`` (default ``none``, the paper's protocol);
+    template mode ``all`` stacks at most ``cfg.TEST.MAX_TEMPLATES`` crops.
     """
     if baseline is not None:
         build_baseline(baseline)  # an unknown name fails here, not at the first tracklet
@@ -55,7 +63,13 @@ def tracker_factory(cfg, model=None, processor=None, template_mode=None, baselin
     motion = test_cfg.get('MOTION_MODEL', 'none')
     build_motion_model(motion)  # an unknown name fails here, not at the first tracklet
     runner = build_runner(cfg, model, backend=backend)
-    return lambda: OnlineTracker(model, processor, mode, runner=runner, motion_model=motion)
+    max_templates = test_cfg.get('MAX_TEMPLATES', DEFAULT_MAX_TEMPLATES)
+
+    def make():
+        return OnlineTracker(model, processor, mode, runner=runner, motion_model=motion, max_templates=max_templates)
+
+    make()  # a bad TEST setting fails here, not at the first tracklet
+    return make
 
 
 def build_tracker(cfg_file, ckpt, device=None, template_mode=None, set_cfgs=None, backend=None):

@@ -21,8 +21,8 @@ def check_box(box):
     """One box as 7 finite float64 values ``[x, y, z, dx, dy, dz, heading]``; anything else
     raises a ValueError showing what was given (what a tracker's ``init`` accepts)."""
     box = np.asarray(box, dtype=np.float64).reshape(-1)
-    if box.shape != (7,) or not np.all(np.isfinite(box)):
-        raise ValueError(f"box must be 7 finite values [x, y, z, dx, dy, dz, heading], got {box}")
+    if box.shape != (7,) or not np.all(np.isfinite(box)) or np.any(box[3:6] <= 0):
+        raise ValueError(f"box must be 7 finite values [x, y, z, dx, dy, dz, heading] with positive sizes, got {box}")
     return box
 
 

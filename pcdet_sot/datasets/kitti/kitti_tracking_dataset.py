@@ -6,6 +6,8 @@ from pathlib import Path
 import numpy as np
 
 from pcdet_sot.config import ROOT_DIR
+from pcdet_sot.config_schema import MapOf
+from pcdet_sot.datasets.data_stamps import check_stamps
 from pcdet_sot.datasets.frame_dataset import FrameDataset, empty_annotations
 from pcdet_sot.datasets.kitti.reader import read_calib, read_tracking_labels, read_velodyne
 
@@ -34,9 +36,12 @@ class KittiTrackingDataset(FrameDataset):
     root unless absolute; ``root_path`` overrides it), ``SPLITS`` (split -> sequence numbers),
     ``EVAL_MIN_FIRST_BOX_POINTS`` (default 0: every tracklet is evaluated, KITTI's protocol).
     Labels and calibrations are read on first use per sequence; points lazily per frame.
+    Generated data (stamps under ``DATA_PATH/synthetic/`` and the like) of another generator
+    version is refused when the dataset is built (:mod:`pcdet_sot.datasets.data_stamps`).
     """
     CATEGORIES = {'Car': ('Car',), 'Pedestrian': ('Pedestrian',), 'Van': ('Van',),
                   'Cyclist': ('Cyclist',), 'All': ('Car', 'Pedestrian', 'Van', 'Cyclist')}
+    CONFIG_KEYS = {'SPLITS': MapOf([(int, str)])}
 
     def __init__(self, dataset_cfg, split='test', root_path=None, logger=None):
         self.dataset_cfg = dataset_cfg
@@ -54,6 +59,7 @@ class KittiTrackingDataset(FrameDataset):
         if not label_dir.is_dir():
             raise FileNotFoundError(f"KITTI tracking labels not found: {label_dir} "
                                     f"(DATA_PATH / root_path must hold label_02/, calib/, velodyne/)")
+        check_stamps(self.root_path, self._sequences, lambda seq: label_dir / f'{seq}.txt')
         self._annotations = {}
         self._calibs = {}
         self._frame_ids = {}
