@@ -94,7 +94,7 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
     _train_steps(model_b, opt_b, sched_b, 4, seed=1)
     path = ck.save_checkpoint(ck.checkpoint_state(model_b, opt_b, 1, 4, sched_b), tmp_path / 'checkpoint_epoch_1.pth')
     model_c, opt_c, sched_c = make()
-    assert ck.restore_training_state(path, model_c, opt_c, sched_c) == (1, 4)
+    assert ck.restore_training_state(path, model_c, opt_c, sched_c)[:2] == (1, 4)
     assert opt_c.param_groups[0]['lr'] == pytest.approx(1e-3)
     _train_steps(model_c, opt_c, sched_c, 3, seed=2)
     for key, val in model_a.state_dict().items():
@@ -119,10 +119,13 @@ def test_export_weights_is_half_size_and_loads_back(tmp_path):
     opt = torch.optim.AdamW(model.parameters())
     model(torch.randn(4, 3)).sum().backward()
     opt.step()
-    src = ck.save_checkpoint(ck.checkpoint_state(model, opt, 7, 70), tmp_path / 'checkpoint_epoch_7.pth')
+    identity = {'cfg_name': 'toy', 'category': 'Car', 'model_hash': '0123'}
+    src = ck.save_checkpoint(ck.checkpoint_state(model, opt, 7, 70, identity=identity),
+                             tmp_path / 'checkpoint_epoch_7.pth')
     dst = ck.export_weights(src, tmp_path / 'small.pth')
     state = ck.load_checkpoint(dst)
     assert state['epoch'] == 7 and state['optimizer_state'] is None
+    assert state['model_identity'] == identity and state['exported_from'] == 'checkpoint_epoch_7.pth'
     assert state['model_state']['0.weight'].dtype == torch.float16
     assert state['model_state']['1.num_batches_tracked'].dtype == torch.int64
     assert dst.stat().st_size < src.stat().st_size
@@ -139,5 +142,5 @@ def test_resume_without_scheduler_state_fast_forwards_the_schedule(tmp_path):
     fresh = _model(1)
     opt2 = torch.optim.SGD(fresh.parameters(), lr=1.0)
     sched = torch.optim.lr_scheduler.MultiStepLR(opt2, milestones=[3, 5], gamma=0.1)
-    assert ck.restore_training_state(path, fresh, opt2, sched) == (2, 6)
+    assert ck.restore_training_state(path, fresh, opt2, sched)[:2] == (2, 6)
     assert sched.last_epoch == 6 and opt2.param_groups[0]['lr'] == pytest.approx(0.01)

@@ -103,7 +103,7 @@ def train_short(cfg_file, data_path, args, output_dir, logger):
 
 
 def evaluate_class(category, cfg_file, ckpt, data_path, args, logger):
-    cfg = cfg_from_yaml_file(cfg_file)
+    cfg = set_experiment_names(cfg_from_yaml_file(cfg_file), cfg_file)
     cfg.DATA_CONFIG.DATA_PATH = str(data_path / 'training')
     test_set, _, _ = build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=False, logger=logger)
     tracklets = test_set.tracklets[:args.max_tracklets] if args.max_tracklets else test_set.tracklets

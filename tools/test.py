@@ -8,6 +8,8 @@
 Prints Success/Precision per class and the means; writes ``results.json`` (one record per
 frame, see ``pcdet_sot/tracking/evaluator.py``) and ``summary.json`` under
 ``output/<EXP_GROUP_PATH>/<TAG>/<extra_tag>/eval/<epoch_N | ckpt name | baseline>/<split>/``.
+``--eval_all`` reports an unusable checkpoint (unreadable, damaged, not matching the model),
+goes on with the others and exits with status 1 at the end.
 """
 import argparse
 import copy
@@ -137,10 +139,17 @@ def main(argv=None):
             raise FileNotFoundError(f'--eval_all: no checkpoint_epoch_N.pth in {ckpt_dir}')
         for ckpt in ckpts:
             name = f'epoch_{ckpt_utils.checkpoint_epoch(ckpt)}'
-            results[name] = evaluate_one(args, cfg, test_set, tracklets, split, eval_root / name / split / args.eval_tag,
-                                         logger, ckpt=ckpt)
+            try:
+                results[name] = evaluate_one(args, cfg, test_set, tracklets, split,
+                                             eval_root / name / split / args.eval_tag, logger, ckpt=ckpt)
+            except ckpt_utils.CheckpointError as err:  # one bad file does not stop the others
+                logger.error(f'--eval_all: skipping {ckpt}: {err}')
+                results[name] = {'error': str(err), 'ckpt': str(ckpt)}
         lines = [f"{'checkpoint':>12s}  {'Success':>8s}  {'Precision':>9s}  (mean by frame)"]
         for name, res in results.items():
+            if 'error' in res:
+                lines.append(f"{name:>12s}  unusable: {res['error']}")
+                continue
             by_frame = res['summary']['mean_by_frame']
             lines.append(f"{name:>12s}  {by_frame['success']:8.2f}  {by_frame['precision']:9.2f}")
         logger.info('all checkpoints:\n' + '\n'.join(lines))
@@ -151,4 +160,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(1 if any('error' in res for res in main().values()) else 0)

@@ -4,8 +4,11 @@
     torchrun --nproc_per_node 2 tools/train.py --launcher pytorch --cfg_file ...
 
 Output: ``output/<EXP_GROUP_PATH>/<TAG>/<extra_tag>/`` with ``ckpt/checkpoint_epoch_N.pth``,
-``train_<time>.log`` and ``tensorboard/``. A run whose ckpt folder already holds checkpoints
-resumes from the newest readable one (model, optimizer, LR schedule).
+``train_<time>.log``, ``tensorboard/`` and ``train.lock``. A run whose ckpt folder already holds
+checkpoints resumes from the newest usable one (model, optimizer, LR schedule, RNG states): killed
+at any point (``kill -9`` included) and started again with the same command, a
+``--fix_random_seed`` run ends with weights bitwise equal to an uninterrupted run's. A second
+training on the same run folder refuses to start while the first runs (``train.lock``).
 """
 import argparse
 import copy
@@ -21,9 +24,11 @@ from pcdet_sot.datasets import build_dataloader, load_data_to_device
 from pcdet_sot.datasets.processor import data_info_from_config
 from pcdet_sot.models import build_network
 from pcdet_sot.train_utils import build_optimizer, build_scheduler, train_model
+from pcdet_sot.train_utils.run_lock import RunLock
 from pcdet_sot.train_utils.train_loop import build_grad_scaler, create_tb_writer
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils import common_utils
+from pcdet_sot.utils.rng_state import resume_rng_state
 
 
 def parse_config(argv=None):
@@ -81,7 +86,24 @@ def main(argv=None):
 
     output_dir, logger = common_utils.open_run_dir(cfg, args.extra_tag, 'train_{}.log', args.output_root,
                                                    subdirs=('ckpt',), rank=rank)
+    lock = RunLock(output_dir) if rank == 0 else None
+    refusals = [r for r in common_utils.all_gather_objects(lock.acquire() if lock else None) if r]
+    if refusals:  # every rank stops, not only rank 0
+        raise RuntimeError(refusals[0])
+    try:
+        return train(args, cfg, output_dir, logger, dist_train, local_rank, batch_size, epochs)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def train(args, cfg, output_dir, logger, dist_train, local_rank, batch_size, epochs):
+    """The training of :func:`main`, run while rank 0 holds the run folder's lock."""
+    rank, world_size = common_utils.get_dist_info()
+    optim_cfg = cfg.OPTIMIZATION
     ckpt_dir = output_dir / 'ckpt'
+    if rank == 0:
+        ckpt_utils.remove_stale_temp_files(ckpt_dir)
     logger.info(f'processes: {world_size}, batch size per process: {batch_size}, epochs: {epochs}')
     for key, val in vars(args).items():
         logger.info(f'{key:20s} {val}')
@@ -96,12 +118,14 @@ def main(argv=None):
         cfg.DATA_CONFIG, batch_size=batch_size, dist=dist_train, workers=args.workers, training=True,
         logger=logger, seed=(args.seed + rank) if args.fix_random_seed else None)
 
+    identity = ckpt_utils.model_identity(cfg)
     model = build_network(cfg.MODEL, data_info_from_config(cfg.DATA_CONFIG))
     if args.sync_bn and dist_train:
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     model.to(device)
     if args.pretrained_model is not None:
-        model.load_params_from_file(args.pretrained_model, logger=logger, to_cpu=device.type == 'cpu')
+        model.load_params_from_file(args.pretrained_model, logger=logger, to_cpu=device.type == 'cpu',
+                                    identity=identity)
 
     optimizer = build_optimizer(model, optim_cfg)
     iters_per_epoch = len(train_loader) if args.max_iters_per_epoch is None else \
@@ -113,8 +137,9 @@ def main(argv=None):
     resume = args.ckpt or ckpt_utils.find_latest_checkpoint(ckpt_dir)
     start_epoch, start_iter = 0, 0
     if resume is not None:
-        start_epoch, start_iter = ckpt_utils.restore_training_state(resume, model, optimizer, lr_scheduler,
-                                                                    scaler, logger=logger)
+        start_epoch, start_iter, rng_states = ckpt_utils.restore_training_state(
+            resume, model, optimizer, lr_scheduler, scaler, logger=logger, identity=identity)
+        resume_rng_state(rng_states, train_loader, rank, world_size, logger)
     if start_epoch >= epochs:
         logger.info(f'{resume} already holds {start_epoch} of {epochs} epochs: nothing to train')
 
@@ -131,7 +156,7 @@ def main(argv=None):
                         ckpt_dir, load_data_to_device, train_sampler=train_sampler, tb_log=tb_log,
                         ckpt_save_interval=args.ckpt_save_interval, max_ckpt_save_num=args.max_ckpt_save_num,
                         use_amp=use_amp, scaler=scaler, max_iters_per_epoch=args.max_iters_per_epoch,
-                        logger=logger)
+                        logger=logger, identity=identity)
     if tb_log is not None:
         tb_log.close()
     logger.info(f'training done; checkpoints in {ckpt_dir}')

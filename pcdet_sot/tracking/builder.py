@@ -9,11 +9,12 @@ another repository only needs a model config and a checkpoint, no dataset on dis
 """
 import torch
 
-from ..config import cfg_from_list, cfg_from_yaml_file
+from ..config import cfg_from_list, cfg_from_yaml_file, set_experiment_names
 from ..datasets.frame_dataset import FrameDataset, empty_annotations
 from ..datasets.processor import data_info_from_config
 from ..datasets.sot_dataset import SOTDatasetTemplate
 from ..inference import build_runner
+from ..utils.checkpoint import model_identity
 from .baselines import build_baseline
 from .motion import build_motion_model
 from .online_tracker import OnlineTracker
@@ -51,12 +52,15 @@ def build_processor(data_config):
 
 
 def build_model(cfg, ckpt=None, device=None, logger=None):
-    """The network of ``cfg.MODEL`` in eval mode on ``device``, weights from ``ckpt`` if given."""
+    """The network of ``cfg.MODEL`` in eval mode on ``device``, weights from ``ckpt`` if given
+    (strictly; a checkpoint trained for another class or MODEL section loads with a warning, see
+    :func:`pcdet_sot.utils.checkpoint.check_identity`)."""
     from ..models import build_network
 
+    identity = model_identity(cfg)
     model = build_network(cfg.MODEL, data_info_from_config(cfg.DATA_CONFIG))
     if ckpt is not None:
-        model.load_params_from_file(str(ckpt), logger=logger, to_cpu=True, strict=True)
+        model.load_params_from_file(str(ckpt), logger=logger, to_cpu=True, strict=True, identity=identity)
     return model.to(device or default_device()).eval()
 
 
@@ -86,7 +90,7 @@ def build_tracker(cfg_file, ckpt, device=None, template_mode=None, set_cfgs=None
     weights, for testing the plumbing). ``set_cfgs``: ``['KEY.SUB', 'value', ...]`` overrides.
     ``backend``: ``'torch'`` or ``'onnx'`` (ONNX Runtime; default ``TEST.BACKEND``).
     """
-    cfg = cfg_from_yaml_file(cfg_file)
+    cfg = set_experiment_names(cfg_from_yaml_file(cfg_file), cfg_file)  # TAG: the checkpoint identity check
     if set_cfgs:
         cfg_from_list(list(set_cfgs), cfg)
     model = build_model(cfg, ckpt, device)

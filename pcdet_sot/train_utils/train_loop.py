@@ -13,7 +13,8 @@ import torch
 import tqdm
 
 from ..utils import checkpoint as ckpt_utils
-from ..utils.common_utils import AverageMeter, get_dist_info
+from ..utils.common_utils import AverageMeter, all_gather_objects, get_dist_info
+from ..utils.rng_state import capture_rng_state
 
 
 def _device_of(model):
@@ -110,11 +111,13 @@ def train_one_epoch(model, optimizer, train_loader, lr_scheduler, accumulated_it
 def train_model(model, optimizer, train_loader, lr_scheduler, optim_cfg, start_epoch, total_epochs,
                 start_iter, ckpt_save_dir, load_data_to_device, train_sampler=None, tb_log=None,
                 ckpt_save_interval=1, max_ckpt_save_num=50, use_amp=False, scaler=None,
-                max_iters_per_epoch=None, logger=None):
+                max_iters_per_epoch=None, logger=None, identity=None):
     """Train epochs ``start_epoch + 1 .. total_epochs``; checkpoints on rank 0.
 
     A checkpoint is written every ``ckpt_save_interval`` epochs and after the last epoch,
-    then older ones beyond ``max_ckpt_save_num`` are deleted. Returns the saved paths.
+    then older ones beyond ``max_ckpt_save_num`` are deleted. It holds every rank's RNG state at
+    the epoch end (a list by rank, so a resume draws what an uninterrupted run draws) and ``identity``
+    (:func:`pcdet_sot.utils.checkpoint.model_identity`). Returns the saved paths.
     """
     rank, _ = get_dist_info()
     accumulated_iter = start_iter
@@ -137,9 +140,12 @@ def train_model(model, optimizer, train_loader, lr_scheduler, optim_cfg, start_e
                         f'{time.time() - t0:.1f} s, {accumulated_iter} iterations in total')
         if tb_log is not None:
             tb_log.add_scalar('train/epoch_loss', mean_loss, trained_epoch)
-        if rank == 0 and (trained_epoch % ckpt_save_interval == 0 or trained_epoch == total_epochs):
+        if trained_epoch % ckpt_save_interval != 0 and trained_epoch != total_epochs:
+            continue
+        rng_states = all_gather_objects(capture_rng_state(train_loader))  # every rank takes part
+        if rank == 0:
             state = ckpt_utils.checkpoint_state(model, optimizer, trained_epoch, accumulated_iter,
-                                                lr_scheduler, scaler)
+                                                lr_scheduler, scaler, identity=identity, rng_state=rng_states)
             path = ckpt_utils.save_checkpoint(state, ckpt_save_dir / f'checkpoint_epoch_{trained_epoch}.pth')
             saved.append(path)
             removed = ckpt_utils.prune_checkpoints(ckpt_save_dir, max_ckpt_save_num)

@@ -24,7 +24,8 @@ import torch
 import torch.nn as nn
 
 from ...registry import get_module
-from ...utils.checkpoint import load_checkpoint
+from ...utils.checkpoint import (check_identity, load_checkpoint, load_model_state, state_dict_report,
+                                 summarise_report)
 
 DATA_INFO_KEYS = ('point_cloud_range', 'voxel_size', 'grid_size', 'num_point_features')
 BRANCHES = ('template', 'search')
@@ -136,34 +137,38 @@ class Tracker3DTemplate(nn.Module):
         return batch_dict
 
     # -- checkpoints --------------------------------------------------------------------------
-    def load_state_report(self, state_dict, strict=False):
-        """Load the tensors whose name and shape match; returns ``{'missing', 'unexpected', 'shape_mismatch'}``."""
+    def load_state_report(self, state_dict):
+        """Load the tensors whose name and shape match; returns ``{'missing', 'unexpected',
+        'shape_mismatch', 'loaded'}`` (see :func:`pcdet_sot.utils.checkpoint.state_dict_report`)."""
         own = self.state_dict()
+        report = state_dict_report(own, state_dict)
         usable = {k: v for k, v in state_dict.items() if k in own and own[k].shape == v.shape}
-        report = {
-            'missing': sorted(k for k in own if k not in state_dict),
-            'unexpected': sorted(k for k in state_dict if k not in own),
-            'shape_mismatch': sorted(f'{k}: checkpoint {tuple(state_dict[k].shape)} vs model {tuple(own[k].shape)}'
-                                     for k in state_dict if k in own and own[k].shape != state_dict[k].shape),
-        }
-        if strict and any(report.values()):
-            raise RuntimeError(f"checkpoint does not match the model: {report}")
         own.update(usable)
         self.load_state_dict(own)
         report['loaded'] = len(usable)
         return report
 
-    def load_params_from_file(self, filename, logger=None, to_cpu=False, strict=False):
-        """Load weights from an OpenPCDet-layout checkpoint (``model_state``); logs and returns the report."""
+    def load_params_from_file(self, filename, logger=None, to_cpu=False, strict=False, identity=None):
+        """Load weights from an OpenPCDet-layout checkpoint (``model_state``); logs and returns the report.
+
+        ``identity``: :func:`~pcdet_sot.utils.checkpoint.model_identity` of the config in use; a
+        checkpoint trained for another class or MODEL section is loaded with a warning. With
+        ``strict``, a checkpoint that does not match raises a short error (counts, first names,
+        likely cause); without, the matching tensors are loaded and the rest summarised.
+        """
         logger = logger or logging.getLogger(__name__)
         device = 'cpu' if to_cpu or not torch.cuda.is_available() else None
         state = load_checkpoint(filename, map_location=device)
-        report = self.load_state_report(state['model_state'], strict=strict)
+        check_identity(state, identity, filename)
+        if strict:
+            load_model_state(self, state, filename, identity)
+            report = dict(missing=[], unexpected=[], shape_mismatch=[], loaded=len(state['model_state']))
+        else:
+            report = self.load_state_report(state['model_state'])
         logger.info(f"loaded {report['loaded']}/{len(self.state_dict())} tensors from {filename} "
                     f"(checkpoint version {state.get('version')})")
-        for kind in ('missing', 'unexpected', 'shape_mismatch'):
-            if report[kind]:
-                logger.warning(f"{len(report[kind])} {kind} keys: " + ', '.join(report[kind]))
+        if any(report[k] for k in ('missing', 'unexpected', 'shape_mismatch')):
+            logger.warning(f'{filename}: ' + summarise_report(report, len(self.state_dict())))
         return report
 
     def load_params_with_optimizer(self, filename, to_cpu=False, optimizer=None, logger=None):
@@ -171,7 +176,7 @@ class Tracker3DTemplate(nn.Module):
         logger = logger or logging.getLogger(__name__)
         device = 'cpu' if to_cpu or not torch.cuda.is_available() else None
         state = load_checkpoint(filename, map_location=device)
-        self.load_state_report(state['model_state'], strict=True)
+        load_model_state(self, state, filename)
         if optimizer is not None and state.get('optimizer_state') is not None:
             optimizer.load_state_dict(state['optimizer_state'])
         epoch, it = state.get('epoch'), state.get('it')
