@@ -4,7 +4,6 @@ Every test here is one fault (or one per parameter) with ``@pytest.mark.fault(ou
 ``'error'`` (a named error) or ``'fallback'`` (the documented fallback, e.g. a warning and
 going on); tools/bench_reliability.py counts them by area (the file name's ``<area>``).
 """
-import importlib.util
 import logging
 import shutil
 import zipfile
@@ -16,19 +15,12 @@ import pcdet_sot
 from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file, set_experiment_names
 from pcdet_sot.tracking.builder import build_model
 from pcdet_sot.utils import checkpoint as ck
-from tiny_synthetic import make_tiny_dataset
+from tiny_synthetic import load_tool, make_tiny_dataset
 
 CFGS = ROOT_DIR / 'cfgs' / 'synthetic_models'
 SHIPPED = ROOT_DIR / 'checkpoints' / 'synthetic'
 CAR_CFG, PED_CFG, SMAT_CFG = (CFGS / f'{n}.yaml' for n in ('pillartrack_small_car', 'pillartrack_small_ped',
                                                             'smat_small_car'))
-
-
-def _tool(name):
-    spec = importlib.util.spec_from_file_location(f'pcdet_sot_tools_{name}', ROOT_DIR / 'tools' / f'{name}.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _cfg(path):
@@ -68,12 +60,12 @@ def _train_flags(tiny, tag):
 ENTRY_POINTS = {
     'load_checkpoint': lambda path, tiny: ck.load_checkpoint(path),
     'build_tracker': lambda path, tiny: pcdet_sot.build_tracker(CAR_CFG, path, device='cpu'),
-    'test.py --ckpt': lambda path, tiny: _tool('test').main(
+    'test.py --ckpt': lambda path, tiny: load_tool('test').main(
         ['--cfg_file', str(tiny['cfg_file']), '--output_root', str(tiny['out']), '--ckpt', str(path)]),
-    'train.py --ckpt': lambda path, tiny: _tool('train').main(_train_flags(tiny, 'ckpt') + ['--ckpt', str(path)]),
-    'train.py --pretrained_model': lambda path, tiny: _tool('train').main(
+    'train.py --ckpt': lambda path, tiny: load_tool('train').main(_train_flags(tiny, 'ckpt') + ['--ckpt', str(path)]),
+    'train.py --pretrained_model': lambda path, tiny: load_tool('train').main(
         _train_flags(tiny, 'pretrained') + ['--pretrained_model', str(path)]),
-    'export_weights.py': lambda path, tiny: _tool('export_weights').main(
+    'export_weights.py': lambda path, tiny: load_tool('export_weights').main(
         ['--ckpt', str(path), '--out', str(path.parent / 'exported.pth')]),
 }
 
@@ -94,7 +86,7 @@ def test_crafted_pickle_in_the_run_folder_is_skipped_on_resume(tiny):
     """Auto-resume: a crafted newest checkpoint is skipped with a warning; nothing runs."""
     run_dir = tiny['out'] / 'tiny_models' / 'tiny_car' / 'crafted_resume'
     path, marker = _crafted(run_dir / 'ckpt', 'checkpoint_epoch_9.pth')
-    saved, _ = _tool('train').main(_train_flags(tiny, 'crafted_resume'))
+    saved, _ = load_tool('train').main(_train_flags(tiny, 'crafted_resume'))
     assert not marker.exists()
     assert [p.name for p in saved] == ['checkpoint_epoch_1.pth']  # started from scratch
     log = next(run_dir.glob('train_*.log')).read_text()

@@ -3,27 +3,18 @@ a write cut off midway, unreadable checkpoints on resume and in ``--eval_all``.
 
 Markers as in tests/test_faults_checkpoint.py (``@pytest.mark.fault(outcome)``).
 """
-import importlib.util
 import subprocess
 import sys
 
 import pytest
 
 from kill_resume import EPOCHS, bitwise_equal, final_weights, run_and_kill, run_to_end, train_command, train_env
-from pcdet_sot.config import ROOT_DIR
 from pcdet_sot.train_utils.run_lock import LOCK_NAME, RunLock
 from pcdet_sot.utils import checkpoint as ck
-from tiny_synthetic import make_tiny_dataset
+from tiny_synthetic import load_tool, make_tiny_dataset
 
 
-def _tool(name):
-    spec = importlib.util.spec_from_file_location(f'pcdet_sot_tools_{name}', ROOT_DIR / 'tools' / f'{name}.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-train_tool, test_tool = _tool('train'), _tool('test')
+train_tool, test_tool = load_tool('train'), load_tool('test')
 
 
 @pytest.fixture(scope='module')

@@ -1,5 +1,4 @@
 """tools/train.py and tools/test.py end to end on a tiny synthetic dataset (a few iterations)."""
-import importlib.util
 import json
 
 import numpy as np
@@ -7,17 +6,10 @@ import pytest
 import pcdet_sot
 from pcdet_sot.config import ROOT_DIR
 from pcdet_sot.utils import checkpoint as ck
-from tiny_synthetic import make_tiny_dataset
+from tiny_synthetic import load_tool, make_tiny_dataset
 
 
-def _load_tool(name):
-    spec = importlib.util.spec_from_file_location(f'pcdet_sot_tools_{name}', ROOT_DIR / 'tools' / f'{name}.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-train_tool, test_tool = _load_tool('train'), _load_tool('test')
+train_tool, test_tool = load_tool('train'), load_tool('test')
 TEST_FLAGS = ['--max_tracklets', '3']
 
 

@@ -1,5 +1,6 @@
 """A tiny synthetic KITTI-format dataset and a config that points the small Car model at it
 (shared by the tool tests; a few seconds to make)."""
+import importlib.util
 import textwrap
 from pathlib import Path
 
@@ -30,3 +31,11 @@ def make_tiny_dataset(root):
           DECAY_STEP_LIST: [1]
         """))
     return data_dir, cfg_file
+
+
+def load_tool(name):
+    """``tools/<name>.py`` as a module (tools are scripts, not a package)."""
+    spec = importlib.util.spec_from_file_location(f'pcdet_sot_tools_{name}', ROOT_DIR / 'tools' / f'{name}.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
