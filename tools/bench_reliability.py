@@ -38,10 +38,11 @@ from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, pub
 REPORT = ROOT / 'docs' / 'reliability.md'
 PARTS = ('faults', 'kill', 'memory')
 OUTCOMES = {'error': 'named error', 'fallback': 'documented fallback'}
+THREADS = torch.get_num_threads()  # at start: the fault tests may change it
 
 
 def stamp(command):
-    return (f'{DATE}, {cpu_model()}, {torch.get_num_threads()} torch threads, Python '
+    return (f'{DATE}, {cpu_model()}, {THREADS} torch threads, Python '
             f'{platform.python_version()}, torch {torch.__version__}.\n\n`{command}`')
 
 
