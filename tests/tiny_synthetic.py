@@ -1,5 +1,6 @@
 """A tiny synthetic KITTI-format dataset and a config that points the small Car model at it
 (shared by the tool tests; a few seconds to make)."""
+import importlib.util
 import textwrap
 from pathlib import Path
 
