@@ -42,6 +42,22 @@ def test_distance_on_a_threshold_counts():
     assert precision_auc([1.0]) == pytest.approx(52.5, abs=1e-9)
 
 
+def test_exact_decimal_values_count_at_their_threshold():
+    # Every decimal k/20 (IoU) and k/10 (distance) written as a literal counts at threshold k
+    # and not at k + 1 (np.linspace's thresholds are 1 ulp above 0.15, 0.3, ... and miss them).
+    for k in range(21):
+        iou = float(f'{k * 0.05:.2f}')
+        _, fraction = success_curve([iou])
+        assert np.array_equal(fraction, np.r_[np.ones(k + 1), np.zeros(20 - k)]), iou
+        distance = float(f'{k * 0.1:.1f}')
+        _, fraction = precision_curve([distance])
+        assert np.array_equal(fraction, np.r_[np.zeros(k), np.ones(21 - k)]), distance
+    assert success_auc([0.15]) == pytest.approx(17.5, abs=1e-9)  # K = 3: 5 * 3 + 2.5
+    # a hair above 0.7 m first counts at 0.8 m: J = 8 -> 102.5 - 40
+    assert precision_auc([np.nextafter(0.7, 1.0)]) == pytest.approx(62.5, abs=1e-9)
+    assert precision_auc([0.7]) == pytest.approx(67.5, abs=1e-9)
+
+
 def test_mixed_frames_are_pooled():
     # IoU 1 -> 100, 0.5 -> K=10 -> 52.5, 0 -> 2.5, 0.32 -> K=6 -> 32.5; mean 46.875.
     assert success_auc([1.0, 0.5, 0.0, 0.32]) == pytest.approx(46.875, abs=1e-9)

@@ -4,10 +4,24 @@ Per frame, the 3D IoU and the centre distance (L2, metres) between the predicted
 ground-truth box. The caller passes every frame of a tracklet, the first one included (it
 counts as IoU 1, distance 0, since the tracker starts from the ground truth).
 
-- Success: area under "fraction of frames with IoU >= t" over t = linspace(0, 1, 21),
+- Success: area under "fraction of frames with IoU >= t" over t = 0, 0.05, ..., 1 (k / 20),
   trapezoid rule, x100.
-- Precision: area under "fraction of frames with distance <= d" over d = linspace(0, 2, 21),
-  trapezoid rule, x100 / 2.
+- Precision: area under "fraction of frames with distance <= d" over d = 0, 0.1, ..., 2 m
+  (k / 10), trapezoid rule, x100 / 2.
+
+The thresholds are the float64 numbers nearest to those decimals (``k / 20``, ``k / 10``), so an
+IoU of exactly 0.15 or a distance of exactly 0.7 m counts at its threshold. ``np.linspace``
+would give 0.15000000000000002 and 0.7000000000000001 instead.
+
+Difference from Open3DSOT's ``utils/metrics.py`` (``TorchSuccess`` / ``TorchPrecision``, the
+community's numbers): it compares the values with ``torch.linspace`` float32 thresholds.
+Away from the thresholds both give the same numbers (to float32 rounding of the area). At exact
+decimal ties fed as float32 (``torch.tensor`` of Python floats, as Open3DSOT does), it misses
+the Success threshold 0.45 (an IoU of exactly 0.45 does not count there: its float32 threshold
+is 0.45000002) and no Precision threshold; fed float64 values, it misses the Success
+thresholds 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.45, 0.55, 0.6, 0.8, 0.85 and the Precision
+thresholds 0.7, 1.3, 1.4, 1.8, 1.9 m. Ours misses none. ``tests/test_metrics_parity.py``
+checks these statements against the reference file.
 
 Frames of all tracklets of a class are pooled. "Mean by frame" pools the frames of all
 classes; "mean by class" averages the per-class numbers. A class without frames is reported
@@ -17,8 +31,8 @@ import numpy as np
 
 from pcdet_sot.utils.iou3d import boxes_iou3d
 
-SUCCESS_THRESHOLDS = np.linspace(0.0, 1.0, 21)
-PRECISION_THRESHOLDS = np.linspace(0.0, 2.0, 21)
+SUCCESS_THRESHOLDS = np.arange(21) / 20.0    # exact decimals, not np.linspace (see above)
+PRECISION_THRESHOLDS = np.arange(21) / 10.0
 
 
 def _as_frame_values(values, name, upper=None):
