@@ -30,7 +30,7 @@ import torch.nn as nn
 
 from ..datasets.processor.pillarize import Pillarizer, data_info_from_config
 from .pfn import pfn_dense
-from .runner import sparse_vfe_applies, run_branch_modules, run_pair_modules
+from .runner import pillar_vfe_family, run_branch_modules, run_pair_modules
 
 INPUT_NAMES = ('template_voxels', 'template_num_points', 'template_coords',
                'search_voxels', 'search_num_points', 'search_coords', 'template_size')
@@ -91,7 +91,7 @@ class ExportableTracker(nn.Module):
         super().__init__()
         if not (hasattr(model, 'module_topology') and hasattr(model, 'branch_modules')):
             raise TypeError(f'ONNX export needs a Tracker3DTemplate, got {type(model).__name__}')
-        if not sparse_vfe_applies(model.vfe):
+        if not pillar_vfe_family(model.vfe):
             raise TypeError(f'ONNX export supports PillarVFE-family VFEs, got {type(model.vfe).__name__}')
         scatter = model.map_to_bev
         if not all(hasattr(scatter, k) for k in ('nx', 'ny', 'num_bev_features')):

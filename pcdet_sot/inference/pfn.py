@@ -75,10 +75,11 @@ def pfn_valid_points(layers, features, mask):
 
 def pfn_dense(layers, features, mask):
     """The PFN layers (eval) on all slots, padding masked, BatchNorm folded: the result of
-    :func:`pfn_valid_points` with fixed shapes (no data-dependent indexing), for export."""
+    :func:`pfn_valid_points` with fixed shapes (no data-dependent indexing), for export. Layers
+    in OpenPCDet's mode (``mask_padded_slots`` False) keep every slot in the max, as their forward."""
     x = features
-    valid = mask[..., None]
     for layer in layers:
+        valid = mask[..., None] if layer.mask_padded_slots else torch.ones_like(mask[..., None])
         weight, bias = folded_affine(layer)
         y = layer.act(F.linear(x, weight, bias))
         pillar_max = y.masked_fill(~valid, float('-inf')).max(dim=1)[0]

@@ -82,10 +82,16 @@ class FastPathOptions:
         return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False)
 
 
-def sparse_vfe_applies(vfe):
-    """The valid-points PFN reproduces ``vfe.forward`` only for PillarVFE and subclasses that keep its
-    forward (PyramidPillarVFE changes only the encoding)."""
+def pillar_vfe_family(vfe):
+    """PillarVFE or a subclass that keeps its forward (PyramidPillarVFE changes only the encoding):
+    the VFEs whose PFN :mod:`pcdet_sot.inference.pfn` can run."""
     return isinstance(vfe, PillarVFE) and type(vfe).forward is PillarVFE.forward
+
+
+def sparse_vfe_applies(vfe):
+    """The valid-points PFN reproduces ``vfe.forward`` only for the PillarVFE family with padded
+    slots masked (not in OpenPCDet's mode, ``MASK_PADDED_SLOTS: False``, where they enter the max)."""
+    return pillar_vfe_family(vfe) and vfe.mask_padded_slots
 
 
 def sparse_vfe_forward(vfe, branch):

@@ -2,8 +2,17 @@
 
 Per point of a pillar: ``[x, y, z, r, ...]`` (the raw columns), the offset to the mean of the
 pillar's points (3) and the offset to the pillar centre (3; centre = index * size + size / 2 +
-range min), optionally its distance to the origin. Padded point slots are zeroed, and excluded
-from the BatchNorm statistics and from the max over points, so they can never win the max.
+range min), optionally its distance to the origin. Padded point slots are zeroed.
+
+Two modes, chosen by config (docs/plugins.md, "OpenPCDet-exact PFE"):
+
+- ours (default, the PillarTrack / SMAT configs): ``ACTIVATION: LeakyReLU`` (slope 0.01) and
+  ``MASK_PADDED_SLOTS: True``: padded slots are left out of the BatchNorm statistics and of the
+  max over points, so they can never win the max;
+- OpenPCDet's ``PillarVFE``: ``ACTIVATION: ReLU`` and ``MASK_PADDED_SLOTS: False``: every
+  slot of every pillar enters the BatchNorm statistics, the activation and the max (a padded
+  zero slot becomes ``relu(BN(0))`` and can win), exactly as OpenPCDet computes it. With these
+  two keys and an OpenPCDet PillarVFE's weights the outputs agree to float rounding.
 """
 import torch
 import torch.nn as nn
@@ -21,14 +30,32 @@ def use_absolute_xyz(model_cfg):
     return bool(next(iter(given.values()))) if given else True
 
 
+ACTIVATIONS = {'LeakyReLU': lambda: nn.LeakyReLU(0.01), 'ReLU': nn.ReLU}
+
+
+def pfn_options(model_cfg):
+    """``(activation name, mask padded slots)`` from ``ACTIVATION`` / ``MASK_PADDED_SLOTS``."""
+    activation = model_cfg.get('ACTIVATION', 'LeakyReLU')
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"VFE {model_cfg.get('NAME')}: ACTIVATION {activation!r} is not one of "
+                         f"{', '.join(ACTIVATIONS)}")
+    mask = model_cfg.get('MASK_PADDED_SLOTS', True)
+    if not isinstance(mask, bool):
+        raise ValueError(f"VFE {model_cfg.get('NAME')}: MASK_PADDED_SLOTS must be True or False, got {mask!r}")
+    return activation, mask
+
+
 class PFNLayer(nn.Module):
-    """Linear (no bias with BN) -> BatchNorm1d(eps 1e-3, momentum 0.01) -> LeakyReLU(0.01) -> max.
+    """Linear (no bias with BN) -> BatchNorm1d(eps 1e-3, momentum 0.01) -> activation -> max.
 
     A non-last layer outputs ``out_channels`` per point: half per-point, half the pillar max.
+    ``mask_padded_slots=False`` is OpenPCDet's PFNLayer (padded slots in the statistics and the max).
     """
 
-    def __init__(self, in_channels, out_channels, use_norm=True, last_layer=False):
+    def __init__(self, in_channels, out_channels, use_norm=True, last_layer=False, activation='LeakyReLU',
+                 mask_padded_slots=True):
         super().__init__()
+        self.mask_padded_slots = mask_padded_slots
         self.last_vfe = last_layer
         if not last_layer:
             if out_channels % 2:
@@ -36,10 +63,12 @@ class PFNLayer(nn.Module):
             out_channels //= 2
         self.linear = nn.Linear(in_channels, out_channels, bias=not use_norm)
         self.norm = nn.BatchNorm1d(out_channels, eps=1e-3, momentum=0.01) if use_norm else None
-        self.act = nn.LeakyReLU(0.01)
+        self.act = ACTIVATIONS[activation]()
 
     def forward(self, inputs, mask):
         """inputs (M, P, Cin), mask (M, P) bool -> (M, 1, C) if last else (M, P, 2C)."""
+        if not self.mask_padded_slots:
+            return self.forward_all_slots(inputs)
         x = self.linear(inputs)
         valid = x[mask]                                   # (N_valid, C)
         if self.norm is not None and valid.shape[0] > 0:
@@ -54,10 +83,23 @@ class PFNLayer(nn.Module):
         x = torch.where(mask[..., None], x, torch.zeros_like(x))
         return torch.cat([x, x_max.expand_as(x)], dim=2)
 
+    def forward_all_slots(self, inputs):
+        """OpenPCDet's arithmetic: every slot through the BatchNorm (over pillars and slots, as
+        its ``(M, C, P)`` call), the activation and the max; nothing masked."""
+        x = self.linear(inputs)
+        if self.norm is not None and x.shape[0] > 0:
+            x = self.norm(x.permute(0, 2, 1)).permute(0, 2, 1)
+        x = self.act(x)
+        x_max = x.max(dim=1, keepdim=True)[0]
+        if self.last_vfe:
+            return x_max
+        return torch.cat([x, x_max.expand_as(x)], dim=2)
+
 
 class PillarVFE(VFETemplate):
     """Config: ``NUM_FILTERS`` (list), ``USE_NORM`` (True), ``WITH_DISTANCE`` (False),
-    ``USE_ABSLOTE_XYZ`` / ``USE_ABSOLUTE_XYZ`` (True).
+    ``USE_ABSLOTE_XYZ`` / ``USE_ABSOLUTE_XYZ`` (True), ``ACTIVATION`` (``LeakyReLU``; OpenPCDet:
+    ``ReLU``), ``MASK_PADDED_SLOTS`` (True; OpenPCDet: False), see the module docstring.
 
     batch_dict in: ``voxels`` (M, P, C) float, ``voxel_num_points`` (M,), ``voxel_coords``
     (M, 4) ``[sample, z, y, x]``. Out: ``pillar_features`` (M, NUM_FILTERS[-1]).
@@ -70,12 +112,14 @@ class PillarVFE(VFETemplate):
         self.use_norm = bool(model_cfg.get('USE_NORM', True))
         self.with_distance = bool(model_cfg.get('WITH_DISTANCE', False))
         self.use_absolute_xyz = use_absolute_xyz(model_cfg)
+        activation, self.mask_padded_slots = pfn_options(model_cfg)
         self.num_raw_features = int(num_point_features)
         self.num_point_channels = self.num_raw_features + 6 - (0 if self.use_absolute_xyz else 3) \
             + (1 if self.with_distance else 0)
         num_filters = [self.num_encoded_features(self.num_point_channels)] + list(model_cfg.NUM_FILTERS)
         self.pfn_layers = nn.ModuleList([
-            PFNLayer(num_filters[i], num_filters[i + 1], self.use_norm, last_layer=(i == len(num_filters) - 2))
+            PFNLayer(num_filters[i], num_filters[i + 1], self.use_norm, last_layer=(i == len(num_filters) - 2),
+                     activation=activation, mask_padded_slots=self.mask_padded_slots)
             for i in range(len(num_filters) - 1)])
         self.register_buffer('voxel_size', torch.as_tensor(voxel_size, dtype=torch.float32).reshape(3),
                              persistent=False)

@@ -1,0 +1,208 @@
+"""The real OpenPCDet and Open3DSOT code of ../shared/reference, loaded at test time.
+
+``../shared/reference/OpenPCDet`` holds OpenPCDet's ``pcdet/`` Python sources at a pinned
+commit (its README and REVISION). Importing them on a CPU machine needs stand-ins for what such a
+machine lacks, and nothing else:
+
+- the compiled extensions (``pcdet.ops.*.*_cuda``, ``*_ext``) and ``pcdet/version.py``, which
+  OpenPCDet's ``setup.py`` writes at build time;
+- optional third-party packages that its package ``__init__``s import for other models and
+  datasets (spconv, torchvision, kornia, av2, SharedArray, ...), only when not installed;
+- TorchScript is off while the package is imported: ``argo2_utils/so3.py`` scripts a kornia
+  function at import time, and kornia is one of the stand-ins.
+
+A stand-in is an empty module whose attributes are placeholder classes that raise when called,
+naming the missing module; ``torchmetrics`` (imported by Open3DSOT's metrics) gets the two
+names that file uses. The stubs' finder sits at the end of ``sys.meta_path``, so an installed
+package is always used instead.
+
+``openpcdet`` (a module-scoped fixture) yields the imported ``pcdet`` package and removes it
+again (and the stubs, and any registry change of ours) at teardown, so the hand-written
+stand-in package of ``plugin_packages.py`` can be imported by other tests. Tests skip with a
+reason when ../shared/reference is absent.
+"""
+import contextlib
+import importlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import os
+import sys
+import types
+import warnings
+from pathlib import Path
+
+import pytest
+import torch.jit._state
+
+from pcdet_sot import registry
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+REFERENCE_ROOT = Path(os.environ.get('PCDET_SOT_REFERENCE', REPO_ROOT.parent / 'shared' / 'reference'))
+OPENPCDET_ROOT = REFERENCE_ROOT / 'OpenPCDet'
+OPEN3DSOT_METRICS = REFERENCE_ROOT / 'Open3DSOT' / 'utils' / 'metrics.py'
+POINTPILLAR_CFG = OPENPCDET_ROOT / 'tools' / 'cfgs' / 'kitti_models' / 'pointpillar.yaml'
+
+# optional imports of OpenPCDet's and Open3DSOT's modules; stubbed only when not installed
+OPTIONAL_IMPORTS = ('spconv', 'cumm', 'torchvision', 'kornia', 'av2', 'SharedArray', 'skimage', 'torch_scatter',
+                    'pandas', 'pandaset', 'waymo_open_dataset', 'tensorflow', 'lyft_dataset_sdk', 'cv2',
+                    'tensorboardX', 'torchmetrics', 'nuscenes', 'fire', 'PIL')
+
+
+def require(path):
+    if not path.exists():
+        pytest.skip(f'reference code not found at {path} (../shared/reference; set PCDET_SOT_REFERENCE '
+                    f'to the folder holding OpenPCDet/ and Open3DSOT/)')
+    return path
+
+
+def _is_compiled_pcdet_op(name):
+    return name.startswith('pcdet.ops.') and name.rsplit('.', 1)[-1].endswith(('_cuda', '_ext'))
+
+
+class StubModule(types.ModuleType):
+    """A missing module: each attribute is a placeholder class that raises when instantiated."""
+
+    def __getattr__(self, name):
+        if name.startswith('__'):
+            raise AttributeError(name)
+        missing = self.__name__
+
+        def refuse(*args, **kwargs):
+            raise RuntimeError(f'{missing}.{name} is a test stub ({missing} is not available on this '
+                               f'machine; tests/reference_pcdet.py)')
+        placeholder = type(name, (), {'__init__': refuse, '__module__': missing})
+        setattr(self, name, placeholder)
+        return placeholder
+
+
+def _torchmetrics_names(module):
+    """The two names Open3DSOT's utils/metrics.py takes from torchmetrics, with its semantics:
+    ``Metric`` keeps list states (``add_state``), ``dim_zero_cat`` concatenates them."""
+    import torch
+
+    class Metric(torch.nn.Module):
+        def __init__(self, dist_sync_on_step=False, **kwargs):
+            super().__init__()
+
+        def add_state(self, name, default, **kwargs):
+            setattr(self, name, list(default))
+
+    def dim_zero_cat(x):
+        return torch.cat([y.reshape(1) if y.ndim == 0 else y for y in x], dim=0)
+
+    if module.__name__ == 'torchmetrics':
+        module.Metric = Metric
+    elif module.__name__ == 'torchmetrics.utilities.data':
+        module.dim_zero_cat = dim_zero_cat
+
+
+class StubFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    def __init__(self):
+        self.stubbed = []
+
+    def find_spec(self, fullname, path, target=None):
+        if fullname.split('.')[0] in OPTIONAL_IMPORTS or fullname == 'pcdet.version' or _is_compiled_pcdet_op(fullname):
+            return importlib.machinery.ModuleSpec(fullname, self, is_package=True)
+        return None
+
+    def create_module(self, spec):
+        self.stubbed.append(spec.name)
+        return StubModule(spec.name)
+
+    def exec_module(self, module):
+        module.__path__ = []
+        if module.__name__ == 'pcdet.version':
+            module.__version__ = '0.0.0+reference'
+        elif module.__name__ == 'spconv':
+            module.__version__ = '0.0'  # spconv_utils.py parses it; below 2.2 it sets nothing
+        elif module.__name__.startswith('torchmetrics'):
+            _torchmetrics_names(module)
+
+
+def _loaded_from(names):
+    return [m for m in sys.modules if m.split('.')[0] in names]
+
+
+@contextlib.contextmanager
+def stubs_installed():
+    finder = StubFinder()
+    sys.meta_path.append(finder)
+    try:
+        yield finder
+    finally:
+        sys.meta_path.remove(finder)
+        for name in finder.stubbed:
+            sys.modules.pop(name, None)
+
+
+@contextlib.contextmanager
+def registry_restored():
+    """Undo changes to our registry tables (e.g. register_from_openpcdet) on exit."""
+    tables = {family: registry.get_family(family) for family in registry.FAMILY_PACKAGES}
+    saved = {family: dict(table) for family, table in tables.items()}
+    try:
+        yield
+    finally:
+        for family, table in tables.items():
+            table.clear()
+            table.update(saved[family])
+
+
+@contextlib.contextmanager
+def reference_openpcdet():
+    """The real ``pcdet`` package of the reference tree (models and datasets imported)."""
+    require(OPENPCDET_ROOT / 'pcdet')
+    clash = _loaded_from({'pcdet'})
+    if clash:
+        raise RuntimeError(f'another pcdet package is already imported ({clash[0]}); the reference one cannot load')
+    sys.path.insert(0, str(OPENPCDET_ROOT))
+    was_enabled = bool(torch.jit._state._enabled)
+    try:
+        with stubs_installed(), registry_restored():
+            torch.jit._state.disable()
+            try:
+                with warnings.catch_warnings():  # their files' invalid escapes, deprecated torch APIs
+                    warnings.simplefilter('ignore')
+                    pcdet = importlib.import_module('pcdet')
+                    importlib.import_module('pcdet.models')
+                    importlib.import_module('pcdet.datasets')
+            finally:
+                if was_enabled:
+                    torch.jit._state.enable()
+            yield pcdet
+    finally:
+        sys.path.remove(str(OPENPCDET_ROOT))
+        for name in _loaded_from({'pcdet'}):
+            del sys.modules[name]
+        importlib.invalidate_caches()
+
+
+@pytest.fixture(scope='module')
+def openpcdet():
+    with reference_openpcdet() as pcdet:
+        yield pcdet
+
+
+def load_open3dsot_metrics():
+    """Open3DSOT's ``utils/metrics.py`` as a module (stubs for what is not installed)."""
+    path = require(OPEN3DSOT_METRICS)
+    with stubs_installed():
+        spec = importlib.util.spec_from_file_location('open3dsot_metrics', path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    return module
+
+
+def openpcdet_config(openpcdet_pkg, path=POINTPILLAR_CFG):
+    """A config of the reference tree read by OpenPCDet's own ``cfg_from_yaml_file`` (its
+    ``_BASE_CONFIG_`` paths are relative to ``tools/``, where OpenPCDet runs)."""
+    from pcdet.config import cfg_from_yaml_file
+    from easydict import EasyDict
+
+    cwd = os.getcwd()
+    os.chdir(OPENPCDET_ROOT / 'tools')
+    try:
+        return cfg_from_yaml_file(str(require(path)), EasyDict())
+    finally:
+        os.chdir(cwd)
