@@ -9,7 +9,9 @@ machine lacks, and nothing else:
 - optional third-party packages that its package ``__init__``s import for other models and
   datasets (spconv, torchvision, kornia, av2, SharedArray, ...), only when not installed;
 - TorchScript is off while the package is imported: ``argo2_utils/so3.py`` scripts a kornia
-  function at import time, and kornia is one of the stand-ins.
+  function at import time, and kornia is one of the stand-ins;
+- ``Tensor.cuda()`` is the identity inside :func:`cuda_calls_on_cpu`: OpenPCDet's anchor head
+  and losses move their constant tensors (anchors, code weights) with ``.cuda()`` when built.
 
 A stand-in is an empty module whose attributes are placeholder classes that raise when called,
 naming the missing module; ``torchmetrics`` (imported by Open3DSOT's metrics) gets the two
@@ -33,6 +35,7 @@ import warnings
 from pathlib import Path
 
 import pytest
+import torch
 import torch.jit._state
 
 from pcdet_sot import registry
@@ -182,6 +185,17 @@ def reference_openpcdet():
 def openpcdet():
     with reference_openpcdet() as pcdet:
         yield pcdet
+
+
+@contextlib.contextmanager
+def cuda_calls_on_cpu():
+    """``tensor.cuda()`` returns the tensor itself (a CPU machine has no CUDA device)."""
+    original = torch.Tensor.cuda
+    torch.Tensor.cuda = lambda self, *args, **kwargs: self
+    try:
+        yield
+    finally:
+        torch.Tensor.cuda = original
 
 
 def load_open3dsot_metrics():

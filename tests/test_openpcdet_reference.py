@@ -10,6 +10,7 @@ from easydict import EasyDict
 
 from pcdet_sot.models.map_to_bev import PointPillarScatter
 from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
+from reference_pcdet import REPO_ROOT as REPO
 from reference_pcdet import openpcdet, openpcdet_config  # noqa: F401  (openpcdet: fixture)
 
 OPENPCDET_MODE = {'ACTIVATION': 'ReLU', 'MASK_PADDED_SLOTS': False}
@@ -132,3 +133,47 @@ def test_scatter_matches_their_pointpillar_scatter(openpcdet):
     expect = theirs(dict(batch))['spatial_features']
     assert expect.shape == (3, 64, grid[1], grid[0])
     assert torch.equal(ours(dict(batch))['spatial_features'], expect)
+
+
+def small_tracker_cfg(vfe_name, scatter_name, **vfe_keys):
+    from pcdet_sot.config import cfg_from_yaml_file
+
+    cfg = cfg_from_yaml_file(REPO / 'cfgs' / 'synthetic_models' / 'pillartrack_small_car.yaml')
+    cfg.MODEL.VFE = EasyDict({'NAME': vfe_name, 'WITH_DISTANCE': False, 'USE_ABSLOTE_XYZ': True, 'USE_NORM': True,
+                              'NUM_FILTERS': [32], **vfe_keys})
+    cfg.MODEL.MAP_TO_BEV.NAME = scatter_name
+    return cfg
+
+
+def test_their_pillar_vfe_and_scatter_run_in_our_tracker(openpcdet):
+    """register_from_openpcdet with the real classes; the tracker with them and the tracker with
+    our modules in OpenPCDet mode hold the same tensors and predict the same boxes."""
+    from pcdet.models.backbones_2d.map_to_bev import PointPillarScatter as TheirScatter
+    from pcdet.models.backbones_3d.vfe import PillarVFE as TheirPillarVFE
+
+    from pcdet_sot.datasets.processor import data_info_from_config
+    from pcdet_sot.integrations.openpcdet import register_from_openpcdet
+    from pcdet_sot.models import build_network
+    from pcdet_sot.models.model_utils.dummy_inputs import random_pair_batch
+
+    register_from_openpcdet('VFE', TheirPillarVFE, name='OpenPCDetPillarVFE')
+    register_from_openpcdet('MAP_TO_BEV', TheirScatter, name='OpenPCDetPointPillarScatter')
+    cfg = small_tracker_cfg('OpenPCDetPillarVFE', 'OpenPCDetPointPillarScatter')
+    data_info = data_info_from_config(cfg.DATA_CONFIG)
+    torch.manual_seed(0)
+    with_theirs = build_network(cfg.MODEL, data_info).eval()
+    assert type(with_theirs.vfe) is TheirPillarVFE and type(with_theirs.map_to_bev) is TheirScatter
+    randomize_norms(with_theirs.vfe)
+    ours_cfg = small_tracker_cfg('PillarVFE', 'PointPillarScatter', **OPENPCDET_MODE)
+    with_ours = build_network(ours_cfg.MODEL, data_info).eval()
+    with_ours.load_state_dict(with_theirs.state_dict(), strict=True)
+
+    batch = random_pair_batch(data_info, batch_size=2, num_pillars=40, max_points=8, seed=3)
+    with torch.no_grad():
+        theirs_out = with_theirs(copy.deepcopy(batch))
+        ours_out = with_ours(copy.deepcopy(batch))
+    assert theirs_out['pred_boxes'].shape == (2, 7) and torch.isfinite(theirs_out['pred_boxes']).all()
+    for branch in ('template', 'search'):
+        torch.testing.assert_close(ours_out[branch]['pillar_features'], theirs_out[branch]['pillar_features'],
+                                   rtol=0, atol=1e-5)
+    torch.testing.assert_close(ours_out['pred_boxes'], theirs_out['pred_boxes'], rtol=0, atol=1e-4)

@@ -98,10 +98,14 @@ class PVTBlock(nn.Module):
 class PVTv2Siamese(nn.Module):
     """Config: ``DEPTHS``, ``EMBED_DIMS``, ``NUM_HEADS``, ``MLP_RATIOS``, ``SR_RATIOS``,
     ``PATCH_SIZE`` ([7, 3, 3, 3]), ``PATCH_STRIDE`` ([4, 2, 2, 2]), ``DROP_PATH_RATE`` (0.1),
-    ``DROP_RATE`` / ``ATTN_DROP_RATE`` (0), ``QKV_BIAS`` (True).
+    ``DROP_RATE`` / ``ATTN_DROP_RATE`` (0), ``QKV_BIAS`` (True), ``SPATIAL_FEATURES_2D_LEVEL``
+    (0: which stage's map is ``spatial_features_2d``).
 
     batch_dict in: ``spatial_features`` (B, Cin, ny, nx). Out: ``multi_scale_features``, a list
-    with one (B, EMBED_DIMS[i], H_i, W_i) map per stage (strides ``feature_strides``).
+    with one (B, EMBED_DIMS[i], H_i, W_i) map per stage (strides ``feature_strides``), and
+    ``spatial_features_2d``, the map of stage ``SPATIAL_FEATURES_2D_LEVEL`` (default the first,
+    finest one, stride ``feature_strides[0]``) for an OpenPCDet dense head, which reads
+    ``num_bev_features`` (= ``EMBED_DIMS`` of that stage) as its input width.
     """
 
     def __init__(self, model_cfg, input_channels, **kwargs):
@@ -142,6 +146,11 @@ class PVTv2Siamese(nn.Module):
             self.feature_strides.append(stride)
             in_ch = dim
         self.num_channels_per_level = list(cfg['EMBED_DIMS'])
+        self.output_level = int(model_cfg.get('SPATIAL_FEATURES_2D_LEVEL', 0))
+        if not -num_stages <= self.output_level < num_stages:
+            raise ValueError(f"BACKBONE_2D SPATIAL_FEATURES_2D_LEVEL={self.output_level} is not a stage index "
+                             f"(the config has {num_stages} stages)")
+        self.num_bev_features = self.num_channels_per_level[self.output_level]  # what OpenPCDet reads
         self.apply(_init_weights)
 
     def forward(self, batch_dict):
@@ -155,6 +164,7 @@ class PVTv2Siamese(nn.Module):
             x = tokens.transpose(1, 2).reshape(tokens.shape[0], -1, height, width)
             outs.append(x)
         batch_dict['multi_scale_features'] = outs
+        batch_dict['spatial_features_2d'] = outs[self.output_level]
         return batch_dict
 
 
