@@ -16,7 +16,9 @@ machine lacks, and nothing else:
 A stand-in is an empty module whose attributes are placeholder classes that raise when called,
 naming the missing module; ``torchmetrics`` (imported by Open3DSOT's metrics) gets the two
 names that file uses. The stubs' finder sits at the end of ``sys.meta_path``, so an installed
-package is always used instead.
+package is always used instead, and only while the reference code is imported: the stubs leave
+``sys.modules`` right after (the reference modules keep their references), so other code in
+the same test session (torch.utils.tensorboard probing tensorflow, say) never sees one.
 
 ``openpcdet`` (a module-scoped fixture) yields the imported ``pcdet`` package and removes it
 again (and the stubs, and any registry change of ours) at teardown, so the hand-written
@@ -162,17 +164,18 @@ def reference_openpcdet():
     sys.path.insert(0, str(OPENPCDET_ROOT))
     was_enabled = bool(torch.jit._state._enabled)
     try:
-        with stubs_installed(), registry_restored():
-            torch.jit._state.disable()
-            try:
-                with warnings.catch_warnings():  # their files' invalid escapes, deprecated torch APIs
-                    warnings.simplefilter('ignore')
-                    pcdet = importlib.import_module('pcdet')
-                    importlib.import_module('pcdet.models')
-                    importlib.import_module('pcdet.datasets')
-            finally:
-                if was_enabled:
-                    torch.jit._state.enable()
+        with registry_restored():
+            with stubs_installed():  # the stubs leave sys.modules once pcdet holds them
+                torch.jit._state.disable()
+                try:
+                    with warnings.catch_warnings():  # their files' invalid escapes, deprecated torch APIs
+                        warnings.simplefilter('ignore')
+                        pcdet = importlib.import_module('pcdet')
+                        importlib.import_module('pcdet.models')
+                        importlib.import_module('pcdet.datasets')
+                finally:
+                    if was_enabled:
+                        torch.jit._state.enable()
             yield pcdet
     finally:
         sys.path.remove(str(OPENPCDET_ROOT))

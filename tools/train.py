@@ -19,6 +19,7 @@ from pcdet_sot.config import cfg as default_cfg
 from pcdet_sot.config import cfg_from_list, cfg_from_yaml_file, log_config_to_file, set_experiment_names
 from pcdet_sot.datasets import build_dataloader, load_data_to_device
 from pcdet_sot.datasets.processor import data_info_from_config
+from pcdet_sot.integrations.warm_start import warm_start
 from pcdet_sot.models import build_network
 from pcdet_sot.train_utils import build_optimizer, build_scheduler, train_model
 from pcdet_sot.train_utils.train_loop import build_grad_scaler, create_tb_writer
@@ -37,7 +38,9 @@ def parse_config(argv=None):
                              'machine, where a worker would take a core from the network)')
     parser.add_argument('--extra_tag', type=str, default='default', help='sub-folder of the run')
     parser.add_argument('--ckpt', type=str, default=None, help='resume from this checkpoint')
-    parser.add_argument('--pretrained_model', type=str, default=None, help='initial weights only')
+    parser.add_argument('--pretrained_model', type=str, default=None,
+                        help='initial weights only: each module the checkpoint (ours or an OpenPCDet detector\'s) '
+                             'holds whole, with equal shapes')
     parser.add_argument('--launcher', choices=['none', 'pytorch'], default='none')
     parser.add_argument('--fix_random_seed', action='store_true', help='seed 666 (+ rank) everywhere')
     parser.add_argument('--seed', type=int, default=666)
@@ -100,8 +103,8 @@ def main(argv=None):
     if args.sync_bn and dist_train:
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     model.to(device)
-    if args.pretrained_model is not None:
-        model.load_params_from_file(args.pretrained_model, logger=logger, to_cpu=device.type == 'cpu')
+    if args.pretrained_model is not None:  # whole modules that fit, e.g. an OpenPCDet detector's VFE
+        warm_start(model, args.pretrained_model, logger=logger)
 
     optimizer = build_optimizer(model, optim_cfg)
     iters_per_epoch = len(train_loader) if args.max_iters_per_epoch is None else \
