@@ -6,6 +6,7 @@ leaves it) and a minimal OpenPCDet-shaped ``pcdet`` package.
 undoes everything at teardown: the modules imported from the folder, the registry tables and
 the plugins-loaded flag.
 """
+import contextlib
 import importlib
 import re
 import sys
@@ -62,20 +63,29 @@ class Sandbox:
             del sys.modules[mod]
 
 
+@contextlib.contextmanager
+def registry_restored():
+    """Undo changes to our registry tables (e.g. register_from_openpcdet) on exit."""
+    tables = {family: registry.get_family(family) for family in registry.FAMILY_PACKAGES}
+    saved = {family: dict(table) for family, table in tables.items()}
+    try:
+        yield
+    finally:
+        for family, table in tables.items():
+            table.clear()
+            table.update(saved[family])
+
+
 @pytest.fixture
 def sandbox(tmp_path, monkeypatch):
     site = tmp_path / 'site'
     site.mkdir()
-    tables = {family: registry.get_family(family) for family in registry.FAMILY_PACKAGES}
-    saved = {family: dict(table) for family, table in tables.items()}
     monkeypatch.syspath_prepend(str(site))
     monkeypatch.setattr(registry, '_plugins_loaded', False)
     box = Sandbox(site)
-    yield box
-    box.purge_modules()
-    for family, table in tables.items():
-        table.clear()
-        table.update(saved[family])
+    with registry_restored():
+        yield box
+        box.purge_modules()
 
 
 def code_blocks(markdown_path):

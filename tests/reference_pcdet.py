@@ -36,17 +36,20 @@ import types
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import torch.jit._state
 
-from pcdet_sot import registry
+from plugin_packages import registry_restored
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 REFERENCE_ROOT = Path(os.environ.get('PCDET_SOT_REFERENCE', REPO_ROOT.parent / 'shared' / 'reference'))
 OPENPCDET_ROOT = REFERENCE_ROOT / 'OpenPCDet'
 OPEN3DSOT_METRICS = REFERENCE_ROOT / 'Open3DSOT' / 'utils' / 'metrics.py'
 POINTPILLAR_CFG = OPENPCDET_ROOT / 'tools' / 'cfgs' / 'kitti_models' / 'pointpillar.yaml'
+# our PillarVFE keys for OpenPCDet's arithmetic (pcdet_sot/models/vfe/pillar_vfe.py)
+OPENPCDET_MODE = {'ACTIVATION': 'ReLU', 'MASK_PADDED_SLOTS': False}
 
 # optional imports of OpenPCDet's and Open3DSOT's modules; stubbed only when not installed
 OPTIONAL_IMPORTS = ('spconv', 'cumm', 'torchvision', 'kornia', 'av2', 'SharedArray', 'skimage', 'torch_scatter',
@@ -142,19 +145,6 @@ def stubs_installed():
 
 
 @contextlib.contextmanager
-def registry_restored():
-    """Undo changes to our registry tables (e.g. register_from_openpcdet) on exit."""
-    tables = {family: registry.get_family(family) for family in registry.FAMILY_PACKAGES}
-    saved = {family: dict(table) for family, table in tables.items()}
-    try:
-        yield
-    finally:
-        for family, table in tables.items():
-            table.clear()
-            table.update(saved[family])
-
-
-@contextlib.contextmanager
 def reference_openpcdet():
     """The real ``pcdet`` package of the reference tree (models and datasets imported)."""
     require(OPENPCDET_ROOT / 'pcdet')
@@ -223,3 +213,34 @@ def openpcdet_config(openpcdet_pkg, path=POINTPILLAR_CFG):
         return cfg_from_yaml_file(str(require(path)), EasyDict())
     finally:
         os.chdir(cwd)
+
+
+def random_pillars(pc_range, voxel, grid, num_pillars=400, max_points=32, batch_size=2, seed=0):
+    """OpenPCDet-style voxels: 1..max_points points inside each (distinct) pillar cell, padded slots zero."""
+    rng = np.random.default_rng(seed)
+    cells = rng.choice(grid[0] * grid[1], size=num_pillars, replace=False)
+    ix, iy = cells % grid[0], cells // grid[0]
+    counts = rng.integers(1, max_points + 1, size=num_pillars)
+    counts[:5] = max_points  # some full pillars: no padded slot at all
+    voxels = np.zeros((num_pillars, max_points, 4), dtype=np.float32)
+    for i in range(num_pillars):
+        n = counts[i]
+        xyz = rng.uniform(0, 1, size=(n, 3)) * voxel + pc_range[:3] + np.array([ix[i], iy[i], 0]) * voxel
+        voxels[i, :n, :3] = xyz
+        voxels[i, :n, 3] = rng.uniform(0, 1, size=n)
+    sample = np.sort(rng.integers(0, batch_size, size=num_pillars))
+    sample[-1] = batch_size - 1
+    coords = np.stack([sample, np.zeros_like(ix), iy, ix], axis=1).astype(np.int32)
+    return {'voxels': torch.from_numpy(voxels), 'voxel_num_points': torch.from_numpy(counts.astype(np.int32)),
+            'voxel_coords': torch.from_numpy(coords), 'batch_size': batch_size}
+
+
+def randomize_norms(module, seed=1):
+    generator = torch.Generator().manual_seed(seed)
+    for norm in module.modules():
+        if isinstance(norm, torch.nn.BatchNorm1d):
+            with torch.no_grad():
+                norm.weight.copy_(torch.rand(norm.num_features, generator=generator) + 0.5)
+                norm.bias.copy_(torch.randn(norm.num_features, generator=generator))
+                norm.running_mean.copy_(torch.randn(norm.num_features, generator=generator))
+                norm.running_var.copy_(torch.rand(norm.num_features, generator=generator) + 0.5)

@@ -13,7 +13,10 @@ from pcdet_sot.datasets.processor import Pillarizer
 from pcdet_sot.integrations.openpcdet import register_into
 from pcdet_sot.models.backbones_2d import PVTv2Siamese
 from pcdet_sot.models.vfe import PyramidPillarVFE
-from reference_pcdet import cuda_calls_on_cpu, openpcdet, openpcdet_config  # noqa: F401  (openpcdet: fixture)
+from plugin_packages import code_blocks
+from reference_pcdet import OPENPCDET_ROOT, REPO_ROOT, cuda_calls_on_cpu, openpcdet, openpcdet_config  # noqa: F401
+
+DOC = REPO_ROOT / 'docs' / 'plugins.md'
 
 # pointpillar.yaml's model section as it is; the data range is cut to 20.48 x 20.48 m in front
 # of the car (128 x 128 pillars instead of 432 x 496) so that a CPU step takes seconds
@@ -138,3 +141,25 @@ def test_spatial_features_2d_level_picks_the_stage(pointpillar):
     assert out['spatial_features_2d'] is out['multi_scale_features'][1]
     with pytest.raises(ValueError, match=r'SPATIAL_FEATURES_2D_LEVEL=2 is not a stage index \(the config has 2'):
         PVTv2Siamese(model_cfg=dict(SMALL_PVT, SPATIAL_FEATURES_2D_LEVEL=2), input_channels=64)
+
+
+def test_docs_example_register_into_runs(pointpillar, capsys):
+    from pcdet.models.backbones_3d import vfe
+
+    from pcdet_sot.models.vfe import PillarVFE
+
+    theirs = vfe.__all__['PillarVFE']
+    exec(compile(code_blocks(DOC)['run:register-into'], 'docs/plugins.md#register-into', 'exec'), {})
+    assert vfe.__all__['PyramidPillarVFE'] is PyramidPillarVFE and vfe.__all__['SotPillarVFE'] is PillarVFE
+    assert vfe.__all__['PillarVFE'] is theirs and theirs.__module__ == 'pcdet.models.backbones_3d.vfe.pillar_vfe'
+    printed = capsys.readouterr().out
+    assert "pcdet.models.backbones_2d.__all__ {'SotPVTv2Siamese': 'inserted'}" in printed
+
+
+def test_docs_example_pointpillar_with_ours_runs(pointpillar, capsys, monkeypatch):
+    monkeypatch.chdir(OPENPCDET_ROOT / 'tools')  # where OpenPCDet's config paths start
+    with cuda_calls_on_cpu():
+        exec(compile(code_blocks(DOC)['run:pointpillar-with-ours'], 'docs/plugins.md#pointpillar-with-ours',
+                     'exec'), {})
+    assert capsys.readouterr().out.strip() == \
+        "['PyramidPillarVFE', 'PointPillarScatter', 'BaseBEVBackbone', 'AnchorHeadSingle']"

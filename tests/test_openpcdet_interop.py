@@ -18,7 +18,7 @@ from pcdet_sot.models.backbones_2d import PVTv2Siamese
 from pcdet_sot.models.map_to_bev import PointPillarScatter
 from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
 from pcdet_sot.registry import RegistryError
-from plugin_packages import code_blocks, openpcdet_files, sandbox  # noqa: F401  (sandbox: fixture)
+from plugin_packages import openpcdet_files, sandbox  # noqa: F401  (sandbox: fixture)
 
 REPO = Path(__file__).resolve().parent.parent
 CAR_CFG = REPO / 'cfgs' / 'dataset_configs' / 'kitti_tracking_car.yaml'
@@ -166,14 +166,3 @@ def test_package_without_openpcdet_layout_is_refused(sandbox):
         register_into('brokenpcdet')  # their own import error, not a layout complaint
     with pytest.raises(TypeError, match='package or its import name'):
         register_into(42)
-
-
-def test_docs_example_register_into_runs(sandbox):
-    blocks = code_blocks(REPO / 'docs' / 'plugins.md')
-    sandbox.write(openpcdet_files(own_modules=True))  # real OpenPCDet has PillarVFE/PointPillarScatter too
-    namespace = {}
-    exec(compile(blocks['run:register-into'], 'docs/plugins.md#register-into', 'exec'), namespace)
-    vfe = importlib.import_module('pcdet.models.backbones_3d.vfe')
-    assert vfe.__all__['PyramidPillarVFE'] is PyramidPillarVFE
-    assert vfe.__all__['SotPillarVFE'] is PillarVFE
-    assert vfe.__all__['PillarVFE'].__module__ == 'pcdet.models.backbones_3d.vfe.pillar_vfe'

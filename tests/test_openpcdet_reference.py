@@ -10,10 +10,12 @@ from easydict import EasyDict
 
 from pcdet_sot.models.map_to_bev import PointPillarScatter
 from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
+from plugin_packages import code_blocks
 from reference_pcdet import REPO_ROOT as REPO
+from reference_pcdet import OPENPCDET_MODE, random_pillars, randomize_norms
 from reference_pcdet import openpcdet, openpcdet_config  # noqa: F401  (openpcdet: fixture)
 
-OPENPCDET_MODE = {'ACTIVATION': 'ReLU', 'MASK_PADDED_SLOTS': False}
+DOC = REPO / 'docs' / 'plugins.md'
 
 
 def pointpillar_geometry(openpcdet_pkg):
@@ -23,37 +25,6 @@ def pointpillar_geometry(openpcdet_pkg):
     voxel = np.array(cfg.DATA_CONFIG.DATA_PROCESSOR[-1].VOXEL_SIZE, dtype=np.float32)
     grid = np.round((pc_range[3:] - pc_range[:3]) / voxel).astype(np.int64)
     return cfg, pc_range, voxel, grid
-
-
-def random_pillars(pc_range, voxel, grid, num_pillars=400, max_points=32, batch_size=2, seed=0):
-    """OpenPCDet-style voxels: 1..max_points points inside each (distinct) pillar cell, padded slots zero."""
-    rng = np.random.default_rng(seed)
-    cells = rng.choice(grid[0] * grid[1], size=num_pillars, replace=False)
-    ix, iy = cells % grid[0], cells // grid[0]
-    counts = rng.integers(1, max_points + 1, size=num_pillars)
-    counts[:5] = max_points  # some full pillars: no padded slot at all
-    voxels = np.zeros((num_pillars, max_points, 4), dtype=np.float32)
-    for i in range(num_pillars):
-        n = counts[i]
-        xyz = rng.uniform(0, 1, size=(n, 3)) * voxel + pc_range[:3] + np.array([ix[i], iy[i], 0]) * voxel
-        voxels[i, :n, :3] = xyz
-        voxels[i, :n, 3] = rng.uniform(0, 1, size=n)
-    sample = np.sort(rng.integers(0, batch_size, size=num_pillars))
-    sample[-1] = batch_size - 1
-    coords = np.stack([sample, np.zeros_like(ix), iy, ix], axis=1).astype(np.int32)
-    return {'voxels': torch.from_numpy(voxels), 'voxel_num_points': torch.from_numpy(counts.astype(np.int32)),
-            'voxel_coords': torch.from_numpy(coords), 'batch_size': batch_size}
-
-
-def randomize_norms(module, seed=1):
-    generator = torch.Generator().manual_seed(seed)
-    for norm in module.modules():
-        if isinstance(norm, torch.nn.BatchNorm1d):
-            with torch.no_grad():
-                norm.weight.copy_(torch.rand(norm.num_features, generator=generator) + 0.5)
-                norm.bias.copy_(torch.randn(norm.num_features, generator=generator))
-                norm.running_mean.copy_(torch.randn(norm.num_features, generator=generator))
-                norm.running_var.copy_(torch.rand(norm.num_features, generator=generator) + 0.5)
 
 
 def vfe_pair(openpcdet_pkg, num_filters, our_keys):
@@ -152,12 +123,12 @@ def test_their_pillar_vfe_and_scatter_run_in_our_tracker(openpcdet):
     from pcdet.models.backbones_3d.vfe import PillarVFE as TheirPillarVFE
 
     from pcdet_sot.datasets.processor import data_info_from_config
-    from pcdet_sot.integrations.openpcdet import register_from_openpcdet
     from pcdet_sot.models import build_network
     from pcdet_sot.models.model_utils.dummy_inputs import random_pair_batch
 
-    register_from_openpcdet('VFE', TheirPillarVFE, name='OpenPCDetPillarVFE')
-    register_from_openpcdet('MAP_TO_BEV', TheirScatter, name='OpenPCDetPointPillarScatter')
+    namespace = {}
+    exec(compile(code_blocks(DOC)['file:sot_pcdet_bridge.py'], 'docs/plugins.md#sot_pcdet_bridge', 'exec'), namespace)
+    namespace['register']()  # the bridge's entry point: register_from_openpcdet with the real classes
     cfg = small_tracker_cfg('OpenPCDetPillarVFE', 'OpenPCDetPointPillarScatter')
     data_info = data_info_from_config(cfg.DATA_CONFIG)
     torch.manual_seed(0)
@@ -177,3 +148,9 @@ def test_their_pillar_vfe_and_scatter_run_in_our_tracker(openpcdet):
         torch.testing.assert_close(ours_out[branch]['pillar_features'], theirs_out[branch]['pillar_features'],
                                    rtol=0, atol=1e-5)
     torch.testing.assert_close(ours_out['pred_boxes'], theirs_out['pred_boxes'], rtol=0, atol=1e-4)
+
+
+def test_docs_example_openpcdet_exact_pfe_runs(openpcdet, capsys):
+    exec(compile(code_blocks(DOC)['run:openpcdet-exact-pfe'], 'docs/plugins.md#openpcdet-exact-pfe', 'exec'), {})
+    printed = capsys.readouterr().out
+    assert printed.startswith('max difference ') and float(printed.split()[-1]) < 1e-5

@@ -3,8 +3,8 @@
 tools/train.py --pretrained_model starts from it."""
 import argparse
 import copy
-import importlib.util
 import logging
+import shlex
 
 import pytest
 import torch
@@ -14,8 +14,10 @@ from pcdet_sot.config import cfg_from_yaml_file
 from pcdet_sot.datasets.processor import data_info_from_config
 from pcdet_sot.integrations.warm_start import plan_warm_start, warm_start
 from pcdet_sot.models import build_network
+from plugin_packages import code_blocks
 from reference_pcdet import REPO_ROOT, cuda_calls_on_cpu, openpcdet, openpcdet_config  # noqa: F401
-from test_openpcdet_reference import OPENPCDET_MODE, random_pillars, randomize_norms
+from reference_pcdet import OPENPCDET_MODE, random_pillars, randomize_norms
+from test_train_tools import _load_tool
 from tiny_synthetic import make_tiny_dataset
 
 SMALL_CAR = REPO_ROOT / 'cfgs' / 'synthetic_models' / 'pillartrack_small_car.yaml'
@@ -111,21 +113,26 @@ def test_bad_checkpoint_files_are_named(tmp_path):
         warm_start(model, tmp_path / 'code.pth')  # a pickled object is refused, not constructed
 
 
-def test_train_tool_pretrained_model_starts_from_the_detector_vfe(pointpillars_ckpt, tmp_path):
+def test_docs_warm_start_command_starts_from_the_detector_vfe(pointpillars_ckpt, tmp_path):
+    """docs/plugins.md's config and command: tools/train.py --pretrained_model with the checkpoint."""
     path, detector = pointpillars_ckpt
-    spec = importlib.util.spec_from_file_location('pcdet_sot_tools_train_ws', REPO_ROOT / 'tools' / 'train.py')
-    train_tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(train_tool)
+    blocks = code_blocks(REPO_ROOT / 'docs' / 'plugins.md')
+    (command,) = [line for line in blocks['run:warm-start'].splitlines() if line.strip()]
+    words = shlex.split(command)
+    assert words[:2] == ['python', 'tools/train.py']
     _, tiny_cfg = make_tiny_dataset(tmp_path)
-    cfg_file = tmp_path / 'tiny_car_pfe64.yaml'
-    cfg_file.write_text(yaml.safe_dump({'_BASE_CONFIG_': str(tiny_cfg), 'OPTIMIZATION': {'LR': 1e-6},
-                                        'MODEL': {'VFE': PFE_64, 'MAP_TO_BEV': {'NUM_BEV_FEATURES': 64}}}))
-    saved, run_dir = train_tool.main(['--cfg_file', str(cfg_file), '--output_root', str(tmp_path / 'out'),
-                                      '--workers', '0', '--fix_random_seed', '--epochs', '1',
-                                      '--max_iters_per_epoch', '1', '--pretrained_model', str(path)])
+    doc_cfg = yaml.safe_load(blocks['file:pillartrack_openpcdet_pfe.yaml'])
+    assert doc_cfg.pop('_BASE_CONFIG_') == 'cfgs/synthetic_models/pillartrack_small_car.yaml'
+    assert doc_cfg['MODEL']['VFE'] == PFE_64  # the keys the tests above use
+    cfg_file = tmp_path / 'pillartrack_openpcdet_pfe.yaml'  # the doc's file on the tiny data set
+    cfg_file.write_text(yaml.safe_dump({'_BASE_CONFIG_': str(tiny_cfg), 'OPTIMIZATION': {'LR': 1e-6}, **doc_cfg}))
+    args = [{'pillartrack_openpcdet_pfe.yaml': str(cfg_file), 'pointpillar_7728.pth': str(path)}.get(w, w)
+            for w in words[2:]]
+    saved, run_dir = _load_tool('train').main(args + ['--output_root', str(tmp_path / 'out'), '--workers', '0',
+                                             '--fix_random_seed', '--epochs', '1', '--max_iters_per_epoch', '1'])
     log = next(run_dir.glob('train_*.log')).read_text()
-    assert f'warm start from {path}' in log and 'taken vfe: 6 tensors' in log
-    assert 'left dense_head (not in the tracker)' in log
+    assert f'warm start from {path}' in log and 'taken vfe: 6 tensors: vfe.pfn_layers.0.linear.weight' in log
+    assert 'left dense_head (not in the tracker)' in log and 'not in OpenPCDet\'s mode' not in log
     trained = torch.load(saved[-1], weights_only=True)['model_state']
     theirs = detector.state_dict()['vfe.pfn_layers.0.linear.weight']
     fresh = tracker(PFE_64).state_dict()['vfe.pfn_layers.0.linear.weight']

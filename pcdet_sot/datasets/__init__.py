@@ -5,6 +5,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from pcdet_sot.datasets.frame_dataset import FrameDataset
 from pcdet_sot.datasets.kitti import KittiTrackingDataset
 from pcdet_sot.datasets.nuscenes import NuScenesTrackingDataset  # imports nuscenes-devkit only when built
+from pcdet_sot.datasets.openpcdet import OpenPCDetFrameDataset  # imports OpenPCDet only when built
 from pcdet_sot.datasets.sot_dataset import SOTDatasetTemplate, load_data_to_device
 from pcdet_sot.datasets.tracklets import Tracklet, build_tracklets
 from pcdet_sot.registry import get_module
@@ -12,6 +13,7 @@ from pcdet_sot.registry import get_module
 __all__ = {
     'KittiTrackingDataset': KittiTrackingDataset,
     'NuScenesTrackingDataset': NuScenesTrackingDataset,
+    'OpenPCDetFrameDataset': OpenPCDetFrameDataset,
 }
 
 
