@@ -13,7 +13,7 @@ from pcdet_sot.datasets import KittiTrackingDataset
 from pcdet_sot.inference.parity import (box_differences, jittered_samples, randomize_untrained_layers,
                                        reference_outputs, runner_parity)
 from pcdet_sot.inference.pfn import pfn_dense, pfn_valid_points
-from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
+from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, pillar_vfe_family, sparse_vfe_applies
 from pcdet_sot.models.model_utils.dummy_inputs import random_branch
 from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
 from pcdet_sot.tracking.builder import build_model, build_processor
@@ -42,6 +42,26 @@ def test_inference_pfn_equals_the_layers(cls, filters):
     assert expected.abs().max() > 0.1 and (expected[:7] == 0).all()
     torch.testing.assert_close(sparse, expected, atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(dense, expected, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize('filters', [[64], [32, 64]])
+def test_openpcdet_mode_dense_pfn_keeps_padded_slots_and_sparse_pfn_is_off(filters):
+    """ACTIVATION ReLU / MASK_PADDED_SLOTS False (OpenPCDet's PFN): the export form keeps every
+    slot in the max as the layers do; the valid-points form cannot, so the runner does not use it."""
+    torch.manual_seed(0)
+    vfe = PillarVFE(EasyDict(NUM_FILTERS=filters, ACTIVATION='ReLU', MASK_PADDED_SLOTS=False), 4,
+                    INFO['voxel_size'], INFO['point_cloud_range'])
+    randomize_untrained_layers(vfe, seed=1)
+    vfe.eval()
+    branch = random_branch(INFO, [200], 32, np.random.default_rng(0))
+    with torch.no_grad():
+        expected = vfe(dict(branch))['pillar_features']
+        features, mask = vfe.point_features(branch)
+        dense = pfn_dense(vfe.pfn_layers, features, mask)
+        sparse = pfn_valid_points(vfe.pfn_layers, features, mask)
+    torch.testing.assert_close(dense, expected, atol=1e-5, rtol=1e-5)
+    assert (sparse - expected).abs().max() > 1e-3  # padded slots win the max for some channels
+    assert pillar_vfe_family(vfe) and not sparse_vfe_applies(vfe)
 
 
 def test_options_from_config():

@@ -7,6 +7,7 @@ import copy
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from pcdet_sot.datasets.kitti.reader import read_calib, read_tracking_labels, read_velodyne
 from pcdet_sot.datasets.processor import Pillarizer
@@ -21,9 +22,11 @@ DOC = REPO_ROOT / 'docs' / 'plugins.md'
 # pointpillar.yaml's model section as it is; the data range is cut to 20.48 x 20.48 m in front
 # of the car (128 x 128 pillars instead of 432 x 496) so that a CPU step takes seconds
 SMALL_RANGE = [0.0, -10.24, -3.0, 20.48, 10.24, 1.0]
-SMALL_PVT = {'NAME': 'PVTv2Siamese', 'DEPTHS': [1, 1], 'EMBED_DIMS': [32, 64], 'NUM_HEADS': [1, 2],
-             'MLP_RATIOS': [2, 2], 'SR_RATIOS': [2, 1], 'PATCH_SIZE': [7, 3],
-             'PATCH_STRIDE': [2, 2]}  # stride 2 at the first stage: the anchors' feature_map_stride
+
+
+def doc_sections(name):
+    """A ``MODEL`` sections block of docs/plugins.md (YAML, to merge into pointpillar.yaml)."""
+    return yaml.safe_load(code_blocks(DOC)[f'file:{name}'])['MODEL']
 
 
 @pytest.fixture(scope='module')
@@ -38,14 +41,14 @@ def pointpillar(openpcdet):
     return cfg, dataset
 
 
-def build_pointpillar(cfg, dataset, **sections):
-    """Their ``PointPillar`` detector (its ``__init__`` runs ``build_networks``), MODEL sections replaced."""
-    from easydict import EasyDict
+def build_pointpillar(cfg, dataset, sections):
+    """Their ``PointPillar`` detector (its ``__init__`` runs ``build_networks``), with ``sections``
+    merged into the MODEL config by their own ``merge_new_config``."""
+    from pcdet.config import merge_new_config
     from pcdet.models import build_network
 
     model_cfg = copy.deepcopy(cfg.MODEL)
-    for key, value in sections.items():
-        model_cfg[key] = EasyDict(value)
+    merge_new_config(model_cfg, copy.deepcopy(sections))
     with cuda_calls_on_cpu():
         return build_network(model_cfg=model_cfg, num_class=len(cfg.CLASS_NAMES), dataset=dataset)
 
@@ -92,9 +95,10 @@ def train_step(detector, numpy_batch):
 
 def test_pointpillar_yaml_with_our_pyramid_vfe_trains_a_step(pointpillar, kitti_batch):
     cfg, dataset = pointpillar
-    vfe_cfg = dict(cfg.MODEL.VFE, NAME='PyramidPillarVFE', BITS=3)
+    sections = doc_sections('pointpillar_pe_pfe_sections.yaml')
+    assert sections['VFE']['NAME'] == 'PyramidPillarVFE'
     torch.manual_seed(0)
-    detector = build_pointpillar(cfg, dataset, VFE=vfe_cfg)
+    detector = build_pointpillar(cfg, dataset, sections)
     assert [type(m).__name__ for m in detector.module_list] == \
         ['PyramidPillarVFE', 'PointPillarScatter', 'BaseBEVBackbone', 'AnchorHeadSingle']
     assert type(detector.vfe) is PyramidPillarVFE
@@ -115,7 +119,7 @@ def test_pointpillar_yaml_with_our_pyramid_vfe_trains_a_step(pointpillar, kitti_
 def test_pvt_v2_siamese_is_an_openpcdet_backbone_2d(pointpillar, kitti_batch):
     cfg, dataset = pointpillar
     torch.manual_seed(0)
-    detector = build_pointpillar(cfg, dataset, BACKBONE_2D=SMALL_PVT)
+    detector = build_pointpillar(cfg, dataset, doc_sections('pointpillar_pvt_sections.yaml'))
     assert type(detector.backbone_2d) is PVTv2Siamese
     assert detector.backbone_2d.num_bev_features == 32  # the first stage's width, read by build_dense_head
     assert detector.dense_head.conv_cls.in_channels == 32
@@ -132,15 +136,14 @@ def test_pvt_v2_siamese_is_an_openpcdet_backbone_2d(pointpillar, kitti_batch):
     assert all(g is None for g in unused)  # the second stage feeds no head here
 
 
-def test_spatial_features_2d_level_picks_the_stage(pointpillar):
-    cfg, dataset = pointpillar
-    with cuda_calls_on_cpu():
-        backbone = PVTv2Siamese(model_cfg=dict(SMALL_PVT, SPATIAL_FEATURES_2D_LEVEL=1), input_channels=64)
+def test_spatial_features_2d_level_picks_the_stage():
+    small_pvt = doc_sections('pointpillar_pvt_sections.yaml')['BACKBONE_2D']
+    backbone = PVTv2Siamese(model_cfg=dict(small_pvt, SPATIAL_FEATURES_2D_LEVEL=1), input_channels=64)
     assert backbone.num_bev_features == 64
     out = backbone({'spatial_features': torch.zeros(1, 64, 32, 32)})
     assert out['spatial_features_2d'] is out['multi_scale_features'][1]
     with pytest.raises(ValueError, match=r'SPATIAL_FEATURES_2D_LEVEL=2 is not a stage index \(the config has 2'):
-        PVTv2Siamese(model_cfg=dict(SMALL_PVT, SPATIAL_FEATURES_2D_LEVEL=2), input_channels=64)
+        PVTv2Siamese(model_cfg=dict(small_pvt, SPATIAL_FEATURES_2D_LEVEL=2), input_channels=64)
 
 
 def test_docs_example_register_into_runs(pointpillar, capsys):
