@@ -10,6 +10,8 @@ MODEL:
     USE_ABSLOTE_XYZ: True         # OpenPCDet's spelling; USE_ABSOLUTE_XYZ is accepted too
     USE_NORM: True
     NUM_FILTERS: [64]
+    ACTIVATION: LeakyReLU         # the paper's PFN; ReLU with MASK_PADDED_SLOTS False: OpenPCDet's PillarVFE
+    MASK_PADDED_SLOTS: True       # padded point slots out of the BatchNorm statistics and the max (docs/plugins.md)
 
   MAP_TO_BEV:
     NAME: PointPillarScatter
