@@ -15,7 +15,8 @@ import pcdet_sot
 from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file, set_experiment_names
 from pcdet_sot.tracking.builder import build_model
 from pcdet_sot.utils import checkpoint as ck
-from tiny_synthetic import load_tool, make_tiny_dataset
+from tiny_synthetic import make_tiny_dataset
+from tool_utils import load_tool
 
 CFGS = ROOT_DIR / 'cfgs' / 'synthetic_models'
 SHIPPED = ROOT_DIR / 'checkpoints' / 'synthetic'

@@ -11,7 +11,8 @@ import pytest
 from kill_resume import EPOCHS, bitwise_equal, final_weights, run_and_kill, run_to_end, train_command, train_env
 from pcdet_sot.train_utils.run_lock import LOCK_NAME, RunLock
 from pcdet_sot.utils import checkpoint as ck
-from tiny_synthetic import load_tool, make_tiny_dataset
+from tiny_synthetic import make_tiny_dataset
+from tool_utils import load_tool
 
 
 train_tool, test_tool = load_tool('train'), load_tool('test')

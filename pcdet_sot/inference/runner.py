@@ -85,10 +85,16 @@ FAST_PATH_KEYS = (bool, {f.name.upper(): [str] if f.name.endswith('_modules') el
                          for f in fields(FastPathOptions)})  # TEST.FAST_PATH (pcdet_sot.config_schema)
 
 
-def sparse_vfe_applies(vfe):
-    """The valid-points PFN reproduces ``vfe.forward`` only for PillarVFE and subclasses that keep its
-    forward (PyramidPillarVFE changes only the encoding)."""
+def pillar_vfe_family(vfe):
+    """PillarVFE or a subclass that keeps its forward (PyramidPillarVFE changes only the encoding):
+    the VFEs whose PFN :mod:`pcdet_sot.inference.pfn` can run."""
     return isinstance(vfe, PillarVFE) and type(vfe).forward is PillarVFE.forward
+
+
+def sparse_vfe_applies(vfe):
+    """The valid-points PFN reproduces ``vfe.forward`` only for the PillarVFE family with padded
+    slots masked (not in OpenPCDet's mode, ``MASK_PADDED_SLOTS: False``, where they enter the max)."""
+    return pillar_vfe_family(vfe) and vfe.mask_padded_slots
 
 
 def sparse_vfe_forward(vfe, branch):
