@@ -12,7 +12,7 @@ from pcdet_sot.datasets import build_dataloader
 from pcdet_sot.datasets.openpcdet import OpenPCDetFrameDataset
 from plugin_packages import code_blocks
 from reference_pcdet import REPO_ROOT, openpcdet  # noqa: F401  (openpcdet: fixture)
-from test_train_tools import _load_tool
+from tool_utils import load_tool
 from toy_world import ToyFrames
 
 WAYMO_NAMES = {'Car': 'Vehicle', 'Pedestrian': 'Pedestrian'}
@@ -110,7 +110,7 @@ def test_doc_commands_train_and_evaluate_on_it(waymo_root, tmp_path):
     assert [shlex.split(line)[:2] for line in lines] == [['python', 'tools/train.py'], ['python', 'tools/test.py']]
     train_args, test_args = (shlex.split(line)[2:] for line in lines)
     fast = ['--output_root', str(tmp_path / 'out')]
-    saved, run_dir = _load_tool('train').main(
+    saved, run_dir = load_tool('train').main(
         [a if a != 'pillartrack_waymo_vehicle.yaml' else str(cfg_file) for a in train_args]
         + fast + ['--workers', '0', '--epochs', '1', '--max_iters_per_epoch', '2', '--batch_size', '2'])
     log = next(run_dir.glob('train_*.log')).read_text()
@@ -118,7 +118,7 @@ def test_doc_commands_train_and_evaluate_on_it(waymo_root, tmp_path):
     ckpt = saved[-1]
     args = [str(cfg_file) if a == 'pillartrack_waymo_vehicle.yaml' else str(ckpt) if a.endswith('.pth') else a
             for a in test_args]
-    results = _load_tool('test').main(args + fast)
+    results = load_tool('test').main(args + fast)
     (summary,), = [list(results.values())]
     vehicle = summary['summary']['classes']['Vehicle']
     truth = worlds['val'].get_annotations(worlds['val'].sequences[0])

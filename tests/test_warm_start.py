@@ -17,7 +17,7 @@ from pcdet_sot.models import build_network
 from plugin_packages import code_blocks
 from reference_pcdet import REPO_ROOT, cuda_calls_on_cpu, openpcdet, openpcdet_config  # noqa: F401
 from reference_pcdet import OPENPCDET_MODE, random_pillars, randomize_norms
-from test_train_tools import _load_tool
+from tool_utils import load_tool
 from tiny_synthetic import make_tiny_dataset
 
 SMALL_CAR = REPO_ROOT / 'cfgs' / 'synthetic_models' / 'pillartrack_small_car.yaml'
@@ -128,7 +128,7 @@ def test_docs_warm_start_command_starts_from_the_detector_vfe(pointpillars_ckpt,
     cfg_file.write_text(yaml.safe_dump({'_BASE_CONFIG_': str(tiny_cfg), 'OPTIMIZATION': {'LR': 1e-6}, **doc_cfg}))
     args = [{'pillartrack_openpcdet_pfe.yaml': str(cfg_file), 'pointpillar_7728.pth': str(path)}.get(w, w)
             for w in words[2:]]
-    saved, run_dir = _load_tool('train').main(args + ['--output_root', str(tmp_path / 'out'), '--workers', '0',
+    saved, run_dir = load_tool('train').main(args + ['--output_root', str(tmp_path / 'out'), '--workers', '0',
                                              '--fix_random_seed', '--epochs', '1', '--max_iters_per_epoch', '1'])
     log = next(run_dir.glob('train_*.log')).read_text()
     assert f'warm start from {path}' in log and 'taken vfe: 6 tensors: vfe.pfn_layers.0.linear.weight' in log
