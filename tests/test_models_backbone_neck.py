@@ -4,7 +4,7 @@ import torch
 from easydict import EasyDict
 
 from pcdet_sot.models.backbones_2d import PVTv2Siamese
-from pcdet_sot.models.model_utils.transformer import DropPath, multi_head_attention
+from pcdet_sot.models.model_utils.transformer import DropPath, grid_sine_embedding, multi_head_attention
 from pcdet_sot.models.necks import CrossFPN
 
 
@@ -106,3 +106,53 @@ def test_cross_fpn_odd_sizes():
     assert [f.shape[-1] for f in fused['fused_features']] == [22, 11, 6, 3]
     with pytest.raises(ValueError, match='4 levels'):
         neck({'template': {'multi_scale_features': feats[:3]}, 'search': {'multi_scale_features': feats}})
+
+
+def test_cross_fpn_search_queries_template_keys():
+    """Template and search maps of different sizes: every level is a cross-attention with the
+    search cells as queries and the template cells as keys / values (each with its own
+    position embedding), then the top-down sum and the 3x3 convs, on the search grid."""
+    neck = CrossFPN(EasyDict(NAME='CrossFPN', NUM_CHANNELS=32, NUM_HEADS=4, FFN_DIM=64), [16, 32, 40, 64]).eval()
+    search, template = neck_inputs(sizes=(16, 8, 4, 2), seed=0), neck_inputs(sizes=(6, 3, 2, 1), seed=1)
+    with torch.no_grad():
+        out = neck({'template': {'multi_scale_features': template},
+                    'search': {'multi_scale_features': search}})['fused_features']
+        levels = []
+        for lateral, block, t_map, s_map in zip(neck.lateral_convs, neck.cross_blocks, template, search):
+            t_map, s_map = lateral(t_map), lateral(s_map)
+            tokens = block(s_map.flatten(2).transpose(1, 2), t_map.flatten(2).transpose(1, 2),
+                           grid_sine_embedding(*s_map.shape[2:], 32)[None],
+                           grid_sine_embedding(*t_map.shape[2:], 32)[None])
+            levels.append(tokens.transpose(1, 2).reshape(s_map.shape))
+        for i in (2, 1, 0):
+            levels[i] = levels[i] + torch.nn.functional.interpolate(levels[i + 1], size=levels[i].shape[-2:])
+        expect = [conv(f) for conv, f in zip(neck.output_convs, levels)]
+    assert [tuple(f.shape) for f in out] == [(2, 32, s, s) for s in (16, 8, 4, 2)]
+    for got, want in zip(out, expect):
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+
+
+def test_cross_fpn_template_is_a_set_of_keys_without_position_embedding():
+    """Without the position embedding the template cells are an unordered set of keys: a
+    mirrored template gives the same features, a mirrored search map other ones; with the
+    embedding the template's layout counts."""
+    cfg = EasyDict(NAME='CrossFPN', NUM_CHANNELS=32, NUM_HEADS=4, FFN_DIM=64, USE_POS_EMBED=False)
+    search, template = neck_inputs(sizes=(16, 8, 4, 2), seed=0), neck_inputs(sizes=(6, 3, 2, 1), seed=1)
+
+    def fused(neck, t_feats, s_feats):
+        with torch.no_grad():
+            return neck({'template': {'multi_scale_features': t_feats},
+                         'search': {'multi_scale_features': s_feats}})['fused_features']
+
+    def mirror(feats):
+        return [f.flip(-1) for f in feats]
+
+    plain = CrossFPN(cfg, [16, 32, 40, 64]).eval()
+    base = fused(plain, template, search)
+    for a, b in zip(base, fused(plain, mirror(template), search)):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(base[0], fused(plain, template, mirror(search))[0], atol=1e-3)
+    embedded = CrossFPN(EasyDict(cfg, USE_POS_EMBED=True), [16, 32, 40, 64]).eval()
+    embedded.load_state_dict(plain.state_dict())
+    assert not torch.allclose(fused(embedded, template, search)[0], fused(embedded, mirror(template), search)[0],
+                              atol=1e-4)

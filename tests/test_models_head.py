@@ -82,6 +82,21 @@ def test_hungarian_assigns_cheapest_queries():
     assert HungarianMatcher(angle_cost=1.0)(logits, coords, gt, 2).tolist() == [0, 3]
 
 
+def test_angle_cost_wraps_across_plus_minus_pi():
+    """A ground-truth heading of pi - 0.1 and predictions at -pi + 0.1 (0.2 rad away across the
+    +-pi seam) and at pi - 0.6 (0.5 rad away, no seam): the wrapped difference is the cost, so
+    the prediction across the seam is the cheaper one, by 2 x 0.3."""
+    gt = torch.tensor([0.5, -0.5, -1.0, 2.2, 1.2, 1.5, math.pi - 0.1])
+    across, near = -math.pi + 0.1, math.pi - 0.6
+    coords = torch.tensor([[0.5, -0.5, -1.0, math.sin(h), math.cos(h)] for h in (gt[6].item(), across, near)])
+    logits = torch.tensor([[-3.0, 3.0]] * 3)
+    matcher = HungarianMatcher(cls_cost=2.0, center_cost=5.0, angle_cost=2.0)
+    cost = matcher.cost_matrix(logits, coords, gt, 1)[:, 0]
+    assert (cost[1] - cost[0]).item() == pytest.approx(2 * 0.2, abs=1e-5)
+    assert (cost[2] - cost[0]).item() == pytest.approx(2 * 0.5, abs=1e-5)
+    assert matcher(logits[1:], coords[1:], gt, 1).tolist() == [0]
+
+
 def test_set_loss_hand_computed():
     loss_fn = SetLoss(cls_weight=2.0, reg_weight=5.0, code_weights=[1, 1, 1.5, 1, 1])
     logits = torch.zeros(1, 2, 2)                                   # every probability 0.5

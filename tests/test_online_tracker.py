@@ -1,51 +1,15 @@
 import numpy as np
 import pytest
-import torch
-from easydict import EasyDict
 
-from pcdet_sot.config import cfg_from_yaml_file
-from pcdet_sot.tracking.builder import build_processor
 from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES, OnlineTracker, track_batch
+from stand_in_net import CentroidNet, toy_processor
 
 SIZE = np.array([4.0, 1.8, 1.5])
 
 
-class CentroidNet(torch.nn.Module):
-    """Test double of a tracker network: the box centre is the mean of the search points
-    (search frame), with a wrong size on purpose; records the template sizes it saw."""
-
-    def __init__(self, foreground=True):
-        super().__init__()
-        self.dummy = torch.nn.Parameter(torch.zeros(1))
-        self.foreground = foreground
-        self.calls, self.template_points = 0, []
-
-    def forward(self, batch_dict):
-        self.calls += 1
-        out = []
-        for branch in ('search', 'template'):
-            d = batch_dict[branch]
-            mask = torch.arange(d['voxels'].shape[1])[None] < d['voxel_num_points'][:, None]
-            sums = torch.zeros(batch_dict['batch_size'], 4)
-            counts = torch.zeros(batch_dict['batch_size'])
-            sums.index_add_(0, d['voxel_coords'][:, 0], (d['voxels'] * mask[..., None]).sum(1))
-            counts.index_add_(0, d['voxel_coords'][:, 0], mask.sum(1).float())
-            out.append((sums, counts))
-        (s_sum, s_cnt), (_, t_cnt) = out
-        self.template_points.append(t_cnt.tolist())
-        centre = s_sum[:, :3] / s_cnt[:, None]
-        b = batch_dict['batch_size']
-        batch_dict['pred_boxes'] = torch.cat([centre, torch.ones(b, 3), batch_dict['search_heading'][:, None]], 1)
-        batch_dict['pred_scores'] = torch.ones(b)
-        batch_dict['has_foreground'] = torch.full((b,), self.foreground)
-        return batch_dict
-
-
 @pytest.fixture(scope='module')
 def processor():
-    cfg = cfg_from_yaml_file('cfgs/dataset_configs/kitti_tracking_car.yaml')
-    cfg.DATA_PROCESSOR.MAX_NUMBER_OF_VOXELS = EasyDict(train=2048, test=2048)
-    return build_processor(cfg)
+    return toy_processor()
 
 
 def _scan(centre, heading=0.3, n=400, seed=0, fill=1.0):
@@ -75,6 +39,20 @@ def test_follows_the_object_and_keeps_the_first_size(processor):
         np.testing.assert_allclose(box[3:6], SIZE)  # the network's size (1, 1, 1) is ignored
         assert box[6] == pytest.approx(0.3)
     assert net.calls == 5
+
+
+def test_the_box_takes_the_network_heading(processor):
+    """The stand-in network turns the reference heading by 0.1 rad per scan: the tracker's box
+    takes that heading (and searches with it next time), a fallback frame keeps the last one."""
+    net = CentroidNet(turn=0.1)
+    tracker = OnlineTracker(net, processor, 'first')
+    start = np.array([10.0, 5.0, -0.8])
+    tracker.init(_scan(start), _box(start, heading=0.3))
+    for k in range(1, 4):
+        box = tracker.track(_scan(start, seed=k))
+        assert tracker.last_status == 'ok' and box[6] == pytest.approx(0.3 + 0.1 * k)
+    box = tracker.track(_scan(start + [10.0, 0, 0]))
+    assert tracker.last_status == 'empty_search' and box[6] == pytest.approx(0.6)
 
 
 def test_fallbacks_keep_the_previous_box(processor):
