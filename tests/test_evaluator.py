@@ -4,7 +4,9 @@ import pytest
 from pcdet_sot.tracking import evaluator
 from pcdet_sot.tracking.baselines import ConstantVelocityTracker, PreviousBoxTracker, build_baseline
 from pcdet_sot.tracking.metrics import success_auc
+from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 from pcdet_sot.utils.common_utils import merge_results_dist, shard_indices
+from stand_in_net import CentroidNet, toy_processor
 from toy_world import ToyFrames, toy_tracklets, toy_world
 
 
@@ -87,11 +89,36 @@ def test_merge_rejects_duplicates():
         merge_results_dist(items + [{'k': (0, 1)}], key=lambda r: r['k'])
 
 
-def test_batch_size_does_not_change_baseline_results(world):
+def test_batch_size_runs_track_batch_and_gives_the_batch_1_records(world, monkeypatch):
+    """Online trackers with batch_size 4 advance through track_batch, up to 4 at a time, with
+    fewer network calls and the same records as one by one; baselines are stepped one by one."""
     frames, tracklets = world
-    one = evaluator.track_tracklets(ConstantVelocityTracker, frames, tracklets, show_pbar=False)
-    four = evaluator.track_tracklets(ConstantVelocityTracker, frames, tracklets, batch_size=4, show_pbar=False)
-    assert one == four
+    processor = toy_processor()
+    batches = []
+
+    def spy(trackers, points_list):
+        batches.append(len(trackers))
+        return track_batch(trackers, points_list)
+
+    monkeypatch.setattr(evaluator, 'track_batch', spy)
+    runs = {}
+    for batch_size in (1, 4):
+        net = CentroidNet()
+        records = evaluator.track_tracklets(lambda: OnlineTracker(net, processor, 'first'), frames, tracklets,
+                                            batch_size=batch_size, show_pbar=False)
+        runs[batch_size] = (records, net.calls, list(batches))
+        batches.clear()
+    (one, one_calls, one_batches), (four, four_calls, four_batches) = runs[1], runs[4]
+    assert one_batches == [] and max(four_batches) == 4 and min(four_batches) >= 1
+    assert sum(four_batches) == sum(len(t) - 1 for t in tracklets) and four_calls < one_calls
+    assert {r['status'] for r in one} >= {'init', 'ok'}
+    assert [{k: v for k, v in r.items() if k not in ('pred_box', 'iou', 'distance')} for r in one] == \
+        [{k: v for k, v in r.items() if k not in ('pred_box', 'iou', 'distance')} for r in four]
+    for key in ('pred_box', 'iou', 'distance'):
+        np.testing.assert_allclose([r[key] for r in one], [r[key] for r in four], atol=1e-5)
+    cv_one = evaluator.track_tracklets(ConstantVelocityTracker, frames, tracklets, show_pbar=False)
+    assert evaluator.track_tracklets(ConstantVelocityTracker, frames, tracklets, batch_size=4,
+                                     show_pbar=False) == cv_one and batches == []
 
 
 def test_build_baseline_names():
