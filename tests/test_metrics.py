@@ -118,3 +118,38 @@ def test_bad_values_are_rejected():
         TrackingMetrics().add('Car', [1.0, 1.0], [0.0])
     with pytest.raises(ValueError, match="class 'Van': 2 ious but 1 distances"):
         summarize({'Van': {'ious': [1.0, 1.0], 'distances': [0.0]}})
+
+
+def test_negative_and_above_one_values_are_rejected_everywhere():
+    for bad in (-0.5, -1e-9):
+        with pytest.raises(ValueError, match='is outside'):
+            success_auc([0.5, bad])
+        with pytest.raises(ValueError, match='is outside'):
+            precision_auc([bad])
+        with pytest.raises(ValueError, match='is outside'):
+            TrackingMetrics().add('Car', [bad], [0.0])
+        with pytest.raises(ValueError, match='is outside'):
+            TrackingMetrics().add('Car', [1.0], [bad])
+    with pytest.raises(ValueError, match=r'ious\[0\] = 1.5 is outside'):
+        TrackingMetrics().add('Car', [1.5], [0.0])
+
+
+def test_no_class_at_all_gives_empty_means():
+    summary = summarize({})
+    assert summary['classes'] == {} and summary['missing'] == []
+    assert summary['mean_by_frame'] == {'success': None, 'precision': None, 'frames': 0}
+    assert summary['mean_by_class'] == {'success': None, 'precision': None, 'classes': 0}
+
+
+def test_table_layout():
+    """Class column as wide as the longest row name, numbers right-aligned in 9 characters with
+    two decimals, a rule under the header and one above the two means."""
+    summary = summarize({'Car': {'ious': [0.5, 0.5], 'distances': [1.0, 1.0]}}, ['Car', 'Pedestrian'])
+    assert format_table(summary).splitlines() == [
+        'class            Success  Precision      frames',
+        '-----------------------------------------------',
+        'Car                52.50      52.50           2',
+        'Pedestrian       missing    missing           0',
+        '-----------------------------------------------',
+        'mean by class      52.50      52.50   1 classes',
+        'mean by frame      52.50      52.50           2']

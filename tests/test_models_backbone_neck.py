@@ -113,7 +113,10 @@ def test_cross_fpn_search_queries_template_keys():
     search cells as queries and the template cells as keys / values (each with its own
     position embedding), then the top-down sum and the 3x3 convs, on the search grid."""
     neck = CrossFPN(EasyDict(NAME='CrossFPN', NUM_CHANNELS=32, NUM_HEADS=4, FFN_DIM=64), [16, 32, 40, 64]).eval()
-    search, template = neck_inputs(sizes=(16, 8, 4, 2), seed=0), neck_inputs(sizes=(6, 3, 2, 1), seed=1)
+    g = torch.Generator().manual_seed(0)
+    # wider than high (rows != columns), so a swapped height / width shows
+    search = [torch.randn(2, c, h, w, generator=g) for c, (h, w) in zip((16, 32, 40, 64), ((12, 16), (6, 8), (3, 4), (2, 2)))]
+    template = [torch.randn(2, c, h, w, generator=g) for c, (h, w) in zip((16, 32, 40, 64), ((6, 4), (3, 2), (2, 1), (1, 1)))]
     with torch.no_grad():
         out = neck({'template': {'multi_scale_features': template},
                     'search': {'multi_scale_features': search}})['fused_features']
@@ -127,7 +130,7 @@ def test_cross_fpn_search_queries_template_keys():
         for i in (2, 1, 0):
             levels[i] = levels[i] + torch.nn.functional.interpolate(levels[i + 1], size=levels[i].shape[-2:])
         expect = [conv(f) for conv, f in zip(neck.output_convs, levels)]
-    assert [tuple(f.shape) for f in out] == [(2, 32, s, s) for s in (16, 8, 4, 2)]
+    assert [tuple(f.shape) for f in out] == [(2, 32, 12, 16), (2, 32, 6, 8), (2, 32, 3, 4), (2, 32, 2, 2)]
     for got, want in zip(out, expect):
         torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
 
@@ -156,3 +159,12 @@ def test_cross_fpn_template_is_a_set_of_keys_without_position_embedding():
     embedded.load_state_dict(plain.state_dict())
     assert not torch.allclose(fused(embedded, template, search)[0], fused(embedded, mirror(template), search)[0],
                               atol=1e-4)
+
+
+def test_cross_fpn_defaults():
+    """The documented defaults: 256 channels, 8 heads, FFN 256, no dropout, position embedding on."""
+    neck = CrossFPN(EasyDict(NAME='CrossFPN'), [8, 8, 8, 8])
+    block = neck.cross_blocks[0]
+    assert neck.num_channels == 256 and neck.lateral_convs[0].out_channels == 256
+    assert block.attn.num_heads == 8 and block.ffn.net[0].out_features == 256
+    assert block.drop.p == 0.0 and neck.use_pos_embed is True
