@@ -16,9 +16,17 @@ def clean_heads():
     table.update(before)
 
 
-def test_every_family_has_an_all_dict():
-    for family in registry.FAMILY_PACKAGES:
-        assert isinstance(registry.get_family(family), dict)
+def test_every_config_name_resolves_to_its_class():
+    """Each family's table maps the NAME a config writes to the class of that name, and
+    get_module looks it up there."""
+    expected = {'VFE': 'PyramidPillarVFE', 'MAP_TO_BEV': 'PointPillarScatter', 'BACKBONE_2D': 'PVTv2Siamese',
+                'NECK': 'CrossFPN', 'HEAD': 'SetPredictionHead', 'TRACKER': 'PillarTrack',
+                'DATASET': 'KittiTrackingDataset'}
+    assert set(expected) == set(registry.FAMILY_PACKAGES)
+    for family, name in expected.items():
+        table = registry.get_family(family)
+        assert name in table and registry.get_module(family, name) is table[name]
+        assert all(cls.__name__ == key for key, cls in table.items()), family
 
 
 def test_unknown_name_lists_registered_names(clean_heads):
