@@ -1,0 +1,98 @@
+"""Template and search crops (pcdet_sot/datasets/processor/crop.py) on hand-placed points."""
+import numpy as np
+import pytest
+
+from pcdet_sot.datasets.processor.crop import (boxes_from_search_frame, boxes_to_search_frame, crop_axis_aligned,
+                                               crop_search, crop_template, enlarge_box, search_center_of)
+from pcdet_sot.utils.box_utils import box_to_world_points
+
+BOX = np.array([4.0, -2.0, -0.5, 4.0, 1.8, 1.6, 0.7])
+
+
+def test_axis_aligned_crop_half_open_bounds_shift_and_extra_columns():
+    lo, hi, shift = [-1.0, -2.0, -3.0], [1.0, 2.0, 3.0], [10.0, 20.0, 30.0]
+    local = np.array([[-1.0, 0.0, 0.0],     # on every lower bound: in
+                      [0.0, -2.0, 0.0],
+                      [0.0, 0.0, -3.0],
+                      [0.999, 1.999, 2.999],  # just below the upper bounds: in
+                      [1.0, 0.0, 0.0],      # on an upper bound: out
+                      [0.0, 2.0, 0.0],
+                      [0.0, 0.0, 3.0],
+                      [-1.001, 0.0, 0.0]])  # below a lower bound: out
+    extra = np.arange(16, dtype=np.float32).reshape(8, 2)
+    points = np.c_[local + shift, extra].astype(np.float32)
+    out = crop_axis_aligned(points, lo, hi, shift)
+    assert out.dtype == np.float32 and out.shape == (4, 5)
+    np.testing.assert_allclose(out[:, :3], local[:4], atol=1e-5)
+    np.testing.assert_array_equal(out[:, 3:], extra[:4])
+    assert crop_axis_aligned(points[:, :3], lo, hi).shape == (0, 3)   # no shift: all far outside
+    assert crop_axis_aligned(np.zeros((0, 4)), lo, hi).shape == (0, 4)
+
+
+def test_points_must_be_n_by_at_least_3():
+    for bad in (np.zeros(4), np.zeros((5, 2))):
+        with pytest.raises(ValueError, match=r'points must be \(N, C>=3\)'):
+            crop_axis_aligned(bad, [0, 0, 0], [1, 1, 1])
+        with pytest.raises(ValueError, match=r'points must be \(N, C>=3\)'):
+            crop_template(bad, BOX)
+
+
+def test_enlarge_box():
+    np.testing.assert_allclose(enlarge_box(BOX, 1.5, 0.2), np.r_[BOX[:3], BOX[3:6] * 1.5 + 0.2, BOX[6]])
+    np.testing.assert_allclose(enlarge_box(BOX), BOX)
+    assert BOX[3] == 4.0   # the input is not changed
+    with pytest.raises(ValueError, match=r'non-positive size .*scale 1.0, offset -1.7'):
+        enlarge_box(BOX, offset=-1.7)
+
+
+def _box_points(box, local_fractions, intensity):
+    """World points at ``local_fractions`` of the half-size of ``box`` (its own frame)."""
+    local = np.asarray(local_fractions, dtype=np.float64) * box[3:6] / 2
+    return np.c_[box_to_world_points(local, box), intensity].astype(np.float32), local
+
+
+@pytest.mark.parametrize('heading', [0.7, np.pi / 4, -2.5])
+def test_template_keeps_the_box_points_in_its_frame(heading):
+    box = BOX.copy()
+    box[6] = heading
+    inside = [[0.98, 0.98, 0.98], [-0.98, 0.98, -0.98], [0.98, -0.98, 0.0], [0.0, 0.0, 0.0], [-0.5, 0.3, 0.9]]
+    outside = [[1.03, 0.0, 0.0], [0.0, -1.05, 0.0], [0.0, 0.0, 1.05], [0.0, 0.0, -1.05], [1.1, 1.1, 0.0]]
+    points, local = _box_points(box, inside + outside, np.arange(10))
+    tmpl = crop_template(points, box)
+    assert tmpl.dtype == np.float32 and tmpl.shape == (5, 4)
+    np.testing.assert_allclose(tmpl[:, :3], local[:5], atol=1e-4)   # corners too: the pre-cut is wide enough
+    np.testing.assert_array_equal(tmpl[:, 3], np.arange(5))
+    assert crop_template(np.zeros((0, 4), np.float32), box).shape == (0, 4)
+
+
+def test_template_enlargement_scale_and_offset():
+    # along x: 1.1 x half-size is 2.2 m from the centre; along y: 0.9 m + 0.1 m
+    points, local = _box_points(BOX, [[1.1, 0.0, 0.0], [0.0, 1.1, 0.0], [0.0, 0.0, 0.0]], [0, 1, 2])
+    assert crop_template(points, BOX)[:, 3].tolist() == [2]
+    assert crop_template(points, BOX, scale=1.15)[:, 3].tolist() == [0, 1, 2]
+    # offset 0.3 m on the whole extent: half-sizes grow by 0.15 m, more than 0.09 m (y) but less than 0.2 m (x)
+    assert crop_template(points, BOX, offset=0.3)[:, 3].tolist() == [1, 2]
+    # the crop is in the frame of the given box, not of the enlarged one (same centre and heading)
+    np.testing.assert_allclose(crop_template(points, BOX, scale=1.15)[:, :3], local, atol=1e-4)
+
+
+def test_search_crop_shifts_x_y_and_keeps_z():
+    pcr = [-3.0, -3.0, -3.0, 3.0, 3.0, 1.0]   # bounds exact in float32, as are the points on them
+    centre = [4.0, -2.0, -0.5]   # its z is not used: z bounds are LiDAR heights
+    rel = np.array([[0.0, 0.0, 0.5], [-3.0, 2.9, -3.0], [2.9, -3.0, 0.99],   # in
+                    [3.0, 0.0, 0.0], [0.0, -3.1, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -3.1]])  # out
+    points = np.c_[rel[:, :2] + centre[:2], rel[:, 2], np.arange(7)].astype(np.float32)
+    search = crop_search(points, centre, pcr)
+    np.testing.assert_allclose(search[:, :3], rel[:3], atol=1e-5)
+    np.testing.assert_array_equal(search[:, 3], [0, 1, 2])
+
+
+def test_search_frame_of_boxes():
+    centre = search_center_of([4.0, -2.0, -0.5])
+    np.testing.assert_array_equal(centre, [4.0, -2.0, 0.0])
+    boxes = np.array([BOX, BOX + 1.0])
+    moved = boxes_to_search_frame(boxes, centre)
+    np.testing.assert_allclose(moved[:, :3], boxes[:, :3] - centre)
+    np.testing.assert_array_equal(moved[:, 3:], boxes[:, 3:])
+    np.testing.assert_allclose(boxes_from_search_frame(moved, centre), boxes)
+    assert boxes_to_search_frame(BOX, centre).shape == (1, 7) and BOX[0] == 4.0

@@ -1,0 +1,241 @@
+"""Mutation score of the fast tests on the core modules, written to docs/testing.md.
+
+    pip install cosmic-ray                      # a developer tool: not in setup.py, not in CI
+    nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py            # every module
+    nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py --modules metrics crop --no-write
+
+Each module of :data:`MODULES` is mutated by cosmic-ray (its ``local`` distributor: one
+mutant at a time, each a fresh ``pytest -x`` of that module's fast test files) in a copy of
+the repository's files (``git ls-files``, untracked files included), so the working tree is
+never touched and a run after a merge needs no other step. cosmic-ray's operators are cut to
+one replacement per operator (:data:`EXCLUDE_OPERATORS`, in the spirit of mutmut's set);
+every number literal is mutated by +1 and by -1.
+
+A killed mutant makes at least one test fail (or time out); a survivor passes every test.
+Survivors that :data:`EQUIVALENT` names (by module, operator and source line) are listed
+with the reason why no test can tell them from the original; any other survivor is a gap
+in the tests. The section (date, machine, commit, command, per-module score, survivors) is
+written to docs/testing.md with ``--write`` (the default) and printed in any case.
+"""
+import argparse
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from pcdet_sot.utils.bench_report import DATE, cpu_model, publish  # noqa: E402
+
+TESTING_FILE = ROOT / 'docs' / 'testing.md'
+SECTION = '## Mutation score (tools/mutation_report.py)'
+
+# module key -> (source file, the fast test files that cover it)
+MODULES = {
+    'metrics': ('pcdet_sot/tracking/metrics.py', ['tests/test_metrics.py']),
+    'online_tracker': ('pcdet_sot/tracking/online_tracker.py', ['tests/test_online_tracker.py', 'tests/test_evaluator.py']),
+    'crop': ('pcdet_sot/datasets/processor/crop.py', ['tests/test_crop.py']),
+    'set_matching': ('pcdet_sot/models/heads/set_matching.py', ['tests/test_models_head.py']),
+    'cross_fpn': ('pcdet_sot/models/necks/cross_fpn.py', ['tests/test_models_backbone_neck.py']),
+    'box_utils': ('pcdet_sot/utils/box_utils.py', ['tests/test_box_utils.py']),
+}
+
+_BINARY_KEPT = 'Add_Sub|Sub_Add|Mul_Div|Div_Mul|FloorDiv_Div|Mod_Div|Pow_Mul|BitOr_BitAnd|BitAnd_BitOr|' \
+               'BitXor_BitAnd|LShift_RShift|RShift_LShift'
+_COMPARISON_KEPT = 'Lt_LtE|LtE_Lt|Gt_GtE|GtE_Gt|Eq_NotEq|NotEq_Eq|Is_IsNot|IsNot_Is|In_NotIn|NotIn_In'
+EXCLUDE_OPERATORS = [
+    rf'core/ReplaceBinaryOperator_(?!({_BINARY_KEPT})$)',
+    rf'core/ReplaceComparisonOperator_(?!({_COMPARISON_KEPT})$)',
+    r'core/ReplaceUnaryOperator_(?!Delete_)',   # -x -> x, not x -> x, ~x -> x only
+]
+
+# (module key, operator, stripped source line) -> why the mutant cannot be told apart
+EQUIVALENT = {}
+
+TIMEOUT_S = 120.0
+
+
+def repo_files(root=ROOT):
+    """Paths (relative) of the tracked and the untracked, not ignored files of ``root``."""
+    out = subprocess.run(['git', 'ls-files', '-z', '--cached', '--others', '--exclude-standard'], cwd=root,
+                         capture_output=True, check=True).stdout
+    return [p for p in out.decode().split('\0') if p and (root / p).is_file()]
+
+
+def copy_repo(dest, root=ROOT):
+    for rel in repo_files(root):
+        target = dest / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(root / rel, target)
+
+
+def test_command(test_files):
+    return f'{sys.executable} -m pytest -x -q -p no:cacheprovider ' + ' '.join(test_files)
+
+
+def write_config(path, module_path, test_files):
+    excludes = ', '.join(f"'{e}'" for e in EXCLUDE_OPERATORS)   # TOML literal strings: no escapes
+    path.write_text(f"""[cosmic-ray]
+module-path = "{module_path}"
+timeout = {TIMEOUT_S}
+excluded-modules = []
+test-command = "{test_command(test_files)}"
+
+[cosmic-ray.distributor]
+name = "local"
+
+[cosmic-ray.filters.operators-filter]
+exclude-operators = [{excludes}]
+""")
+
+
+def reset_survivors(session):
+    """Mark the survivors of a finished session as not run yet (for a rerun with new tests)."""
+    db = sqlite3.connect(session)
+    with db:
+        db.execute("DELETE FROM work_results WHERE lower(test_outcome) = 'survived'")
+    db.close()
+
+
+def run_module(key, work, log, rerun_survivors=False):
+    """Mutate one module in the copy ``work``; returns its results (see :func:`read_results`)."""
+    module_path, test_files = MODULES[key]
+    config, session = work / f'cr_{key}.toml', work / f'cr_{key}.sqlite'
+    write_config(config, module_path, test_files)
+    if rerun_survivors and session.exists():
+        reset_survivors(session)
+    bin_dir = Path(sys.executable).parent
+    env = dict(os.environ, PCDET_SOT_SHARED_DATA=os.environ.get(
+        'PCDET_SOT_SHARED_DATA', str(ROOT.parent / 'shared' / 'data')))
+    steps = [['cosmic-ray', 'init', config.name, session.name], ['cr-filter-operators', session.name, config.name],
+             ['cosmic-ray', 'baseline', config.name], ['cosmic-ray', 'exec', config.name, session.name]]
+    if session.exists():   # a kept folder: resume the session where it stopped
+        steps = steps[-1:]
+    for cmd in steps:
+        cmd[0] = str(bin_dir / cmd[0]) if (bin_dir / cmd[0]).exists() else cmd[0]
+        print(f'[{key}] {" ".join(cmd[:2])}', file=log, flush=True)
+        done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise RuntimeError(f'{key}: {" ".join(cmd)} failed ({done.returncode}):\n{done.stdout}\n{done.stderr}')
+    return read_results(session, work / module_path, key)
+
+
+def _mutated_line(diff):
+    """The first added line of a unified diff (the mutated source line)."""
+    for line in (diff or '').splitlines():
+        if line.startswith('+') and not line.startswith('+++'):
+            return line[1:].strip()
+    return ''
+
+
+def read_results(session, source_file, key):
+    """``{'killed', 'survived', 'skipped', 'total', 'survivors': [dict]}`` of a finished session."""
+    lines = source_file.read_text().splitlines()
+    db = sqlite3.connect(session)
+    rows = db.execute('SELECT s.operator_name, s.start_pos_row, r.worker_outcome, r.test_outcome, r.diff '
+                      'FROM mutation_specs s JOIN work_results r ON s.job_id = r.job_id').fetchall()
+    pending = db.execute('SELECT COUNT(*) FROM work_items w LEFT JOIN work_results r ON w.job_id = r.job_id '
+                         'WHERE r.job_id IS NULL').fetchone()[0]
+    db.close()
+    if pending:
+        raise RuntimeError(f'{key}: {pending} mutants have no result in {session}')
+    out = {'killed': 0, 'survived': 0, 'skipped': 0, 'survivors': []}
+    for operator, row, worker, test, diff in rows:
+        if worker.lower() == 'skipped':
+            out['skipped'] += 1
+        elif (test or '').lower() == 'survived':
+            out['survived'] += 1
+            line = lines[row - 1].strip()
+            out['survivors'].append({'line': row, 'operator': operator.replace('core/', ''), 'source': line,
+                                     'mutant': _mutated_line(diff),
+                                     'equivalent': EQUIVALENT.get((key, operator.replace('core/', ''), line))})
+        else:   # killed, incompetent (the mutant broke the run) and timeouts all fail the tests
+            out['killed'] += 1
+    out['total'] = out['killed'] + out['survived']
+    out['survivors'].sort(key=lambda s: (s['line'], s['operator']))
+    return out
+
+
+def render(results, command, commit):
+    """The docs section: ``commit`` says which code and tests the mutants ran against."""
+    lines = [f'{DATE}, {cpu_model()}, {commit}, cosmic-ray '
+             f'{_version("cosmic-ray")}, numpy {_version("numpy")}. Command: `{command}`.', '',
+             '| module | fast tests | mutants | killed | survived | score | survivors not equivalent |',
+             '|---|---|---|---|---|---|---|']
+    total_killed = total = 0
+    for key, res in results.items():
+        module_path, test_files = MODULES[key]
+        real = sum(1 for s in res['survivors'] if not s['equivalent'])
+        score = 100.0 * res['killed'] / res['total'] if res['total'] else float('nan')
+        lines.append(f"| {module_path} | {', '.join(test_files)} | {res['total']} | {res['killed']} | "
+                     f"{res['survived']} | {score:.1f} % | {real} |")
+        total_killed, total = total_killed + res['killed'], total + res['total']
+    if total:
+        lines.append(f'| all | | {total} | {total_killed} | {total - total_killed} | '
+                     f'{100.0 * total_killed / total:.1f} % | |')
+    lines += ['', 'Mutants skipped by the operator filter (one replacement per operator) are not counted. '
+              'Survivors (line: operator, original -> mutant; why it is equivalent, or "not equivalent"):']
+    for key, res in results.items():
+        lines += ['', f'{MODULES[key][0]}:']
+        lines += [f"- {s['line']}: {s['operator']}, `{s['source']}` -> `{s['mutant']}`; "
+                  f"{s['equivalent'] or 'not equivalent'}" for s in res['survivors']] or ['- none']
+    return '\n'.join(lines) + '\n'
+
+
+def _version(dist):
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return 'not installed'
+
+
+def _commit():
+    head = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT, capture_output=True, text=True)
+    dirty = subprocess.run(['git', 'status', '--porcelain'], cwd=ROOT, capture_output=True, text=True).stdout
+    return head.stdout.strip() + (' with uncommitted changes' if dirty.strip() else '')
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--modules', nargs='+', choices=list(MODULES), default=list(MODULES))
+    parser.add_argument('--no-write', action='store_true', help='print only, leave docs/testing.md alone')
+    parser.add_argument('--keep', type=Path, default=None,
+                        help='work in this folder and keep it, instead of a temporary one; a session found '
+                             'there is resumed (its finished mutants are not run again)')
+    parser.add_argument('--rerun_survivors', action='store_true',
+                        help='with --keep: copy the current tests/ into DIR and run the survivors of its sessions '
+                             'again (the mutated code stays that of the first run)')
+    args = parser.parse_args(argv)
+    if shutil.which('cosmic-ray') is None and not (Path(sys.executable).parent / 'cosmic-ray').exists():
+        parser.error('cosmic-ray is not installed: pip install cosmic-ray')
+    command = 'nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py' + (
+        ' --modules ' + ' '.join(args.modules) if args.modules != list(MODULES) else '')
+    if args.rerun_survivors and args.keep is None:
+        parser.error('--rerun_survivors needs --keep DIR (the folder of an earlier run)')
+    with tempfile.TemporaryDirectory(prefix='mutation_') as tmp:
+        work = args.keep or Path(tmp)
+        origin = work / 'mutation_origin.txt'
+        if not (work / 'pcdet_sot').is_dir():
+            work.mkdir(parents=True, exist_ok=True)
+            copy_repo(work)
+            origin.write_text(f'commit {_commit()}')
+        commit = origin.read_text()
+        if args.rerun_survivors:   # the code stays that of the first run; the tests are today's
+            for rel in repo_files():
+                if rel.startswith('tests/'):
+                    (work / rel).parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copy2(ROOT / rel, work / rel)
+            commit += f'; survivors rerun with the tests of commit {_commit()}'
+            command += f' --keep DIR --rerun_survivors'
+        results = {key: run_module(key, work, sys.stderr, args.rerun_survivors) for key in args.modules}
+    publish(SECTION, render(results, command, commit), write=not args.no_write, bench_file=TESTING_FILE)
+    return results
+
+
+if __name__ == '__main__':
+    main()
