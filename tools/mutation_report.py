@@ -26,10 +26,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from bench_report import DATE, cpu_model, publish
 
-from pcdet_sot.utils.bench_report import DATE, cpu_model, publish  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 TESTING_FILE = ROOT / 'docs' / 'testing.md'
 SECTION = '## Mutation score (tools/mutation_report.py)'
@@ -53,8 +52,17 @@ EXCLUDE_OPERATORS = [
     r'core/ReplaceUnaryOperator_(?!Delete_)',   # -x -> x, not x -> x, ~x -> x only
 ]
 
-# (module key, operator, stripped source line) -> why the mutant cannot be told apart
-EQUIVALENT = {}
+# (module key, function, operator, stripped source line) -> why no test can tell the mutant apart
+EQUIVALENT = {
+    ('metrics', 'success_auc', 'ReplaceBinaryOperator_Div_Mul',
+     'return _trapezoid(fraction, thresholds) * 100.0 / thresholds[-1]'):
+        'the last Success threshold is 1, and x / 1 == x * 1',
+    ('metrics', 'summarize', 'NumberReplacer', "ious = np.asarray(entry['ious'], dtype=np.float64).reshape(-1)"):
+        'numpy reads any negative size in reshape as the one unknown dimension: reshape(-2) == reshape(-1)',
+    ('metrics', 'summarize', 'NumberReplacer',
+     "distances = np.asarray(entry['distances'], dtype=np.float64).reshape(-1)"):
+        'numpy reads any negative size in reshape as the one unknown dimension: reshape(-2) == reshape(-1)',
+}
 
 TIMEOUT_S = 120.0
 
@@ -136,7 +144,8 @@ def read_results(session, source_file, key):
     """``{'killed', 'survived', 'skipped', 'total', 'survivors': [dict]}`` of a finished session."""
     lines = source_file.read_text().splitlines()
     db = sqlite3.connect(session)
-    rows = db.execute('SELECT s.operator_name, s.start_pos_row, r.worker_outcome, r.test_outcome, r.diff '
+    rows = db.execute('SELECT s.operator_name, s.definition_name, s.start_pos_row, r.worker_outcome, '
+                      'r.test_outcome, r.diff '
                       'FROM mutation_specs s JOIN work_results r ON s.job_id = r.job_id').fetchall()
     pending = db.execute('SELECT COUNT(*) FROM work_items w LEFT JOIN work_results r ON w.job_id = r.job_id '
                          'WHERE r.job_id IS NULL').fetchone()[0]
@@ -144,15 +153,15 @@ def read_results(session, source_file, key):
     if pending:
         raise RuntimeError(f'{key}: {pending} mutants have no result in {session}')
     out = {'killed': 0, 'survived': 0, 'skipped': 0, 'survivors': []}
-    for operator, row, worker, test, diff in rows:
+    for operator, function, row, worker, test, diff in rows:
         if worker.lower() == 'skipped':
             out['skipped'] += 1
         elif (test or '').lower() == 'survived':
             out['survived'] += 1
-            line = lines[row - 1].strip()
-            out['survivors'].append({'line': row, 'operator': operator.replace('core/', ''), 'source': line,
+            line, operator = lines[row - 1].strip(), operator.replace('core/', '')
+            out['survivors'].append({'line': row, 'function': function, 'operator': operator, 'source': line,
                                      'mutant': _mutated_line(diff),
-                                     'equivalent': EQUIVALENT.get((key, operator.replace('core/', ''), line))})
+                                     'equivalent': EQUIVALENT.get((key, function, operator, line))})
         else:   # killed, incompetent (the mutant broke the run) and timeouts all fail the tests
             out['killed'] += 1
     out['total'] = out['killed'] + out['survived']
@@ -178,10 +187,10 @@ def render(results, command, commit):
         lines.append(f'| all | | {total} | {total_killed} | {total - total_killed} | '
                      f'{100.0 * total_killed / total:.1f} % | |')
     lines += ['', 'Mutants skipped by the operator filter (one replacement per operator) are not counted. '
-              'Survivors (line: operator, original -> mutant; why it is equivalent, or "not equivalent"):']
+              'Survivors (line (function): operator, original -> mutant; why it is equivalent, or "not equivalent"):']
     for key, res in results.items():
         lines += ['', f'{MODULES[key][0]}:']
-        lines += [f"- {s['line']}: {s['operator']}, `{s['source']}` -> `{s['mutant']}`; "
+        lines += [f"- {s['line']} ({s['function']}): {s['operator']}, `{s['source']}` -> `{s['mutant']}`; "
                   f"{s['equivalent'] or 'not equivalent'}" for s in res['survivors']] or ['- none']
     return '\n'.join(lines) + '\n'
 
