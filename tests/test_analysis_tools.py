@@ -7,6 +7,7 @@ import pytest
 
 from pcdet_sot.config import cfg_from_yaml_file
 from pcdet_sot.datasets import build_dataloader
+from pcdet_sot.tracking.metrics import precision_auc, success_auc
 from pcdet_sot.utils import checkpoint as ck
 import tiny_synthetic
 from tool_utils import load_tool
@@ -60,15 +61,18 @@ def test_ablation_trains_each_variant_and_tabulates(run):
     for name, (_, vfe, depths) in VARIANTS.items():
         row = rows[name]
         assert row['depths'] == depths and row['epoch'] == 1 and row['tracklets'] == 2
-        assert 0 <= row['success'] <= 100 and 0 <= row['precision'] <= 100
         # the overrides reached training: the PFN input is 10 (PFE) or 40 (PE-PFE) channels wide
         state = ck.load_checkpoint(row['ckpt'])['model_state']
         assert state['vfe.pfn_layers.0.linear.weight'].shape[1] == (10 if vfe == 'PillarVFE' else 40)
         assert sum(k.startswith('backbone_2d.stages.0.') and k.endswith('norm1.weight') for k in state) == depths[0]
-        # the table's scores are tools/test.py's summary of that checkpoint
-        summary = json.loads((run['out'] / 'tiny_models' / 'tiny_car' / f'ablate_{name}' / 'eval' / 'epoch_1' /
-                              'test' / 'ablate' / 'summary.json').read_text())
+        # the table's scores are tools/test.py's summary of that checkpoint, i.e. of its per-frame records
+        eval_dir = run['out'] / 'tiny_models' / 'tiny_car' / f'ablate_{name}' / 'eval' / 'epoch_1' / 'test' / 'ablate'
+        summary = json.loads((eval_dir / 'summary.json').read_text())
         assert summary['summary']['mean_by_frame']['success'] == pytest.approx(row['success'])
+        records = json.loads((eval_dir / 'results.json').read_text())
+        assert len({r['tracklet'] for r in records}) == 2
+        assert row['success'] == pytest.approx(success_auc([r['iou'] for r in records]))
+        assert row['precision'] == pytest.approx(precision_auc([r['distance'] for r in records]))
         # the run's variant.yaml is the config plus the overrides
         variant_cfg = cfg_from_yaml_file(row['cfg_file'])
         assert variant_cfg.MODEL.VFE.NAME == vfe and variant_cfg.MODEL.BACKBONE_2D.DEPTHS == depths
