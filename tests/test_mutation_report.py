@@ -22,12 +22,14 @@ def make_session(path, rows):
     db.execute('CREATE TABLE work_items (job_id TEXT)')
     db.execute('CREATE TABLE mutation_specs (job_id TEXT, definition_name TEXT, operator_name TEXT, '
                'start_pos_row INTEGER)')
-    db.execute('CREATE TABLE work_results (job_id TEXT, worker_outcome TEXT, test_outcome TEXT, diff TEXT)')
+    db.execute('CREATE TABLE work_results (job_id TEXT, worker_outcome TEXT, test_outcome TEXT, diff TEXT, '
+               'output TEXT)')
     for job, function, operator, line, worker, test, diff in rows:
         db.execute('INSERT INTO work_items VALUES (?)', (job,))
         db.execute('INSERT INTO mutation_specs VALUES (?, ?, ?, ?)', (job, function, operator, line))
         if worker is not None:
-            db.execute('INSERT INTO work_results VALUES (?, ?, ?, ?)', (job, worker, test, diff))
+            db.execute('INSERT INTO work_results VALUES (?, ?, ?, ?, ?)',
+                       (job, worker, test, diff, 'timeout' if job == 'slow' else 'F'))
     db.commit()
     db.close()
 
@@ -43,16 +45,17 @@ def test_score_survivors_and_equivalents(tmp_path):
         ('c', 'g', 'core/ReplaceBinaryOperator_Add_Sub', 5, 'NORMAL', 'KILLED', ''),
         ('d', 'g', 'core/ReplaceBinaryOperator_Add_Sub', 5, 'NORMAL', 'INCOMPETENT', ''),
         ('e', 'g', 'core/ReplaceBinaryOperator_Add_Mod', 5, 'SKIPPED', None, None),
+        ('slow', 'g', 'core/AddNot', 5, 'NORMAL', 'KILLED', ''),
     ])
     key = ('toy', 'f', 'ReplaceBinaryOperator_Div_Mul', 'return x / 1.0')
     tool.EQUIVALENT[key] = 'x / 1 == x * 1'
     tool.MODULES['toy'] = ('mod.py', ['tests/test_toy.py'])
     res = tool.read_results(session, source, 'toy')
-    assert (res['killed'], res['survived'], res['skipped'], res['total']) == (2, 2, 1, 4)
+    assert (res['killed'], res['survived'], res['skipped'], res['timeout'], res['total']) == (2, 2, 1, 1, 4)
     assert [(s['line'], s['function'], s['mutant'], s['equivalent']) for s in res['survivors']] == \
         [(2, 'f', 'return x * 1.0', 'x / 1 == x * 1'), (5, 'g', 'return x + 3', None)]
     text = tool.render({'toy': res}, 'python tools/mutation_report.py', 'commit abc')
-    assert '| mod.py | tests/test_toy.py | 4 | 2 | 2 | 50.0 % | 1 |' in text
+    assert '| mod.py | tests/test_toy.py | 4 | 2 | 2 | 50.0 % | 1 | 1 |' in text
     assert '- 5 (g): NumberReplacer, `return x + 2` -> `return x + 3`; not equivalent' in text
     assert '- 2 (f): ReplaceBinaryOperator_Div_Mul, `return x / 1.0` -> `return x * 1.0`; x / 1 == x * 1' in text
 
@@ -66,7 +69,8 @@ def test_survivors_are_reset_for_a_rerun(tmp_path):
     tool = load_tool()
     session = tmp_path / 's.sqlite'
     make_session(session, [('a', 'f', 'core/NumberReplacer', 2, 'NORMAL', 'SURVIVED', ''),
-                           ('b', 'f', 'core/NumberReplacer', 2, 'NORMAL', 'KILLED', '')])
+                           ('b', 'f', 'core/NumberReplacer', 2, 'NORMAL', 'KILLED', ''),
+                           ('slow', 'f', 'core/NumberReplacer', 2, 'NORMAL', 'KILLED', '')])
     tool.reset_survivors(session)
     db = sqlite3.connect(session)
     assert db.execute('SELECT job_id FROM work_results').fetchall() == [('b',)]

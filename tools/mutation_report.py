@@ -62,6 +62,12 @@ EQUIVALENT = {
     ('metrics', 'summarize', 'NumberReplacer',
      "distances = np.asarray(entry['distances'], dtype=np.float64).reshape(-1)"):
         'numpy reads any negative size in reshape as the one unknown dimension: reshape(-2) == reshape(-1)',
+    ('metrics', 'summarize', 'NumberReplacer', 'np.concatenate(pooled_distances) if names else np.zeros(0))'):
+        'only reached with no class at all, where the IoUs are empty and _class_numbers returns before it '
+        'reads the distances',
+    ('cross_fpn', 'forward', 'ReplaceUnaryOperator_Delete_USub',
+     "fused[i] = fused[i] + F.interpolate(fused[i + 1], size=fused[i].shape[-2:], mode='nearest')"):
+        'the maps are 4-D (B, C, H, W): shape[2:] == shape[-2:]',
 }
 
 TIMEOUT_S = 120.0
@@ -102,10 +108,10 @@ exclude-operators = [{excludes}]
 
 
 def reset_survivors(session):
-    """Mark the survivors of a finished session as not run yet (for a rerun with new tests)."""
+    """Mark the survivors and the timed-out runs of a session as not run yet (for a rerun with new tests)."""
     db = sqlite3.connect(session)
     with db:
-        db.execute("DELETE FROM work_results WHERE lower(test_outcome) = 'survived'")
+        db.execute("DELETE FROM work_results WHERE lower(test_outcome) = 'survived' OR trim(output) = 'timeout'")
     db.close()
 
 
@@ -141,28 +147,31 @@ def _mutated_line(diff):
 
 
 def read_results(session, source_file, key):
-    """``{'killed', 'survived', 'skipped', 'total', 'survivors': [dict]}`` of a finished session."""
+    """``{'killed', 'survived', 'skipped', 'timeout', 'total', 'survivors': [dict]}`` of a finished session;
+    ``total`` counts the killed and the survivors only (timed-out runs are neither)."""
     lines = source_file.read_text().splitlines()
     db = sqlite3.connect(session)
     rows = db.execute('SELECT s.operator_name, s.definition_name, s.start_pos_row, r.worker_outcome, '
-                      'r.test_outcome, r.diff '
+                      'r.test_outcome, r.diff, r.output '
                       'FROM mutation_specs s JOIN work_results r ON s.job_id = r.job_id').fetchall()
     pending = db.execute('SELECT COUNT(*) FROM work_items w LEFT JOIN work_results r ON w.job_id = r.job_id '
                          'WHERE r.job_id IS NULL').fetchone()[0]
     db.close()
     if pending:
         raise RuntimeError(f'{key}: {pending} mutants have no result in {session}')
-    out = {'killed': 0, 'survived': 0, 'skipped': 0, 'survivors': []}
-    for operator, function, row, worker, test, diff in rows:
+    out = {'killed': 0, 'survived': 0, 'skipped': 0, 'timeout': 0, 'survivors': []}
+    for operator, function, row, worker, test, diff, output in rows:
         if worker.lower() == 'skipped':
             out['skipped'] += 1
+        elif (output or '').strip() == 'timeout':   # on a busy machine a slow run, not a failing test
+            out['timeout'] += 1
         elif (test or '').lower() == 'survived':
             out['survived'] += 1
             line, operator = lines[row - 1].strip(), operator.replace('core/', '')
             out['survivors'].append({'line': row, 'function': function, 'operator': operator, 'source': line,
                                      'mutant': _mutated_line(diff),
                                      'equivalent': EQUIVALENT.get((key, function, operator, line))})
-        else:   # killed, incompetent (the mutant broke the run) and timeouts all fail the tests
+        else:   # killed or incompetent (the mutant broke the run): a test failed
             out['killed'] += 1
     out['total'] = out['killed'] + out['survived']
     out['survivors'].sort(key=lambda s: (s['line'], s['operator']))
@@ -173,20 +182,22 @@ def render(results, command, commit):
     """The docs section: ``commit`` says which code and tests the mutants ran against."""
     lines = [f'{DATE}, {cpu_model()}, {commit}, cosmic-ray '
              f'{_version("cosmic-ray")}, numpy {_version("numpy")}. Command: `{command}`.', '',
-             '| module | fast tests | mutants | killed | survived | score | survivors not equivalent |',
-             '|---|---|---|---|---|---|---|']
+             '| module | fast tests | mutants | killed | survived | score | survivors not equivalent | timed out |',
+             '|---|---|---|---|---|---|---|---|']
     total_killed = total = 0
     for key, res in results.items():
         module_path, test_files = MODULES[key]
         real = sum(1 for s in res['survivors'] if not s['equivalent'])
         score = 100.0 * res['killed'] / res['total'] if res['total'] else float('nan')
         lines.append(f"| {module_path} | {', '.join(test_files)} | {res['total']} | {res['killed']} | "
-                     f"{res['survived']} | {score:.1f} % | {real} |")
+                     f"{res['survived']} | {score:.1f} % | {real} | {res['timeout']} |")
         total_killed, total = total_killed + res['killed'], total + res['total']
     if total:
         lines.append(f'| all | | {total} | {total_killed} | {total - total_killed} | '
-                     f'{100.0 * total_killed / total:.1f} % | |')
-    lines += ['', 'Mutants skipped by the operator filter (one replacement per operator) are not counted. '
+                     f'{100.0 * total_killed / total:.1f} % | | |')
+    lines += ['', 'Score = killed / (killed + survived). Not counted: mutants skipped by the operator filter '
+              f'(one replacement per operator) and runs past the {TIMEOUT_S:.0f} s timeout (left unjudged: on a '
+              'busy machine a run can be slow without any test failing). '
               'Survivors (line (function): operator, original -> mutant; why it is equivalent, or "not equivalent"):']
     for key, res in results.items():
         lines += ['', f'{MODULES[key][0]}:']
@@ -217,8 +228,8 @@ def main(argv=None):
                         help='work in this folder and keep it, instead of a temporary one; a session found '
                              'there is resumed (its finished mutants are not run again)')
     parser.add_argument('--rerun_survivors', action='store_true',
-                        help='with --keep: copy the current tests/ into DIR and run the survivors of its sessions '
-                             'again (the mutated code stays that of the first run)')
+                        help='with --keep: copy the current tests/ into DIR and run the survivors and timed-out '
+                             'mutants of its sessions again (the mutated code stays that of the first run)')
     args = parser.parse_args(argv)
     if shutil.which('cosmic-ray') is None and not (Path(sys.executable).parent / 'cosmic-ray').exists():
         parser.error('cosmic-ray is not installed: pip install cosmic-ray')
@@ -233,15 +244,16 @@ def main(argv=None):
             work.mkdir(parents=True, exist_ok=True)
             copy_repo(work)
             origin.write_text(f'commit {_commit()}')
-        commit = origin.read_text()
         if args.rerun_survivors:   # the code stays that of the first run; the tests are today's
             for rel in repo_files():
                 if rel.startswith('tests/'):
                     (work / rel).parent.mkdir(parents=True, exist_ok=True)
                     shutil.copy2(ROOT / rel, work / rel)
-            commit += f'; survivors rerun with the tests of commit {_commit()}'
-            command += f' --keep DIR --rerun_survivors'
+            origin.write_text(origin.read_text() + f'; survivors rerun with the tests of commit {_commit()}')
+        if args.keep is not None:
+            command += ' --keep DIR' + (' --rerun_survivors' if args.rerun_survivors else '')
         results = {key: run_module(key, work, sys.stderr, args.rerun_survivors) for key in args.modules}
+        commit = origin.read_text()
     publish(SECTION, render(results, command, commit), write=not args.no_write, bench_file=TESTING_FILE)
     return results
 
