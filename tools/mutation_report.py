@@ -65,6 +65,9 @@ EQUIVALENT = {
     ('metrics', 'summarize', 'NumberReplacer', 'np.concatenate(pooled_distances) if names else np.zeros(0))'):
         'only reached with no class at all, where the IoUs are empty and _class_numbers returns before it '
         'reads the distances',
+    ('metrics', 'format_table', 'NumberReplacer', "lines.append('-' * len(lines[0]))"):
+        'every line of the table is as wide as the header (fixed column widths), so a rule as long as '
+        'lines[1] or lines[-1] is as long as one of lines[0]; only a frame count of 11 digits would differ',
     ('cross_fpn', 'forward', 'ReplaceUnaryOperator_Delete_USub',
      "fused[i] = fused[i] + F.interpolate(fused[i + 1], size=fused[i].shape[-2:], mode='nearest')"):
         'the maps are 4-D (B, C, H, W): shape[2:] == shape[-2:]',
