@@ -1,18 +1,9 @@
 """tools/mutation_report.py reads a cosmic-ray session and tabulates it (cosmic-ray itself is not needed)."""
-import importlib.util
 import sqlite3
 
 import pytest
 
-from pcdet_sot.config import ROOT_DIR
-
-
-def load_tool():
-    spec = importlib.util.spec_from_file_location('pcdet_sot_tools_mutation_report',
-                                                  ROOT_DIR / 'tools' / 'mutation_report.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tool_utils import load_tool
 
 
 def make_session(path, rows):
@@ -35,7 +26,7 @@ def make_session(path, rows):
 
 
 def test_score_survivors_and_equivalents(tmp_path):
-    tool = load_tool()
+    tool = load_tool('mutation_report')
     source = tmp_path / 'mod.py'
     source.write_text('def f(x):\n    return x / 1.0\n\ndef g(x):\n    return x + 2\n')
     session = tmp_path / 's.sqlite'
@@ -66,7 +57,7 @@ def test_score_survivors_and_equivalents(tmp_path):
 
 
 def test_survivors_are_reset_for_a_rerun(tmp_path):
-    tool = load_tool()
+    tool = load_tool('mutation_report')
     session = tmp_path / 's.sqlite'
     make_session(session, [('a', 'f', 'core/NumberReplacer', 2, 'NORMAL', 'SURVIVED', ''),
                            ('b', 'f', 'core/NumberReplacer', 2, 'NORMAL', 'KILLED', ''),
@@ -79,7 +70,7 @@ def test_survivors_are_reset_for_a_rerun(tmp_path):
 
 def test_operator_filter_keeps_one_replacement_per_operator():
     import re
-    tool = load_tool()
+    tool = load_tool('mutation_report')
     excluded = re.compile('|'.join(f'(?:{e})' for e in tool.EXCLUDE_OPERATORS))
     kept = ['core/ReplaceBinaryOperator_Add_Sub', 'core/ReplaceBinaryOperator_Mul_Div',
             'core/ReplaceComparisonOperator_Lt_LtE', 'core/ReplaceComparisonOperator_Eq_NotEq',

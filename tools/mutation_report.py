@@ -1,8 +1,8 @@
 """Mutation score of the fast tests on the core modules, written to docs/testing.md.
 
     pip install cosmic-ray                      # a developer tool: not in setup.py, not in CI
-    nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py            # every module
-    nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py --modules metrics crop --no-write
+    nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py --write    # every module
+    nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py --modules metrics crop
 
 Each module of :data:`MODULES` is mutated by cosmic-ray (its ``local`` distributor: one
 mutant at a time, each a fresh ``pytest -x`` of that module's fast test files) in a copy of
@@ -15,7 +15,7 @@ A killed mutant makes at least one test fail (or time out); a survivor passes ev
 Survivors that :data:`EQUIVALENT` names (by module, operator and source line) are listed
 with the reason why no test can tell them from the original; any other survivor is a gap
 in the tests. The section (date, machine, commit, command, per-module score, survivors) is
-written to docs/testing.md with ``--write`` (the default) and printed in any case.
+printed, and written to docs/testing.md with ``--write`` (as the bench tools do).
 """
 import argparse
 import os
@@ -226,7 +226,8 @@ def _commit():
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--modules', nargs='+', choices=list(MODULES), default=list(MODULES))
-    parser.add_argument('--no-write', action='store_true', help='print only, leave docs/testing.md alone')
+    parser.add_argument('--write', action='store_true', help='also write the section into docs/testing.md '
+                                                            '(default: print it only)')
     parser.add_argument('--keep', type=Path, default=None,
                         help='work in this folder and keep it, instead of a temporary one; a session found '
                              'there is resumed (its finished mutants are not run again)')
@@ -236,7 +237,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if shutil.which('cosmic-ray') is None and not (Path(sys.executable).parent / 'cosmic-ray').exists():
         parser.error('cosmic-ray is not installed: pip install cosmic-ray')
-    command = 'nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py' + (
+    command = 'nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py --write' + (
         ' --modules ' + ' '.join(args.modules) if args.modules != list(MODULES) else '')
     if args.rerun_survivors and args.keep is None:
         parser.error('--rerun_survivors needs --keep DIR (the folder of an earlier run)')
@@ -257,7 +258,7 @@ def main(argv=None):
             command += ' --keep DIR' + (' --rerun_survivors' if args.rerun_survivors else '')
         results = {key: run_module(key, work, sys.stderr, args.rerun_survivors) for key in args.modules}
         commit = origin.read_text()
-    publish(SECTION, render(results, command, commit), write=not args.no_write, bench_file=TESTING_FILE)
+    publish(SECTION, render(results, command, commit), write=args.write, bench_file=TESTING_FILE)
     return results
 
 
