@@ -50,8 +50,9 @@ def test_shipped_checkpoint_scores_on_a_fixed_subset(data_root, category):
     tracklets = test_set.tracklets[:NUM_TRACKLETS]
     assert [len(t) for t in tracklets] == [NUM_FRAMES] * NUM_TRACKLETS
     model = build_model(cfg, ckpt)
-    _, summary, _ = evaluator.evaluate(tracker_factory(cfg, model, test_set), test_set.frame_dataset, tracklets,
-                                       class_names=[category], batch_size=2, show_pbar=False)
+    make_tracker = tracker_factory(cfg, model, test_set.processor)
+    _, summary, _ = evaluator.evaluate(make_tracker, test_set.frame_dataset, tracklets, class_names=[category],
+                                       batch_size=2, show_pbar=False)
     got = summary['classes'][category]
     success, precision, frames = REFERENCE[category]
     assert got['frames'] == frames
