@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES, OnlineTracker, track_batch
-from tracker_doubles import CentroidNet, car_box, car_scan, make_processor
+from stand_in_net import CentroidNet, car_box, car_scan, toy_processor
 
 
 @pytest.fixture(scope='module')
 def processor():
-    return make_processor()
+    return toy_processor()
 
 
 def held_crops(tracker):

@@ -2,11 +2,12 @@ import numpy as np
 import pytest
 
 from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES, OnlineTracker, track_batch
-from tracker_doubles import SIZE, CentroidNet, car_box, car_scan, make_processor
+from stand_in_net import SIZE, CentroidNet, car_box, car_scan, toy_processor
+
 
 @pytest.fixture(scope='module')
 def processor():
-    return make_processor()
+    return toy_processor()
 
 
 def test_follows_the_object_and_keeps_the_first_size(processor):
@@ -24,7 +25,21 @@ def test_follows_the_object_and_keeps_the_first_size(processor):
     assert net.calls == 5
 
 
-def test_fallbacks_keep_the_previouscar_box(processor):
+def test_the_box_takes_the_network_heading(processor):
+    """The stand-in network turns the reference heading by 0.1 rad per scan: the tracker's box
+    takes that heading (and searches with it next time), a fallback frame keeps the last one."""
+    net = CentroidNet(turn=0.1)
+    tracker = OnlineTracker(net, processor, 'first')
+    start = np.array([10.0, 5.0, -0.8])
+    tracker.init(car_scan(start), car_box(start, heading=0.3))
+    for k in range(1, 4):
+        box = tracker.track(car_scan(start, seed=k))
+        assert tracker.last_status == 'ok' and box[6] == pytest.approx(0.3 + 0.1 * k)
+    box = tracker.track(car_scan(start + [10.0, 0, 0]))
+    assert tracker.last_status == 'empty_search' and box[6] == pytest.approx(0.6)
+
+
+def test_fallbacks_keep_the_previous_box(processor):
     net = CentroidNet()
     tracker = OnlineTracker(net, processor, 'first')
     start = np.array([0.0, 0.0, -0.8])

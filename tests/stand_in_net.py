@@ -1,5 +1,5 @@
-"""Test doubles of the online tracker tests: a centroid network, a car-sized scan, its box and
-the processor of the KITTI Car dataset config over a toy world."""
+"""A stand-in for a tracker network in the tracking tests, the processor it runs with, and a
+car-sized scan with its box."""
 import numpy as np
 import torch
 from easydict import EasyDict
@@ -12,12 +12,13 @@ SIZE = np.array([4.0, 1.8, 1.5])
 
 class CentroidNet(torch.nn.Module):
     """Test double of a tracker network: the box centre is the mean of the search points
-    (search frame), with a wrong size on purpose; records the template sizes it saw."""
+    (search frame), with a wrong size on purpose, and the heading is the reference heading
+    (``search_heading``) turned by ``turn``; records the template sizes it saw."""
 
-    def __init__(self, foreground=True):
+    def __init__(self, foreground=True, turn=0.0):
         super().__init__()
         self.dummy = torch.nn.Parameter(torch.zeros(1))
-        self.foreground = foreground
+        self.foreground, self.turn = foreground, float(turn)
         self.calls, self.template_points = 0, []
 
     def forward(self, batch_dict):
@@ -35,13 +36,15 @@ class CentroidNet(torch.nn.Module):
         self.template_points.append(t_cnt.tolist())
         centre = s_sum[:, :3] / s_cnt[:, None]
         b = batch_dict['batch_size']
-        batch_dict['pred_boxes'] = torch.cat([centre, torch.ones(b, 3), batch_dict['search_heading'][:, None]], 1)
+        heading = batch_dict['search_heading'][:, None] + self.turn
+        batch_dict['pred_boxes'] = torch.cat([centre, torch.ones(b, 3), heading], 1)
         batch_dict['pred_scores'] = torch.ones(b)
         batch_dict['has_foreground'] = torch.full((b,), self.foreground)
         return batch_dict
 
 
-def make_processor():
+def toy_processor():
+    """The test-time pair processor of the KITTI Car data config."""
     cfg = cfg_from_yaml_file('cfgs/dataset_configs/kitti_tracking_car.yaml')
     cfg.DATA_PROCESSOR.MAX_NUMBER_OF_VOXELS = EasyDict(train=2048, test=2048)
     return build_processor(cfg)
