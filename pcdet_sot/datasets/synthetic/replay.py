@@ -33,7 +33,7 @@ from .replay_scenery import replay_scenery
 from .scene import FRAME_DT, FrameInput
 from .sensor import Lidar, LidarSpec
 from .shapes import KITTI_SHAPES, SHAPE_MIN_SIZE, object_template, place_templates
-from .stamp import GENERATOR_VERSION, stamp_contents
+from .stamp import GENERATOR_VERSION, read_stamp, stamp_contents
 
 # Bump whenever a change alters what a (source folder, seed) pair renders to.
 REPLAY_VERSION = 1
@@ -269,10 +269,7 @@ def stale_replay_sequences(root, sequences, seed=0, lidar_spec=None):
             stale[seq] = 'absent' if not label_file.exists() else (
                 f'{label_file} has no replay stamp {path} (an older replay, or its writing was interrupted)')
             continue
-        try:
-            have = json.loads(path.read_text())
-        except json.JSONDecodeError as err:
-            raise ValueError(f'{path}: not a JSON stamp ({err})') from err
+        have = read_stamp(path)
         want = replay_stamp_contents(seed, have.get('num_frames'), spec, _sha256(label_file))
         diff = [k for k in want if have.get(k) != want[k]]
         if diff:

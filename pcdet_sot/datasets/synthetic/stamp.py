@@ -36,6 +36,14 @@ def stamp_contents(seed, num_frames, lidar_spec):
             'lidar_spec': spec}
 
 
+def read_stamp(path):
+    """The dict of a stamp file; a file that is not JSON is an error naming it."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f'{path}: not a JSON stamp ({err})') from err
+
+
 def write_stamp(root, seq, seed, num_frames, lidar_spec):
     path = stamp_path(root, seq)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -71,10 +79,7 @@ def stale_sequences(root, sequences, num_frames=100, seed=0, lidar_spec=None):
                           f'{label_file} has no stamp {path} (made before generator '
                           f'version {GENERATOR_VERSION}, or its writing was interrupted)')
             continue
-        try:
-            have = json.loads(path.read_text())
-        except json.JSONDecodeError as err:
-            raise ValueError(f'{path}: not a JSON stamp ({err})') from err
+        have = read_stamp(path)
         diff = [f'{key} {have.get(key)!r} (wanted {want[key]!r})' for key in want if have.get(key) != want[key]]
         if diff:
             stale[seq] = f'{path}: ' + ', '.join(d if not d.startswith('lidar_spec') else 'another lidar_spec'
