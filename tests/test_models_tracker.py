@@ -5,14 +5,14 @@ import logging
 import pytest
 import torch
 
-from pcdet_sot.config import cfg_from_list, cfg_from_yaml_file
+from pcdet_sot.config import ConfigError, cfg_from_list, cfg_from_yaml_file
 from pcdet_sot.datasets.processor.pillarize import data_info_from_config
 from pcdet_sot.models import build_network
 from pcdet_sot.models.backbones_2d import PVTv2Siamese
 from pcdet_sot.models.model_utils.dummy_inputs import random_pair_batch
 from pcdet_sot.models.trackers import SMAT, PillarTrack, Tracker3DTemplate
 from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
-from pcdet_sot.registry import RegistryError, get_module
+from pcdet_sot.registry import get_module
 from pcdet_sot.utils.checkpoint import checkpoint_state, save_checkpoint
 
 SMALL = 'cfgs/synthetic_models/pillartrack_small_car.yaml'
@@ -58,7 +58,7 @@ def test_model_info_passed_between_modules():
     assert model.module_list == [model.vfe, model.map_to_bev, model.backbone_2d, model.neck, model.head]
     with pytest.raises(ValueError, match='NUM_BEV_FEATURES=64 but the VFE outputs 32'):
         build(small_cfg('MODEL.MAP_TO_BEV.NUM_BEV_FEATURES', '64'))
-    with pytest.raises(RegistryError, match='PyramidPillarVFE'):
+    with pytest.raises(ConfigError, match="unknown VFE 'PyramidVFE'.*PyramidPillarVFE"):  # refused with the config
         build(small_cfg('MODEL.VFE.NAME', 'PyramidVFE'))
     with pytest.raises(KeyError, match='grid_size'):
         build_network(cfg.MODEL, {'point_cloud_range': [0] * 6, 'voxel_size': [1, 1, 1], 'num_point_features': 4})

@@ -1,7 +1,7 @@
 """Reliability figures for docs/reliability.md: the fault inventory, kill -9 during training,
 tracker memory over a long run. Each part writes its own section (date, machine, command).
 
-    python tools/bench_reliability.py                  # all three parts
+    python tools/bench_reliability.py --write          # all three parts (print only without --write)
     python tools/bench_reliability.py --parts faults   # faults | kill | memory
 
 * **faults**: runs ``pytest tests/test_faults_*.py`` and counts the cases by area (the file
@@ -27,13 +27,13 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[:0] = [str(ROOT), str(ROOT / 'tests')]  # this checkout's pcdet_sot; tests/ for the tiny data
+sys.path[:0] = [str(ROOT), str(ROOT / 'tests'), str(ROOT / 'tools')]  # this checkout's pcdet_sot; tests/ for the tiny data
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from pcdet_sot.utils.bench_report import DATE, add_no_write_flag, cpu_model, publish  # noqa: E402
+from bench_report import DATE, add_write_flag, cpu_model, publish  # noqa: E402
 
 REPORT = ROOT / 'docs' / 'reliability.md'
 PARTS = ('faults', 'kill', 'memory')
@@ -196,7 +196,7 @@ def main(argv=None):
     parser.add_argument('--kills', type=int, default=5, help='killed and resumed trainings')
     parser.add_argument('--seed', type=int, default=0, help='of the kill points')
     parser.add_argument('--scans', type=int, default=3000, help='scans of the memory run')
-    add_no_write_flag(parser)
+    add_write_flag(parser)
     args = parser.parse_args(argv)
     command = 'python tools/bench_reliability.py ' + ' '.join(argv if argv is not None else sys.argv[1:])
     command = command.strip()
@@ -204,11 +204,11 @@ def main(argv=None):
     if 'faults' in args.parts:
         files, rows = fault_rows()
         failed = sum(r['result'] == 'failed' for r in rows)
-        publish('## Fault inventory', faults_section(files, rows, command), not args.no_write, REPORT)
+        publish('## Fault inventory', faults_section(files, rows, command), args.write, REPORT)
     if 'kill' in args.parts:
-        publish('## kill -9 during training', kill_section(args.kills, args.seed, command), not args.no_write, REPORT)
+        publish('## kill -9 during training', kill_section(args.kills, args.seed, command), args.write, REPORT)
     if 'memory' in args.parts:
-        publish('## Tracker memory over a long run', memory_section(args.scans, command), not args.no_write, REPORT)
+        publish('## Tracker memory over a long run', memory_section(args.scans, command), args.write, REPORT)
     return failed
 
 
