@@ -28,6 +28,7 @@ def child_of(tmp_path, text, base=CAR):
                                                  ('TEST:', 'MOTON_MODEL', 'MOTION_MODEL'),
                                                  ('DATA_CONFIG:\n  DATA_PROCESSOR:', 'VOXEL_SIZES', 'VOXEL_SIZE'),
                                                  ('OPTIMIZATION:', 'LR_DECAI', 'LR_DECAY')])
+@pytest.mark.fault('error')
 def test_misspelled_key_names_file_key_and_closest(tmp_path, section, key, valid):
     """Bad input: a misspelled key in a model config file (MODEL.HEAD.NUM_PROPOSAL, TEST.MOTON_MODEL, ...).
     Expected: ConfigError naming the file, the dotted key and the closest valid key (today:
@@ -39,6 +40,7 @@ def test_misspelled_key_names_file_key_and_closest(tmp_path, section, key, valid
         cfg_from_yaml_file(f)
 
 
+@pytest.mark.fault('error')
 def test_key_in_a_base_file_names_that_file(tmp_path):
     """Bad input: a misspelled key in a base file two layers down (a MODEL section fragment).
     Expected: the error names the base file, not the config the user passed."""
@@ -50,6 +52,7 @@ def test_key_in_a_base_file_names_that_file(tmp_path):
 
 @pytest.mark.parametrize('value, got', [('16.7', r'16\.7 \(float\)'), ('sixteen', r"'sixteen' \(str\)"),
                                         ('true', r'True \(bool\)'), ('[16]', r'\[16\] \(list\)')])
+@pytest.mark.fault('error')
 def test_wrong_type_names_key_and_expected_type(tmp_path, value, got):
     """Bad input: NUM_PROPOSALS 16.7, 'sixteen', true or [16] in a YAML file.
     Expected: ConfigError naming the key and "expected an int" (today: 16.7 becomes 16, 'sixteen'
@@ -59,6 +62,7 @@ def test_wrong_type_names_key_and_expected_type(tmp_path, value, got):
         cfg_from_yaml_file(f)
 
 
+@pytest.mark.fault('error')
 def test_yaml_exponent_without_dot_gets_a_hint(tmp_path):
     """Bad input: LR: 1e-4 (YAML 1.1 reads it as the string '1e-4').
     Expected: ConfigError saying a float was expected and how to write it."""
@@ -67,6 +71,7 @@ def test_yaml_exponent_without_dot_gets_a_hint(tmp_path):
         cfg_from_yaml_file(f)
 
 
+@pytest.mark.fault('error')
 def test_duplicate_yaml_key_is_an_error(tmp_path):
     """Bad input: NUM_PROPOSALS given twice in one HEAD mapping (lines 4 and 5).
     Expected: ConfigError naming the file, line 5, the key and the first line (today: the last wins)."""
@@ -75,6 +80,7 @@ def test_duplicate_yaml_key_is_an_error(tmp_path):
         cfg_from_yaml_file(f)
 
 
+@pytest.mark.fault('error')
 def test_set_values_are_checked_against_the_declared_type():
     """Bad input: --set TEST.ONNX_FILE 3 (the shipped value is null, so the old value gives no
     type) and --set MODEL.VFE.NAME NoSuchVFE. Expected: ConfigError naming the key, --set, and the
@@ -88,6 +94,7 @@ def test_set_values_are_checked_against_the_declared_type():
         cfg_from_list(['MODEL.VFE.NAME', 'NoSuchVFE'], cfg)
 
 
+@pytest.mark.fault('fallback')
 def test_a_key_of_the_replaced_module_is_logged_as_ignored(caplog):
     """Input: --set MODEL.VFE.NAME PillarVFE on a PyramidPillarVFE config (BITS stays).
     Expected: no error (BITS is a real key, of PyramidPillarVFE), a warning that PillarVFE ignores it."""

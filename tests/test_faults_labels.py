@@ -43,6 +43,7 @@ def read(root):
     return read_tracking_labels(root / 'label_02' / '0000.txt', read_calib(root / 'calib' / '0000.txt'))
 
 
+@pytest.mark.fault('error')
 @pytest.mark.parametrize('value', ['nan', 'NaN', 'inf', '-inf'])
 @pytest.mark.parametrize('column', ['x', 'ry'])
 def test_non_finite_label_values_name_file_and_line(tmp_path, value, column):
@@ -54,6 +55,7 @@ def test_non_finite_label_values_name_file_and_line(tmp_path, value, column):
         read(root)
 
 
+@pytest.mark.fault('error')
 @pytest.mark.parametrize('size', [dict(h=0.0), dict(w=-1.6), dict(length=0)])
 def test_non_positive_sizes_name_file_and_line(tmp_path, size):
     """Bad input: a Car box with a zero or negative height, width or length in line 2.
@@ -66,6 +68,7 @@ def test_non_positive_sizes_name_file_and_line(tmp_path, size):
     assert [lb.frame for lb in read(root)] == [0, 1]
 
 
+@pytest.mark.fault('error')
 def test_non_utf8_bytes_name_file_and_line(tmp_path):
     """Bad input: a Latin-1 byte (0xe9) in line 2 of a label file and in line 5 of a calibration.
     Expected: KittiFormatError naming the file, the line and the byte (today: a bare
@@ -83,6 +86,7 @@ def test_non_utf8_bytes_name_file_and_line(tmp_path):
         read_calib(calib)
 
 
+@pytest.mark.fault('error')
 def test_nan_in_the_calibration_names_the_key(tmp_path):
     """Bad input: one NaN among the Tr_velo_cam values (line 6 of the calibration).
     Expected: KittiFormatError naming the file, line 6 and the key (today: NaN boxes, then
@@ -107,6 +111,7 @@ def test_dontcare_placeholders_keep_reading(tmp_path):
     assert np.isfinite(np.stack([lb.box_lidar for lb in labels])).all()
 
 
+@pytest.mark.fault('error')
 def test_evaluation_of_a_split_without_scans_is_an_error(tmp_path):
     """Bad input: a test split whose labels are there but whose velodyne folder is empty.
     Expected: evaluate raises naming the split and the data path (today: a table of numbers
@@ -122,6 +127,7 @@ def test_evaluation_of_a_split_without_scans_is_an_error(tmp_path):
     assert [r['num_points'] for r in records] == [0, 0, 500, 0]
 
 
+@pytest.mark.fault('error')
 def test_empty_training_set_names_split_and_path(tmp_path):
     """Bad input: training Pedestrians on a split that has only Cars.
     Expected: a ValueError naming the category, the split and the path (today: a run with no

@@ -40,6 +40,7 @@ def set_version(data_dir, seq, version):
     path.write_text(json.dumps(stamp))
 
 
+@pytest.mark.fault('error')
 def test_test_tool_refuses_an_older_generator_version(tiny, tmp_path):
     """Bad input: tools/test.py on a test split (sequence 2) stamped by generator version 1.
     Expected: StaleDataError naming the sequence, the stamp and both versions (today: numbers on
@@ -54,6 +55,7 @@ def test_test_tool_refuses_an_older_generator_version(tiny, tmp_path):
     assert 'previous' in test_tool.main(argv)
 
 
+@pytest.mark.fault('error')
 def test_train_tool_refuses_a_sequence_without_stamp(tiny, tmp_path):
     """Bad input: tools/train.py on a training split where sequence 1 has labels but no stamp
     (made before stamps, or an interrupted write). Expected: StaleDataError naming 0001 and the
@@ -91,6 +93,7 @@ def test_a_new_stamp_kind_plugs_in(tiny, monkeypatch):
         build_dataloader(cfg.DATA_CONFIG, batch_size=1, dist=False, training=True)
 
 
+@pytest.mark.fault('error')
 def test_the_kitti_replay_stamps_are_checked(tiny):
     """Bad input: a KITTI replay folder (stamps in ``DATA_PATH/replay/``) whose label file of
     sequence 1 was edited after its scans were rendered, then one stamped by replay version 0.

@@ -27,6 +27,7 @@ def held_crops(tracker):
     return sum(count(v) for k, v in vars(tracker).items() if k not in skip)
 
 
+@pytest.mark.fault('fallback')
 def test_kept_crops_stay_constant_over_3000_scans(processor):
     """Bad input: an endless run (3000 scans of an object that is always seen).
     Expected: every template mode holds a constant number of crops: the first and the one latest
@@ -50,6 +51,7 @@ def test_kept_crops_stay_constant_over_3000_scans(processor):
     assert all(t.last_status == 'ok' for t in trackers)
 
 
+@pytest.mark.fault('error')
 def test_max_templates_is_checked(processor):
     """Bad input: ``max_templates`` 1 or a float. Expected: a ValueError naming TEST.MAX_TEMPLATES."""
     for bad in (1, 3.5):
@@ -62,6 +64,7 @@ def _state(tracker):
             tracker.template_points().copy(), tracker.last_status, tracker.motion.velocity.copy())
 
 
+@pytest.mark.fault('error')
 @pytest.mark.parametrize('bad', ['negative_size', 'five_columns'])
 def test_failed_init_leaves_the_tracker_as_it_was(processor, bad):
     """Bad input: ``init`` with a box of negative size, or a scan with 5 columns.
@@ -95,6 +98,7 @@ def test_failed_init_leaves_the_tracker_as_it_was(processor, bad):
     np.testing.assert_array_equal(used.track(nxt), twin.track(nxt))
 
 
+@pytest.mark.fault('error')
 @pytest.mark.parametrize('columns', [3, 5])
 def test_wrong_column_count_names_the_expected_columns(processor, columns):
     """Bad input: scans with 3 or 5 columns for a config with NUM_POINT_FEATURES 4.
@@ -118,6 +122,7 @@ def test_wrong_column_count_names_the_expected_columns(processor, columns):
     assert tracker.template_key() == other.template_key() == (0,)
 
 
+@pytest.mark.fault('fallback')
 @pytest.mark.parametrize('column', [0, 1, 2, 3])
 def test_non_finite_values_are_dropped_and_counted_in_every_column(processor, column, caplog):
     """Bad input: NaN in 7 rows and +inf / -inf in 5 rows of one column (x, y, z or intensity),
