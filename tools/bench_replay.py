@@ -34,6 +34,7 @@ from pcdet_sot.datasets.kitti import KittiTrackingDataset  # noqa: E402
 from pcdet_sot.datasets.synthetic.replay import stale_replay_sequences  # noqa: E402
 from pcdet_sot.tracking.bev_plot import plot_tracklet_bev  # noqa: E402
 from pcdet_sot.tracking.bootstrap import bootstrap_interval, paired_difference  # noqa: E402
+from pcdet_sot.tracking.evaluator import fallback_counts  # noqa: E402
 from pcdet_sot.tracking.metrics import precision_auc, success_auc  # noqa: E402
 from bench_report import add_write_flag, footer, publish  # noqa: E402
 from tool_utils import run_main  # noqa: E402
@@ -110,9 +111,15 @@ def _fmt(x, ci):
 
 def _row(label, recs):
     ci = bootstrap_interval(recs)
-    tracklets = len({r['tracklet'] for r in recs})
     s, p = success_auc([r['iou'] for r in recs]), precision_auc([r['distance'] for r in recs])
-    return f'| {label} | {tracklets} | {len(recs)} | {_fmt(s, ci["success"])} | {_fmt(p, ci["precision"])} |', s
+    return f'| {label} | {ci["tracklets"]} | {len(recs)} | {_fmt(s, ci["success"])} | {_fmt(p, ci["precision"])} |'
+
+
+def _by_tracklet(records):
+    out = {}
+    for r in records:
+        out.setdefault(r['tracklet'], []).append(r)
+    return out
 
 
 def _diff_row(label, a, b):
@@ -126,13 +133,8 @@ def _diff_row(label, a, b):
 def worst_plots(category, records, ds, count=2):
     """BEV figures of the ``count`` worst PillarTrack tracklets (>= 20 frames), with the
     constant-velocity baseline beside it."""
-    pt, cv = records[('PillarTrack', 'paper')], records[('constant_velocity baseline', 'paper')]
-    by_t = {}
-    for r in pt:
-        by_t.setdefault(r['tracklet'], []).append(r)
-    cv_t = {}
-    for r in cv:
-        cv_t.setdefault(r['tracklet'], []).append(r)
+    by_t = _by_tracklet(records[('PillarTrack', 'paper')])
+    cv_t = _by_tracklet(records[('constant_velocity baseline', 'paper')])
     scored = sorted((success_auc([r['iou'] for r in rs]), t) for t, rs in by_t.items() if len(rs) >= 20)
     paths = []
     for score, t in scored[:count]:
@@ -156,10 +158,10 @@ def class_section(c, records):
              'Precision [95% CI] |', '|---|---|---|---|---|']
     for (name, proto), recs in records.items():
         label = name + ('' if proto == 'paper' else ', constant_velocity motion model (extra row)')
-        lines.append(_row(f'**{label}**' if (name, proto) == ('PillarTrack', 'paper') else label, recs)[0])
+        lines.append(_row(f'**{label}**' if (name, proto) == ('PillarTrack', 'paper') else label, recs))
     for key in (('PillarTrack', 'paper'), ('constant_velocity baseline', 'paper')):
         lines.append(_row(f'{key[0]}, first-box-point filter (extra row)',
-                          [r for r in records[key] if r['tracklet'] in visible])[0])
+                          [r for r in records[key] if r['tracklet'] in visible]))
     for name in ('PillarTrack', 'SMAT'):
         s, p = PAPER[(category, name)]
         lines.append(f'| the paper: {name} on real KITTI scans | | | {s} | {p} |')
@@ -168,11 +170,11 @@ def class_section(c, records):
     pt = records[('PillarTrack', 'paper')]
     row, lo = _diff_row('PillarTrack - constant velocity baseline', pt, records[('constant_velocity baseline', 'paper')])
     lines.append(row)
+    pt_success, paper_success = success_auc([r['iou'] for r in pt]), PAPER[(category, 'PillarTrack')][0]
     goals = [('PillarTrack beats the constant-velocity baseline by a lower 95% bound above +5 Success',
               lo > 5.0, f'lower bound {lo:+.1f}'),
-             (f"PillarTrack reaches the paper's KITTI Success ({PAPER[(category, 'PillarTrack')][0]})",
-              success_auc([r['iou'] for r in pt]) >= PAPER[(category, 'PillarTrack')][0],
-              f"{success_auc([r['iou'] for r in pt]):.1f}")]
+             (f"PillarTrack reaches the paper's KITTI Success ({paper_success})", pt_success >= paper_success,
+              f"{pt_success:.1f}")]
     lines.append(_diff_row('PillarTrack - SMAT', pt, records[('SMAT', 'paper')])[0])
     if ('PillarTrack, PFE', 'paper') in records:
         pfe = records[('PillarTrack, PFE', 'paper')]
@@ -184,9 +186,7 @@ def class_section(c, records):
     if plots:
         lines += ['', 'The worst PillarTrack tracklets (at least 20 frames), paper protocol:']
         for path, score, n, rs in plots:
-            status = {}
-            for r in rs:
-                status[r['status']] = status.get(r['status'], 0) + 1
+            status = fallback_counts(rs)
             first_bad = next((r['frame_index'] for r in rs if r['iou'] < 0.1 and r['frame_index'] > 0), None)
             lines.append(f"- `{path.relative_to(REPO)}`: Success {score:.1f} over {n} frames, "
                          f"{counts.get(rs[0]['tracklet'], 0)} points in the first box, first frame with "
