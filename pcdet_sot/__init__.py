@@ -1,5 +1,8 @@
 """pcdet_sot: OpenPCDet-style LiDAR 3D single-object tracking (PillarTrack, SMAT)."""
+from .utils.threads import set_default_wait_policy
 from .version import __version__
+
+set_default_wait_policy()  # before torch loads OpenMP (pcdet_sot/utils/threads.py)
 
 __all__ = ['__version__', 'build_tracker']
 

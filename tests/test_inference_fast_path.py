@@ -268,10 +268,10 @@ def test_template_cache_is_exact_and_skips_the_template_branch(real_frame, netwo
     hook = model.backbone_2d.register_forward_hook(lambda m, i, o: calls.append(o['spatial_features'].shape[0]))
     try:
         cached, tracker, new_templates = _tracker_run(model, processor, points, box, mode, FastPathOptions())
-        with_cache = len(calls)
+        with_cache = sum(calls)  # maps through the backbone (one stacked call per step: STACK_BRANCHES)
         calls.clear()
         plain, _, _ = _tracker_run(model, processor, points, box, mode, FastPathOptions(cache_template=False))
-        without = len(calls)
+        without = sum(calls)
     finally:
         hook.remove()
     np.testing.assert_array_equal(cached, plain)

@@ -25,6 +25,7 @@ import argparse
 import json
 from pathlib import Path
 
+import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads, pcdet_sot/utils/threads.py)
 import torch
 
 from pcdet_sot.config import ROOT_DIR, cfg_from_list, cfg_from_yaml_file

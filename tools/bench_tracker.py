@@ -39,6 +39,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
+import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads, pcdet_sot/utils/threads.py)
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 

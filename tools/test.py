@@ -17,6 +17,7 @@ import json
 import sys
 from pathlib import Path
 
+import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads, pcdet_sot/utils/threads.py)
 import torch
 
 from pcdet_sot.config import cfg as default_cfg

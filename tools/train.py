@@ -14,6 +14,7 @@ import argparse
 import copy
 import os
 
+import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads, pcdet_sot/utils/threads.py)
 import torch
 
 from pcdet_sot.config import cfg as default_cfg

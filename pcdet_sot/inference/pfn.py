@@ -56,9 +56,12 @@ def pfn_valid_points(layers, features, mask):
     Returns:
         (M, C) pillar features (0 for a pillar without points).
     """
-    pillar_index = mask.nonzero()[:, 0]
-    x = features[mask]
-    num_pillars = features.shape[0]
+    return pfn_points(layers, features[mask], mask.nonzero()[:, 0], features.shape[0])
+
+
+def pfn_points(layers, x, pillar_index, num_pillars):
+    """:func:`pfn_valid_points` on the valid points' rows ``x`` (N, Cin) with their pillar
+    index (N,), as :meth:`PillarVFE.valid_point_features` returns them; (num_pillars, C)."""
     for layer in layers:
         _check_eval(layer)
         y = layer.linear(x)

@@ -25,6 +25,15 @@ INT8               False   int8 dynamic quantization of the ``nn.Linear`` layers
 INT8_MODULES       all 3   which modules INT8 applies to; default ``backbone_2d, neck, head``
                            With INT8 and BF16 both on,
                            no module may be in both lists
+STACK_BRANCHES     True    the template and search branches (same grid) through the branch
+                           modules as one batch of 2B maps, not two calls of B: half the
+                           per-call cost of the many small ops (equal up to float rounding;
+                           the pair modules then get only ``multi_scale_features`` of each
+                           branch, as with a cached template)
+FLUSH_DENORMAL     True    ``torch.set_flush_denormal(True)`` when a CPU runner is built
+                           (process-wide): denormal floats, which weights and activations of
+                           some checkpoints produce, make each CPU operation on them many
+                           times slower (docs/benchmarks.md, slow spells)
 ================== ======= =================================================================
 
 Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and the decode,
@@ -40,7 +49,7 @@ import torch
 
 from ..datasets.processor.pair import PairProcessor, load_data_to_device
 from ..models.vfe.pillar_vfe import PillarVFE
-from .pfn import pfn_valid_points
+from .pfn import pfn_points
 from .quantize import quantize_linear_int8
 
 TEMPLATE_FEATURES = 'multi_scale_features'  # the last branch module's output (docs/architecture.md)
@@ -55,6 +64,8 @@ class FastPathOptions:
     bf16_modules: tuple = ('neck', 'head')
     int8: bool = False
     int8_modules: tuple = ('backbone_2d', 'neck', 'head')
+    stack_branches: bool = True
+    flush_denormal: bool = True
 
     def __post_init__(self):
         both = [m for m in self.int8_modules if m in self.bf16_modules] if self.int8 and self.bf16 else []
@@ -78,7 +89,8 @@ class FastPathOptions:
     @classmethod
     def reference(cls):
         """Every step off: the model's own modules under ``torch.no_grad``."""
-        return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False)
+        return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False,
+                   stack_branches=False, flush_denormal=False)
 
 
 FAST_PATH_KEYS = (bool, {f.name.upper(): [str] if f.name.endswith('_modules') else bool
@@ -99,8 +111,8 @@ def sparse_vfe_applies(vfe):
 
 def sparse_vfe_forward(vfe, branch):
     """``vfe(branch)`` in eval mode with the PFN on the valid points only: writes ``pillar_features`` (M, C)."""
-    features, mask = vfe.point_features(branch)
-    branch['pillar_features'] = pfn_valid_points(vfe.pfn_layers, features, mask)
+    features, pillar_index = vfe.valid_point_features(branch)
+    branch['pillar_features'] = pfn_points(vfe.pfn_layers, features, pillar_index, branch['voxels'].shape[0])
     return branch
 
 
@@ -148,6 +160,19 @@ def float32_tensors(value):
     return value
 
 
+def stack_branch_dicts(branches):
+    """Branch dicts (``voxels``, ``voxel_num_points``, ``voxel_coords`` [sample, z, y, x],
+    ``batch_size``) as one: their samples numbered on, in order."""
+    offsets, total = [], 0
+    for b in branches:
+        offsets.append(total)
+        total += int(b['batch_size'])
+    coords = [b['voxel_coords'] + b['voxel_coords'].new_tensor([off, 0, 0, 0]) for b, off in zip(branches, offsets)]
+    return dict(voxels=torch.cat([b['voxels'] for b in branches]),
+                voxel_num_points=torch.cat([b['voxel_num_points'] for b in branches]),
+                voxel_coords=torch.cat(coords), batch_size=total)
+
+
 class TorchRunner:
     """Runs a tracker network (eval mode) for the online tracker.
 
@@ -171,6 +196,9 @@ class TorchRunner:
         self.model = self._int8_copy(model) if self.options.int8 else model
         self.use_sparse_vfe = self.options.sparse_vfe and self.stepwise and sparse_vfe_applies(model.vfe)
         self.caches_template = self.options.cache_template and self.stepwise
+        self.stacks_branches = self.options.stack_branches and self.stepwise
+        if self.options.flush_denormal and self.device.type == 'cpu':
+            torch.set_flush_denormal(True)
         self.timer = None
 
     def _check_modules(self):
@@ -222,25 +250,40 @@ class TorchRunner:
         return run_branch_modules(self.model, branch, {'vfe': sparse_vfe_forward} if self.use_sparse_vfe else None,
                                   self._around, self._after)
 
-    def _template_branch(self, batch_dict, samples, keys, caches, collate):
-        """The template branch of ``batch_dict`` encoded, reusing the cached features of the
-        samples whose template key is unchanged; returns it and the per-sample cache entries."""
-        hits = [c is not None and k is not None and c[0] == k for k, c in zip(keys, caches)]
-        if not any(hits):
-            encoded = self.encode_branch(batch_dict['template'])
-            feats = encoded[TEMPLATE_FEATURES]
-            entries = [(k, [f[i:i + 1] for f in feats]) for i, k in enumerate(keys)]
-            return encoded, entries
-        entries = list(caches)
+    def encode_branches(self, branches):
+        """The :data:`TEMPLATE_FEATURES` of each branch dict of ``branches``, from one stacked
+        call of the branch modules (``STACK_BRANCHES``) or one call each."""
+        if len(branches) == 1 or not self.stacks_branches:
+            return [self.encode_branch(b)[TEMPLATE_FEATURES] for b in branches]
+        feats = self.encode_branch(stack_branch_dicts(branches))[TEMPLATE_FEATURES]
+        sizes = [int(b['batch_size']) for b in branches]
+        per_level = [f.split(sizes) for f in feats]
+        return [[level[i] for level in per_level] for i in range(len(branches))]
+
+    def _encode_pair_branches(self, batch_dict, samples, keys, caches, collate):
+        """Encode ``batch_dict['template']`` (only the samples whose template key missed the
+        cache, when caching) and ``batch_dict['search']``; returns the cache entries."""
+        num = len(samples)
+        hits = [self.caches_template and c is not None and k is not None and c[0] == k for k, c in zip(keys, caches)]
         missing = [i for i, hit in enumerate(hits) if not hit]
-        if missing:
-            sub = collate([samples[i] for i in missing])['template']
-            feats = self.encode_branch(load_data_to_device(sub, self.device))[TEMPLATE_FEATURES]
+        if not self.caches_template and not self.stacks_branches:   # every module output kept, as forward()
+            batch_dict['template'] = self.encode_branch(batch_dict['template'])
+            batch_dict['search'] = self.encode_branch(batch_dict['search'])
+            return [None] * num
+        template = batch_dict['template'] if len(missing) == num else \
+            load_data_to_device(collate([samples[i] for i in missing])['template'], self.device) if missing else None
+        encoded = self.encode_branches([template, batch_dict['search']] if template is not None
+                                       else [batch_dict['search']])
+        template_feats = encoded[0] if template is not None else None
+        entries = list(caches) if self.caches_template else [None] * num
+        if self.caches_template:
             for row, i in enumerate(missing):
-                entries[i] = (keys[i], [f[row:row + 1] for f in feats])
-        levels = len(entries[0][1])
-        merged = [torch.cat([e[1][level] for e in entries]) for level in range(levels)]
-        return {TEMPLATE_FEATURES: merged, 'batch_size': len(samples)}, entries
+                entries[i] = (keys[i], [f[row:row + 1] for f in template_feats])
+            if len(missing) < num:
+                template_feats = [torch.cat([e[1][level] for e in entries]) for level in range(len(entries[0][1]))]
+        batch_dict['template'] = {TEMPLATE_FEATURES: template_feats, 'batch_size': num}
+        batch_dict['search'] = {TEMPLATE_FEATURES: encoded[-1], 'batch_size': num}
+        return entries
 
     # -- the runner API -----------------------------------------------------------------------
     def predict(self, samples, template_keys=None, template_caches=None, collate=None):
@@ -265,12 +308,7 @@ class TorchRunner:
                 with self._around('network'):
                     batch_dict = self.model(batch_dict)
             else:
-                if self.caches_template:
-                    batch_dict['template'], entries = self._template_branch(batch_dict, samples, keys, caches,
-                                                                                collate)
-                else:
-                    batch_dict['template'] = self.encode_branch(batch_dict['template'])
-                batch_dict['search'] = self.encode_branch(batch_dict['search'])
+                entries = self._encode_pair_branches(batch_dict, samples, keys, caches, collate)
                 batch_dict = run_pair_modules(self.model, batch_dict, self._around, self._after)
             boxes = batch_dict['pred_boxes'].detach().float().cpu().numpy()
             fg = batch_dict['has_foreground'].detach().cpu().numpy().astype(bool)

@@ -57,10 +57,20 @@ class SRAttention(nn.Module):
             pad_h, pad_w = (-height) % self.sr_ratio, (-width) % self.sr_ratio
             if pad_h or pad_w:
                 fmap = F.pad(fmap, (0, pad_w, 0, pad_h))
-            src = self.norm(self.sr(fmap).flatten(2).transpose(1, 2))
+            src = self.norm(patch_conv(fmap, self.sr))
         k, v = self.kv(src).chunk(2, dim=-1)
         out = multi_head_attention(q, k, v, self.num_heads, self.attn_drop if self.training else 0.0)
         return self.proj_drop(self.proj(out))
+
+
+def patch_conv(fmap, conv):
+    """``conv`` (kernel = stride, no padding) on ``fmap`` (B, C, H, W) as one matrix product over
+    the non-overlapping patches -> tokens (B, H'W', C_out): the conv's result up to float rounding,
+    without the per-call cost of a convolution primitive on small maps (docs/benchmarks.md)."""
+    bsz, ch, height, width = fmap.shape
+    k = conv.kernel_size[0]
+    patches = fmap.reshape(bsz, ch, height // k, k, width // k, k).permute(0, 2, 4, 1, 3, 5)
+    return F.linear(patches.reshape(bsz, (height // k) * (width // k), ch * k * k), conv.weight.flatten(1), conv.bias)
 
 
 class DWConvMlp(nn.Module):

@@ -140,26 +140,42 @@ class PillarVFE(VFETemplate):
     def get_output_feature_dim(self):
         return self.num_out_features
 
-    def point_features(self, batch_dict):
-        """The encoded per-point features ``(M, P, C_in)`` and the valid-point mask ``(M, P)``."""
+    def _branch_inputs(self, batch_dict):
         voxels = batch_dict['voxels']
         num_points = batch_dict['voxel_num_points'].to(voxels.device)
         coords = batch_dict['voxel_coords'].to(voxels.device)
         if voxels.dim() != 3 or voxels.shape[2] != self.num_raw_features:
             raise ValueError(f"voxels must be (M, P, {self.num_raw_features}), got {tuple(voxels.shape)}")
         mask = torch.arange(voxels.shape[1], device=voxels.device)[None] < num_points[:, None]
-        pts = voxels * mask[..., None].to(voxels.dtype)
-        xyz = pts[..., :3]
-        mean = xyz.sum(dim=1, keepdim=True) / num_points.clamp(min=1).to(voxels.dtype)[:, None, None]
-        f_cluster = xyz - mean
         centre = coords[:, [3, 2, 1]].to(voxels.dtype) * self.voxel_size + self.voxel_size / 2 + self.range_min
-        f_center = xyz - centre[:, None, :]
+        return voxels, num_points.clamp(min=1).to(voxels.dtype), mask, centre
+
+    def _encoded(self, pts, f_cluster, f_center):
         parts = [pts if self.use_absolute_xyz else pts[..., 3:], f_cluster, f_center]
         if self.with_distance:
-            parts.append(xyz.norm(dim=2, keepdim=True))
-        features = self.encode(torch.cat(parts, dim=-1))
+            parts.append(pts[..., :3].norm(dim=-1, keepdim=True))
+        return self.encode(torch.cat(parts, dim=-1))
+
+    def point_features(self, batch_dict):
+        """The encoded per-point features ``(M, P, C_in)`` and the valid-point mask ``(M, P)``."""
+        voxels, counts, mask, centre = self._branch_inputs(batch_dict)
+        pts = voxels * mask[..., None].to(voxels.dtype)
+        xyz = pts[..., :3]
+        mean = xyz.sum(dim=1, keepdim=True) / counts[:, None, None]
+        features = self._encoded(pts, xyz - mean, xyz - centre[:, None, :])
         features = features * mask[..., None].to(features.dtype)
         return features, mask
+
+    def valid_point_features(self, batch_dict):
+        """The rows ``point_features(batch_dict)[0][mask]`` computed on the valid points only:
+        ``(N, C_in)`` features and each row's pillar index ``(N,)`` (equal up to float rounding;
+        the inference fast path, ``TEST.FAST_PATH.SPARSE_VFE``)."""
+        voxels, counts, mask, centre = self._branch_inputs(batch_dict)
+        pillar_index = mask.nonzero()[:, 0]
+        pts = voxels[mask]
+        xyz = pts[:, :3]
+        mean = xyz.new_zeros(voxels.shape[0], 3).index_add_(0, pillar_index, xyz) / counts[:, None]
+        return self._encoded(pts, xyz - mean[pillar_index], xyz - centre[pillar_index]), pillar_index
 
     def forward(self, batch_dict, **kwargs):
         features, mask = self.point_features(batch_dict)

@@ -1,0 +1,332 @@
+"""Speed of the small models where the work is small and the time is overhead (issue 18).
+
+    python tools/bench_speed.py [--parts frame batch spells contention] [--write]
+
+Each part writes its own section of docs/benchmarks.md (with ``--write``; printed in any case):
+
+* **frame**: the small configs, batch 1, one torch thread, shipped (or random) weights,
+  tracking the Van of the real scan ``velodyne/0000/000000.bin`` (fed every frame, so the
+  template changes every step as in mode ``first_and_previous``): the inference path of
+  commit 1bece5e (:class:`BeforeRunner`: template and search as two calls, the VFE's point
+  features on every padded slot, the spatial reduction as a convolution, denormals not
+  flushed) against today's default, interleaved in one process (one frame each per round,
+  in a random order), median ms per frame end to end, and the largest box difference.
+* **batch**: ``track_batch`` over 1, 8, 32 and 128 objects of the real scan (its labelled
+  objects, replicated), 2 threads: object-frames per second and the executed GFLOP/s as a
+  share of this machine's fp32 GEMM rate (tools/gemm_peak.py) at the same thread count.
+* **spells**: time of every frame of synthetic test tracklets for several checkpoints, with
+  and without ``TEST.FAST_PATH.FLUSH_DENORMAL``: the slow spells of denormal floats.
+* **contention**: per-frame time of the small Car model with 1 or 2 torch threads and each
+  OpenMP wait policy, on an idle machine and beside a busy loop this tool starts and stops.
+"""
+import argparse
+import contextlib
+import copy
+import os
+import random
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads)
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
+from pcdet_sot.datasets import KittiTrackingDataset, build_dataloader
+from pcdet_sot.inference.pfn import pfn_valid_points
+from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, run_branch_modules
+from pcdet_sot.models.backbones_2d import pvt_v2
+from pcdet_sot.tracking.builder import build_model, build_processor
+from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
+from pcdet_sot.utils.threads import thread_settings
+
+from bench_report import add_write_flag, footer, publish
+from gemm_peak import gemm_throughput
+from tool_utils import KITTI_TRAINING, run_main
+
+PARTS = ('frame', 'batch', 'spells', 'contention')
+SMALL = {'PillarTrack small Car': ('cfgs/synthetic_models/pillartrack_small_car.yaml',
+                                   'checkpoints/synthetic/pillartrack_small_car.pth'),
+         'PillarTrack small Ped': ('cfgs/synthetic_models/pillartrack_small_ped.yaml',
+                                   'checkpoints/synthetic/pillartrack_small_ped.pth'),
+         'SMAT small Car': ('cfgs/synthetic_models/smat_small_car.yaml', None)}
+CAR_CFG, CAR_CKPT = SMALL['PillarTrack small Car']
+SECTIONS = {part: f'## Small-model speed: {title} (tools/bench_speed.py --parts {part})' for part, title in (
+    ('frame', 'one object, one thread'), ('batch', 'many objects per scan'),
+    ('spells', 'slow spells'), ('contention', 'a busy core'))}
+
+
+@contextlib.contextmanager
+def conv_spatial_reduction():
+    """PVTv2's spatial reduction as the convolution module itself (the form before patch_conv)."""
+    saved = pvt_v2.patch_conv
+    pvt_v2.patch_conv = lambda fmap, conv: conv(fmap).flatten(2).transpose(1, 2)
+    try:
+        yield
+    finally:
+        pvt_v2.patch_conv = saved
+
+
+def padded_sparse_vfe(vfe, branch):
+    features, mask = vfe.point_features(branch)
+    branch['pillar_features'] = pfn_valid_points(vfe.pfn_layers, features, mask)
+    return branch
+
+
+class BeforeRunner(TorchRunner):
+    """The inference path of commit 1bece5e, for the side-by-side figures."""
+
+    def __init__(self, model):
+        super().__init__(model, FastPathOptions(stack_branches=False, flush_denormal=False))
+
+    def encode_branch(self, branch):
+        with conv_spatial_reduction():
+            return run_branch_modules(self.model, branch, {'vfe': padded_sparse_vfe}, self._around, self._after)
+
+    def predict(self, *args, **kwargs):
+        torch.set_flush_denormal(False)
+        return super().predict(*args, **kwargs)
+
+
+class AfterRunner(TorchRunner):
+    def predict(self, *args, **kwargs):
+        torch.set_flush_denormal(self.options.flush_denormal)
+        return super().predict(*args, **kwargs)
+
+
+def real_scan(cfg):
+    data_cfg = copy.deepcopy(cfg.DATA_CONFIG)
+    data_cfg.SPLITS = {'test': [0]}
+    frames = KittiTrackingDataset(data_cfg, 'test', root_path=KITTI_TRAINING)
+    ann = frames.get_frame('0000', 0)
+    keep = [i for i, n in enumerate(ann['names']) if n != 'DontCare']
+    return frames.get_points('0000', 0), ann['boxes'][keep], [ann['names'][i] for i in keep]
+
+
+def tracker_of(cfg, model, runner):
+    return OnlineTracker(model, build_processor(cfg.DATA_CONFIG), runner=runner)
+
+
+def load_stamp():
+    load = os.getloadavg()[0]
+    return f'load average {load:.2f} when the part started'
+
+
+# -------------------------------------------------------------------- frame
+def frame_part(args):
+    torch.set_num_threads(1)
+    rows, rng = [], random.Random(0)
+    for name, (cfg_file, ckpt) in SMALL.items():
+        cfg = cfg_from_yaml_file(cfg_file)
+        torch.manual_seed(0)
+        model = build_model(cfg, ROOT_DIR / ckpt if ckpt else None, torch.device('cpu'))
+        points, boxes, names = real_scan(cfg)
+        box = boxes[names.index('Van')]
+        trackers = {'before': tracker_of(cfg, model, BeforeRunner(model)),
+                    'today': tracker_of(cfg, model, AfterRunner(model, FastPathOptions()))}
+        times, outs = {k: [] for k in trackers}, {k: [] for k in trackers}
+        for t in trackers.values():
+            t.init(points, box)
+        for rnd in range(args.warmup + args.frames):
+            order = list(trackers)
+            rng.shuffle(order)
+            for key in order:
+                start = time.perf_counter()
+                outs[key].append(trackers[key].track(points))
+                if rnd >= args.warmup:
+                    times[key].append(time.perf_counter() - start)
+        diff = np.abs(np.stack(outs['before']) - np.stack(outs['today'])).max()
+        before, today = (1000 * np.median(times[k]) for k in ('before', 'today'))
+        rows.append(f"| {name} | {'shipped' if ckpt else 'random'} | {before:.1f} | {today:.1f} | "
+                    f"{before / today:.2f}x | {1000 / today:.0f} | {diff:.1e} |")
+    body = [f'Batch 1, 1 torch thread, the Van of `velodyne/0000/000000.bin` fed every frame; {args.frames} '
+            f'rounds after {args.warmup} warm-up frames, the two paths interleaved (one frame each per round, '
+            f'random order); median ms per frame end to end (crop, pillarize, network, decode). *Before*: the '
+            f'path of commit 1bece5e (`BeforeRunner` in the tool); *today*: the default `TEST.FAST_PATH`. '
+            f'Box difference: the largest coordinate difference over all frames. {load_stamp()}.', '',
+            '| config | weights | before ms | today ms | speed-up | today FPS | box difference |',
+            '|---|---|---:|---:|---:|---:|---:|', *rows, '',
+            footer('the real KITTI scan 0000/000000 (../shared/data)', f', {thread_settings()}')]
+    return '\n'.join(body)
+
+
+# -------------------------------------------------------------------- batch
+def batch_part(args):
+    torch.set_num_threads(2)
+    cfg = cfg_from_yaml_file(CAR_CFG)
+    model = build_model(cfg, ROOT_DIR / CAR_CKPT, torch.device('cpu'))
+    runner = TorchRunner(model, FastPathOptions())
+    points, boxes, names = real_scan(cfg)
+    peak = gemm_throughput([2])[('float32', 2)]
+    rows = []
+    for num in args.objects:
+        trackers = [tracker_of(cfg, model, runner) for _ in range(num)]
+        processor = trackers[0].processor
+        for t in trackers:
+            t.processor = processor
+        for i, t in enumerate(trackers):
+            t.init(points, boxes[i % len(boxes)])
+        scans = [points] * num
+        for _ in range(2):
+            track_batch(trackers, scans)
+        with FlopCounterMode(display=False) as counter:
+            track_batch(trackers, scans)
+        steps = []
+        for _ in range(args.batch_rounds):
+            start = time.perf_counter()
+            track_batch(trackers, scans)
+            steps.append(time.perf_counter() - start)
+        step = float(np.median(steps))
+        gflops = counter.get_total_flops() / step / 1e9
+        rows.append(f'| {num} | {1000 * step:.1f} | {num / step:.0f} | {gflops:.1f} | {100 * gflops / peak:.0f} % |')
+    body = [f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
+            f'replicated to N) on that scan, one network call per step, 2 torch threads, shipped small Car '
+            f'weights; median of {args.batch_rounds} steps. Executed GFLOP/s: `torch.utils.flop_counter` of one '
+            f'step over its time; fp32 GEMM rate at 2 threads: {peak:.1f} GFLOP/s. {load_stamp()}.', '',
+            '| objects | ms per step | object-frames / s | executed GFLOP/s | of the GEMM rate |',
+            '|---:|---:|---:|---:|---:|', *rows, '',
+            footer('the real KITTI scan 0000/000000 (../shared/data)', f', {thread_settings()}')]
+    return '\n'.join(body)
+
+
+# -------------------------------------------------------------------- spells
+def spell_checkpoints():
+    """(label, config, checkpoint or None for random weights)."""
+    return [('shipped small Car', CAR_CFG, ROOT_DIR / CAR_CKPT),
+            ('random weights (seed 0)', CAR_CFG, None),
+            ('KITTI-replay Ped, float16 export', 'cfgs/kitti_replay_models/pillartrack_small_ped.yaml',
+             ROOT_DIR / 'checkpoints' / 'kitti_replay' / 'pillartrack_small_ped.pth')]
+
+
+def synthetic_tracklets(count, data_path):
+    from make_synthetic import ensure_sequences, split_sequences
+    from pcdet_sot.utils.common_utils import create_logger
+
+    ensure_sequences(data_path, split_sequences(CAR_CFG, 'test'), 100, create_logger())
+    cfg = cfg_from_yaml_file(CAR_CFG)
+    cfg.DATA_CONFIG.DATA_PATH = str(data_path)
+    test_set = build_dataloader(cfg.DATA_CONFIG, 1, False, training=False)[0]
+    chosen = sorted(test_set.tracklets, key=len, reverse=True)[:count]
+    return [([test_set.frame_dataset.get_points(t.seq, f) for f in t.frames], t.boxes[0]) for t in chosen]
+
+
+def spells_part(args):
+    torch.set_num_threads(1)
+    tracklets = synthetic_tracklets(args.tracklets, ROOT_DIR / 'data' / 'synthetic_kitti')
+    results = {}
+    for label, cfg_file, ckpt in spell_checkpoints():
+        cfg = cfg_from_yaml_file(cfg_file)
+        torch.manual_seed(0)
+        model = build_model(cfg, ckpt, torch.device('cpu'))
+        for flush in (False, True):
+            runner = AfterRunner(model, FastPathOptions(flush_denormal=flush))
+            times = []
+            for scans, box in tracklets:
+                tracker = tracker_of(cfg, model, runner)
+                tracker.init(scans[0], box)
+                for scan in scans[1:]:
+                    start = time.perf_counter()
+                    tracker.track(scan)
+                    times.append(time.perf_counter() - start)
+            results[label, flush] = 1000 * np.asarray(times)
+    base = np.median(results[spell_checkpoints()[0][0], True])
+    rows = []
+    for (label, flush), ms in results.items():
+        slow = int((ms > 1.5 * base).sum())
+        rows.append(f"| {label} | {'on' if flush else 'off'} | {np.median(ms):.1f} | {np.percentile(ms, 99):.1f} | "
+                    f"{ms.max():.1f} | {np.median(ms) / base:.2f}x | {slow} of {len(ms)} |")
+    body = [f'Every frame of the {len(tracklets)} longest Car tracklets of the synthetic test split (generator '
+            f'data made by the tool when absent), 1 torch thread, each checkpoint with '
+            f'`TEST.FAST_PATH.FLUSH_DENORMAL` off and on. *Slow frames*: over 1.5x the median of the shipped '
+            f'checkpoint with flushing on ({base:.1f} ms). {load_stamp()}.', '',
+            '| checkpoint | flush denormals | median ms | p99 ms | max ms | median / shipped | slow frames |',
+            '|---|---|---:|---:|---:|---:|---:|', *rows, '',
+            footer('synthetic KITTI-format test split (data/synthetic_kitti)', f', {thread_settings()}')]
+    return '\n'.join(body)
+
+
+# -------------------------------------------------------------------- contention
+CHILD = '''
+import os, sys, time
+if os.environ.get('OMP_WAIT_POLICY') is None:
+    import torch  # before pcdet_sot: the OpenMP default (spin) stays
+import numpy as np, torch
+sys.path.insert(0, {tools!r})
+import bench_speed as b
+torch.set_num_threads(int(sys.argv[1]))
+cfg = b.cfg_from_yaml_file(b.CAR_CFG)
+model = b.build_model(cfg, b.ROOT_DIR / b.CAR_CKPT, torch.device('cpu'))
+points, boxes, names = b.real_scan(cfg)
+tracker = b.tracker_of(cfg, model, b.TorchRunner(model, b.FastPathOptions()))
+tracker.init(points, boxes[names.index('Van')])
+for _ in range(3):
+    tracker.track(points)
+times = []
+for _ in range(int(sys.argv[2])):
+    start = time.perf_counter(); tracker.track(points); times.append(time.perf_counter() - start)
+print('MEDIAN_MS', 1000 * float(np.median(times)))
+'''
+CONTENTION_SETTINGS = (('1', None), ('2', 'unset'), ('2', 'PASSIVE'), ('2', 'ACTIVE'))
+
+
+def contention_run(threads, policy, frames):
+    env = {k: v for k, v in os.environ.items() if k not in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS')}
+    if policy not in (None, 'unset'):
+        env['OMP_WAIT_POLICY'] = policy
+    code = CHILD.format(tools=str(Path(__file__).resolve().parent))
+    if policy is None:   # the default of a pcdet_sot process
+        code = code.replace("if os.environ.get('OMP_WAIT_POLICY') is None:", 'if False:')
+    done = subprocess.run([sys.executable, '-c', code, threads, str(frames)], env=env, capture_output=True,
+                          text=True, timeout=900, cwd=ROOT_DIR)
+    lines = [ln for ln in done.stdout.splitlines() if ln.startswith('MEDIAN_MS')]
+    if done.returncode or not lines:
+        raise RuntimeError(f'contention child ({threads} threads, {policy}) failed:\n{done.stderr[-2000:]}')
+    return float(lines[0].split()[1])
+
+
+def contention_part(args):
+    rows = []
+    for threads, policy in CONTENTION_SETTINGS:
+        idle = contention_run(threads, policy, args.contention_frames)
+        busy_loop = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+        try:
+            busy = contention_run(threads, policy, args.contention_frames)
+        finally:
+            busy_loop.kill()
+            busy_loop.wait()
+        shown = {None: 'PASSIVE (pcdet_sot default)', 'unset': 'unset (torch imported first)'}.get(policy, policy)
+        rows.append(f'| {threads} | {shown} | {idle:.1f} | {busy:.1f} | {busy / idle:.2f}x |')
+    body = [f'The shipped small Car model on the Van of `velodyne/0000/000000.bin`, batch 1, median ms per frame '
+            f'over {args.contention_frames} frames, one fresh process per row and setting; *busy*: beside a '
+            f'`while True: pass` process that the tool starts and stops. {load_stamp()}.', '',
+            '| torch threads | OMP_WAIT_POLICY | idle ms | beside a busy core ms | busy / idle |',
+            '|---:|---|---:|---:|---:|', *rows, '',
+            footer('the real KITTI scan 0000/000000 (../shared/data)')]
+    return '\n'.join(body)
+
+
+PART_FUNCS = {'frame': frame_part, 'batch': batch_part, 'spells': spells_part, 'contention': contention_part}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--parts', nargs='+', choices=PARTS, default=list(PARTS))
+    parser.add_argument('--frames', type=int, default=40, help='timed rounds of the frame part')
+    parser.add_argument('--warmup', type=int, default=5)
+    parser.add_argument('--objects', type=int, nargs='+', default=[1, 8, 32, 128])
+    parser.add_argument('--batch_rounds', type=int, default=10)
+    parser.add_argument('--tracklets', type=int, default=6, help='synthetic Car tracklets of the spells part')
+    parser.add_argument('--contention_frames', type=int, default=30)
+    add_write_flag(parser)
+    args = parser.parse_args(argv)
+    if not (KITTI_TRAINING / 'velodyne' / '0000' / '000000.bin').exists():
+        parser.error(f'the real scan is missing under {KITTI_TRAINING} (set PCDET_SOT_SHARED_DATA)')
+    for part in args.parts:
+        publish(SECTIONS[part], PART_FUNCS[part](args), write=args.write)
+
+
+if __name__ == '__main__':
+    run_main(main)
