@@ -103,3 +103,67 @@ def test_check_box_is_the_one_box_check_of_every_tracker(bad):
         with pytest.raises(ValueError, match='7 finite values'):
             tracker.init(np.zeros((4, 4), np.float32), bad)
     assert bu.check_box([1, 2, 3, 4, 5, 6, 7]).dtype == np.float64
+
+
+def test_corners_are_in_the_documented_order_for_several_rotated_boxes():
+    """0-3 bottom, 4-7 top, each face (+x +y), (+x -y), (-x -y), (-x +y) in the box's own frame."""
+    boxes = np.array([[1.0, 2.0, 3.0, 4.0, 2.0, 6.0, 0.0], [-5.0, 1.0, 0.5, 3.0, 1.0, 2.0, 0.7]])
+    order = [(1, 1), (1, -1), (-1, -1), (-1, 1)]
+    corners = bu.boxes_to_corners_3d(boxes)
+    assert corners.shape == (2, 8, 3)
+    for box, got in zip(boxes, corners):
+        c, s = np.cos(box[6]), np.sin(box[6])
+        for k in range(8):
+            sx, sy = order[k % 4]
+            lx, ly, lz = sx * box[3] / 2, sy * box[4] / 2, (1 if k >= 4 else -1) * box[5] / 2
+            expected = box[:3] + [lx * c - ly * s, lx * s + ly * c, lz]
+            assert got[k] == pytest.approx(expected), (k, box)
+
+
+def test_points_on_every_face_are_inside_and_just_outside_are_not():
+    box = np.array([0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0])
+    faces = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64)
+    assert bu.points_in_boxes_mask(faces, box[None])[:, 0].all()  # borders inclusive
+    assert not bu.points_in_boxes_mask(faces * 1.001, box[None]).any()
+
+
+def test_points_in_boxes_mask_has_one_column_per_box_and_finds_the_last_box():
+    boxes = np.array([[10.0 * j, 0, 0, 1, 1, 1, 0.3 * j] for j in range(9)])
+    points = np.c_[boxes[:, :3], np.zeros(9)]   # one point at each centre, with an intensity column
+    mask = bu.points_in_boxes_mask(points, boxes)
+    assert mask.shape == (9, 9)
+    np.testing.assert_array_equal(mask, np.eye(9, dtype=bool))
+
+
+@pytest.mark.parametrize('axis', [0, 1, 2])
+def test_points_in_box_scales_every_size_and_defaults_to_the_box(axis):
+    box = np.array([1.0, -2.0, 0.5, 2.0, 4.0, 6.0, 0.0])
+    point = box[:3].copy()
+    point[axis] += 0.75 * box[3 + axis]   # outside the box, inside it at twice its size
+    assert not bu.points_in_box(point[None], box)[0]
+    assert bu.points_in_box(point[None], box, scale=2.0)[0]
+    assert bu.points_in_box(point[None], box, scale=2.0).shape == (1,)
+
+
+def test_limit_period_wraps_into_minus_pi_pi_by_default():
+    angles = np.array([-3.5 * np.pi, -np.pi, 0.0, 1.5 * np.pi, 2.75 * np.pi])
+    out = bu.limit_period(angles)
+    assert (out >= -np.pi).all() and (out < np.pi).all()
+    np.testing.assert_allclose(np.cos(out), np.cos(angles), atol=1e-12)
+    np.testing.assert_allclose(out, [0.5 * np.pi, -np.pi, 0.0, -0.5 * np.pi, 0.75 * np.pi], atol=1e-12)
+
+
+def test_offset_box_takes_three_values_too():
+    box = np.array([1.0, 1.0, 0.0, 4.0, 2.0, 1.5, np.pi / 2])
+    moved = bu.offset_box(box, [1.0, 0.0, 0.5])
+    np.testing.assert_allclose(moved, [1.0, 2.0, 0.5, 4.0, 2.0, 1.5, np.pi / 2], atol=1e-12)
+
+
+@pytest.mark.parametrize('index', [3, 4, 5])
+def test_check_box_refuses_a_zero_size_on_each_axis_and_keeps_a_negative_z(index):
+    box = np.array([1.0, 2.0, -1.5, 4.0, 2.0, 1.5, 0.3])
+    np.testing.assert_array_equal(bu.check_box(box), box)   # z below the sensor is fine
+    bad = box.copy()
+    bad[index] = 0.0
+    with pytest.raises(ValueError, match='positive sizes'):
+        bu.check_box(bad)

@@ -1,6 +1,7 @@
 """The inference fast path (pcdet_sot/inference): same outputs as the model's own forward."""
 import copy
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -267,10 +268,11 @@ def test_template_cache_is_exact_and_skips_the_template_branch(real_frame, netwo
     calls = []
     hook = model.backbone_2d.register_forward_hook(lambda m, i, o: calls.append(o['spatial_features'].shape[0]))
     try:
-        cached, tracker, new_templates = _tracker_run(model, processor, points, box, mode, FastPathOptions())
+        eager = FastPathOptions(torchscript=False)   # the hook counts calls of the eager backbone module
+        cached, tracker, new_templates = _tracker_run(model, processor, points, box, mode, eager)
         with_cache = sum(calls)  # maps through the backbone (one stacked call per step: STACK_BRANCHES)
         calls.clear()
-        plain, _, _ = _tracker_run(model, processor, points, box, mode, FastPathOptions(cache_template=False))
+        plain, _, _ = _tracker_run(model, processor, points, box, mode, replace(eager, cache_template=False))
         without = sum(calls)
     finally:
         hook.remove()

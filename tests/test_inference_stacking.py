@@ -73,7 +73,7 @@ def test_stacked_branches_give_the_unstacked_boxes_in_one_backbone_call(network,
     results = {}
     try:
         for stack in (True, False):
-            runner = TorchRunner(model, FastPathOptions(stack_branches=stack, cache_template=False))
+            runner = TorchRunner(model, FastPathOptions(stack_branches=stack, cache_template=False, torchscript=False))
             trackers = [OnlineTracker(model, processor, runner=runner) for _ in range(num)]
             for t in trackers:
                 t.init(scan, box)
@@ -129,3 +129,28 @@ def test_the_before_path_of_bench_speed_runs_the_old_forms_and_agrees(network):
     assert calls == [3, 3] and convs  # two branch calls, the reduction through the conv module
     assert bench.pvt_v2.patch_conv is patch_conv  # restored
     np.testing.assert_allclose(before[0], today[0], atol=1e-4)
+
+
+def test_torchscript_graphs_agree_with_the_eager_modules_and_are_traced_once_per_shape(network, monkeypatch):
+    from pcdet_sot.inference import graphs
+
+    model, processor = network
+    samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 3)
+    runner = TorchRunner(model, FastPathOptions())
+    eager = TorchRunner(model, FastPathOptions(torchscript=False))
+    assert eager.graphs is None and runner.graphs.backbone_applies and runner.graphs.pair_applies
+    for batch in ([samples[0]], [samples[1]], samples):
+        scripted, plain = runner.predict(batch), eager.predict(batch)
+        np.testing.assert_allclose(scripted[0], plain[0], atol=1e-5)
+        np.testing.assert_allclose(scripted[2], plain[2], atol=1e-6)
+        np.testing.assert_array_equal(scripted[1], plain[1])
+    assert runner.graphs.traces == 4   # (backbone, neck + head) for batch 1, again for batch 3
+    monkeypatch.setattr(graphs, 'MAX_GRAPHS', 3)
+    runner.predict(samples[:2])
+    assert runner.graphs.traces == 6 and len(runner.graphs.graphs) == 3
+
+
+def test_torchscript_is_off_under_bf16_and_int8(network):
+    model, _ = network
+    assert TorchRunner(model, FastPathOptions(bf16=True)).graphs is None
+    assert TorchRunner(model, FastPathOptions(int8=True)).graphs is None

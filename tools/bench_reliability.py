@@ -104,16 +104,21 @@ def kill_section(num_kills, seed, command):
         tmp = Path(tmp)
         _, cfg_file = make_tiny_dataset(tmp)
         out, runs = tmp / 'output', tmp / 'output' / 'tiny_models' / 'tiny_car'
-        t0 = time.monotonic()
+        t0 = time.time()
         run_to_end(train_command(cfg_file, out, 'whole'), tmp / 'whole.log')
-        length = time.monotonic() - t0  # only to place the kills, not reported
+        length = time.time() - t0  # only to place the kills, not reported
         reference = final_weights(runs / 'whole' / 'ckpt')
+        # the kills fall in the training itself, not in the start-up (imports, data): it begins about
+        # EPOCHS epoch lengths before the last checkpoint, an epoch length read off the last two
+        last, before = (runs / 'whole' / 'ckpt' / f'checkpoint_epoch_{e}.pth' for e in (EPOCHS, EPOCHS - 1))
+        epoch_s = last.stat().st_mtime - before.stat().st_mtime
+        start = min(max(0.0, last.stat().st_mtime - t0 - EPOCHS * epoch_s) / length, 0.9)
         rows = []
         for k in range(num_kills):
-            frac = rng.uniform(0.02, 0.98)
+            frac = rng.uniform(start, 0.98)
             cmd, ckpt_dir = train_command(cfg_file, out, f'kill{k}'), runs / f'kill{k}' / 'ckpt'
-            deadline = time.monotonic() + frac * length
-            killed = run_and_kill(cmd, tmp / f'kill{k}.log', until=lambda: time.monotonic() >= deadline)
+            deadline = time.time() + frac * length
+            killed = run_and_kill(cmd, tmp / f'kill{k}.log', until=lambda: time.time() >= deadline)
             on_disk = sorted(p.name for p in ckpt_dir.iterdir()) if ckpt_dir.is_dir() else []
             run_to_end(cmd, tmp / f'kill{k}.log')
             log = max((runs / f'kill{k}').glob('train_*.log'), key=lambda p: p.stat().st_mtime).read_text()
@@ -124,8 +129,8 @@ def kill_section(num_kills, seed, command):
                              equal=bitwise_equal(final_weights(ckpt_dir), reference)))
     lines = [stamp(command), '',
              f'Tiny synthetic config, {EPOCHS} epochs x {ITERS} iterations, `--fix_random_seed --workers 0`; each '
-             f'run killed with SIGKILL at a random point (uniform over the length of an uninterrupted run, seed '
-             f'{seed}), then the same command run again to the end. {sum(r["equal"] for r in rows)} of {len(rows)} '
+             f'run killed with SIGKILL at a random point (uniform over the training part of an uninterrupted run: '
+             f'from {start:.2f} of its length, after the start-up, to 0.98; seed {seed}), then the same command run again to the end. {sum(r["equal"] for r in rows)} of {len(rows)} '
              f'ends are bitwise equal to the uninterrupted run (names, dtypes, shapes, bytes of every weight).', '',
              '| kill | at (share of a run) | files in ckpt/ after the kill | rerun resumed from | bitwise equal |',
              '|---:|---:|---|---|---|']

@@ -7,9 +7,9 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
 * **frame**: the small configs, batch 1, one torch thread, shipped (or random) weights,
   tracking the Van of the real scan ``velodyne/0000/000000.bin`` (fed every frame, so the
   template changes every step as in mode ``first_and_previous``): the inference path of
-  commit 1bece5e (:class:`BeforeRunner`: template and search as two calls, the VFE's point
-  features on every padded slot, the spatial reduction as a convolution, denormals not
-  flushed) against today's default, interleaved in one process (one frame each per round,
+  commit 1bece5e (:class:`BeforeRunner`: template and search as two calls, eager modules (no
+  TorchScript graphs), the VFE's point features on every padded slot, the spatial reduction
+  as a convolution, denormals not flushed) against today's default, interleaved in one process (one frame each per round,
   in a random order), median ms per frame end to end, and the largest box difference.
 * **batch**: ``track_batch`` over 1, 8, 32 and 128 objects of the real scan (its labelled
   objects, replicated), 2 threads: object-frames per second and the executed GFLOP/s as a
@@ -80,7 +80,7 @@ class BeforeRunner(TorchRunner):
     """The inference path of commit 1bece5e, for the side-by-side figures."""
 
     def __init__(self, model):
-        super().__init__(model, FastPathOptions(stack_branches=False, flush_denormal=False))
+        super().__init__(model, FastPathOptions(stack_branches=False, torchscript=False, flush_denormal=False))
 
     def encode_branch(self, branch):
         with conv_spatial_reduction():

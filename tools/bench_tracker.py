@@ -75,9 +75,9 @@ VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     'fast+bf16_all': ('torch', dict(bf16=True, bf16_modules=('vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head')), FP),
 }
 DEFAULT_VARIANTS = [v for v in VARIANTS if v != 'fast+bf16_all']
-STAGES = ('crop', 'pillarize', 'vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head', 'network', 'other')
-STAGE_TITLES = ('crop', 'pillarize', 'VFE', 'scatter', 'backbone', 'neck', 'head + decode', 'ORT network',
-                'other')
+STAGES = ('crop', 'pillarize', 'vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head', 'neck_head', 'network', 'other')
+STAGE_TITLES = ('crop', 'pillarize', 'VFE', 'scatter', 'backbone', 'neck', 'head + decode',
+                'neck + head (TorchScript) + decode', 'ORT network', 'other')
 
 
 class StageTimer:

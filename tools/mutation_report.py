@@ -52,6 +52,8 @@ EXCLUDE_OPERATORS = [
     r'core/ReplaceUnaryOperator_(?!Delete_)',   # -x -> x, not x -> x, ~x -> x only
 ]
 
+_NEGATIVE_RESHAPE = 'numpy reads any negative size in reshape as the one unknown dimension: reshape(-2) == reshape(-1)'
+
 # (module key, function, operator, stripped source line) -> why no test can tell the mutant apart
 EQUIVALENT = {
     ('metrics', 'success_auc', 'ReplaceBinaryOperator_Div_Mul',
@@ -68,6 +70,28 @@ EQUIVALENT = {
     ('metrics', 'format_table', 'NumberReplacer', "lines.append('-' * len(lines[0]))"):
         'every line of the table is as wide as the header (fixed column widths), so a rule as long as '
         'lines[1] or lines[-1] is as long as one of lines[0]; only a frame count of 11 digits would differ',
+    **{('box_utils', function, 'NumberReplacer', line): _NEGATIVE_RESHAPE for function, line in (
+        ('check_box', 'box = np.asarray(box, dtype=np.float64).reshape(-1)'),
+        ('boxes_to_corners_3d', 'boxes = _as_boxes(boxes).reshape(-1, 7)'),
+        ('points_in_boxes_mask', 'boxes = _as_boxes(boxes).reshape(-1, 7)'),
+        ('offset_box', 'offset = np.asarray(offset, dtype=np.float64).reshape(-1)'),
+        ('boxes_camera_to_lidar', 'boxes_cam = np.asarray(boxes_cam, dtype=np.float64).reshape(-1, 7)'),
+        ('boxes_lidar_to_camera', 'boxes = _as_boxes(boxes_lidar).reshape(-1, 7)'))},
+    ('box_utils', None, 'RemoveDecorator', '@numba.njit(cache=True)'):
+        'the same loop in plain Python computes the same mask, only slower',
+    ('box_utils', None, 'ReplaceTrueWithFalse', '@numba.njit(cache=True)'):
+        "numba's on-disk cache of the compiled loop changes the start-up time, not the result",
+    ('box_utils', '_points_in_boxes', 'ReplaceUnaryOperator_Delete_USub',
+     'cos, sin = np.cos(-boxes[j, 6]), np.sin(-boxes[j, 6])'): 'cos is even: cos(-h) == cos(h)',
+    ('box_utils', 'points_in_boxes_mask', 'NumberReplacer',
+     'pts = np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float64)'):
+        'the loop reads columns 0-2 only: a fourth column copied along is never read',
+    ('box_utils', 'points_in_box', 'NumberReplacer', 'return points_in_boxes_mask(points, box[None])[:, 0]'):
+        '(the [:, -1] mutant) the mask of one box has one column: column -1 is column 0',
+    ('box_utils', 'offset_box', 'NumberReplacer', 'if offset.shape[0] not in (3, 4):'):
+        '(the shape[-1] mutant) offset is 1-D after reshape(-1): shape[-1] == shape[0]',
+    ('box_utils', 'offset_box', 'NumberReplacer', 'if offset.shape[0] == 4:'):
+        'offset is 1-D after reshape(-1): shape[-1] == shape[0]',
     ('cross_fpn', 'forward', 'ReplaceUnaryOperator_Delete_USub',
      "fused[i] = fused[i] + F.interpolate(fused[i + 1], size=fused[i].shape[-2:], mode='nearest')"):
         'the maps are 4-D (B, C, H, W): shape[2:] == shape[-2:]',

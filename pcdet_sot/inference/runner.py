@@ -30,6 +30,10 @@ STACK_BRANCHES     True    the template and search branches (same grid) through 
                            per-call cost of the many small ops (equal up to float rounding;
                            the pair modules then get only ``multi_scale_features`` of each
                            branch, as with a cached template)
+TORCHSCRIPT        True    the backbone and the neck + head network as TorchScript graphs,
+                           traced per input shape, frozen, optimized for inference on the CPU
+                           (:mod:`pcdet_sot.inference.graphs`; equal up to float rounding; only
+                           with BF16 and INT8 off, else ignored)
 FLUSH_DENORMAL     True    ``torch.set_flush_denormal(True)`` when a CPU runner is built
                            (process-wide): denormal floats, which weights and activations of
                            some checkpoints produce, make each CPU operation on them many
@@ -49,6 +53,7 @@ import torch
 
 from ..datasets.processor.pair import PairProcessor, load_data_to_device
 from ..models.vfe.pillar_vfe import PillarVFE
+from .graphs import DenseGraphs
 from .pfn import pfn_points
 from .quantize import quantize_linear_int8
 
@@ -65,6 +70,7 @@ class FastPathOptions:
     int8: bool = False
     int8_modules: tuple = ('backbone_2d', 'neck', 'head')
     stack_branches: bool = True
+    torchscript: bool = True
     flush_denormal: bool = True
 
     def __post_init__(self):
@@ -90,7 +96,7 @@ class FastPathOptions:
     def reference(cls):
         """Every step off: the model's own modules under ``torch.no_grad``."""
         return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False,
-                   stack_branches=False, flush_denormal=False)
+                   stack_branches=False, torchscript=False, flush_denormal=False)
 
 
 FAST_PATH_KEYS = (bool, {f.name.upper(): [str] if f.name.endswith('_modules') else bool
@@ -197,6 +203,8 @@ class TorchRunner:
         self.use_sparse_vfe = self.options.sparse_vfe and self.stepwise and sparse_vfe_applies(model.vfe)
         self.caches_template = self.options.cache_template and self.stepwise
         self.stacks_branches = self.options.stack_branches and self.stepwise
+        scripted = self.options.torchscript and self.stepwise and not (self.options.bf16 or self.options.int8)
+        self.graphs = DenseGraphs(self.model, self.device) if scripted else None
         if self.options.flush_denormal and self.device.type == 'cpu':
             torch.set_flush_denormal(True)
         self.timer = None
@@ -247,8 +255,10 @@ class TorchRunner:
     # -- the network, step by step ------------------------------------------------------------
     def encode_branch(self, branch):
         """The branch modules (VFE, scatter, backbone) on one branch dict."""
-        return run_branch_modules(self.model, branch, {'vfe': sparse_vfe_forward} if self.use_sparse_vfe else None,
-                                  self._around, self._after)
+        replace = {'vfe': sparse_vfe_forward} if self.use_sparse_vfe else {}
+        if self.graphs is not None and self.graphs.backbone_applies:
+            replace['backbone_2d'] = self.graphs.backbone
+        return run_branch_modules(self.model, branch, replace, self._around, self._after)
 
     def encode_branches(self, branches):
         """The :data:`TEMPLATE_FEATURES` of each branch dict of ``branches``, from one stacked
@@ -309,7 +319,11 @@ class TorchRunner:
                     batch_dict = self.model(batch_dict)
             else:
                 entries = self._encode_pair_branches(batch_dict, samples, keys, caches, collate)
-                batch_dict = run_pair_modules(self.model, batch_dict, self._around, self._after)
+                if self.graphs is not None and self.graphs.pair_applies:
+                    with stage(self._around, 'neck_head'):
+                        batch_dict = self.graphs.pair(batch_dict)
+                else:
+                    batch_dict = run_pair_modules(self.model, batch_dict, self._around, self._after)
             boxes = batch_dict['pred_boxes'].detach().float().cpu().numpy()
             fg = batch_dict['has_foreground'].detach().cpu().numpy().astype(bool)
             scores = batch_dict['pred_scores'].detach().float().cpu().numpy()

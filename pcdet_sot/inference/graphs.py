@@ -1,0 +1,111 @@
+"""TorchScript graphs of the dense part of a tracker network (``TEST.FAST_PATH.TORCHSCRIPT``).
+
+After the scatter, every shape of PillarTrack / SMAT is fixed by the grid and the batch size,
+and the small models' time is mostly the per-operation cost of eager PyTorch (hundreds of
+small ops per frame, docs/benchmarks.md). So the backbone (per stacked batch) and the neck with
+the head's network (per pair batch) are traced once per input shape and frozen
+(``torch.jit.freeze``: weights become constants, constant work folded). Outputs equal the eager
+modules' up to float rounding, within the fast-path bound of tests/test_inference_fast_path.py;
+``torch.jit.optimize_for_inference`` on top (oneDNN weight prepacking) made the backbone faster
+but moved headings past that bound on random weights, and made the neck + head slower, so it
+is not used (torch.compile, which torch 2.13 points to instead, took minutes to build). The VFE and the scatter, whose shapes follow the point
+count, and the head's decode stay eager.
+
+Only the built-in classes are traced (:class:`PVTv2Siamese`, :class:`CrossFPN` followed by
+:class:`SetPredictionHead`); other registered modules run eagerly. At most
+:data:`MAX_GRAPHS` graphs are kept (least recently used first out): ``track_batch`` with many
+different batch sizes traces again rather than holding a copy of the weights per size.
+"""
+import warnings
+from collections import OrderedDict
+
+import torch
+import torch.nn as nn
+
+from ..models.backbones_2d.pvt_v2 import PVTv2Siamese
+from ..models.heads.set_prediction_head import SetPredictionHead
+from ..models.necks.cross_fpn import CrossFPN
+
+MAX_GRAPHS = 12
+HEAD_KEYS = ('enc_coords', 'enc_logits', 'dec_coords', 'dec_logits', 'proposal_index')
+
+
+class _Backbone(nn.Module):
+    def __init__(self, backbone):
+        super().__init__()
+        self.backbone = backbone
+
+    def forward(self, spatial_features):
+        return tuple(self.backbone({'spatial_features': spatial_features})['multi_scale_features'])
+
+
+class _NeckHead(nn.Module):
+    def __init__(self, neck, head):
+        super().__init__()
+        self.neck, self.head = neck, head
+
+    def forward(self, template_feats, search_feats):
+        out = self.network(template_feats, search_feats)
+        return tuple(out[key] for key in HEAD_KEYS)
+
+    def network(self, template_feats, search_feats):
+        fused = self.neck({'template': {'multi_scale_features': list(template_feats)},
+                           'search': {'multi_scale_features': list(search_feats)}})['fused_features']
+        return self.head.forward_network(fused)
+
+
+def _shapes(example):
+    if isinstance(example, (tuple, list)):
+        return tuple(_shapes(e) for e in example)
+    return tuple(example.shape), example.dtype
+
+
+class DenseGraphs:
+    """The traced graphs of one eval-mode model, built on first use per input shape."""
+
+    def __init__(self, model, device):
+        self.model, self.device = model, torch.device(device)
+        self.graphs = OrderedDict()
+        self.grid_hw = {}
+        self.traces = 0   # how many graphs were built (tests, benchmarks)
+        self.backbone_applies = isinstance(getattr(model, 'backbone_2d', None), PVTv2Siamese)
+        self.pair_applies = (isinstance(getattr(model, 'neck', None), CrossFPN)
+                             and isinstance(getattr(model, 'head', None), SetPredictionHead)
+                             and [n for n in model.module_topology if n not in model.branch_modules] == ['neck', 'head'])
+
+    def _graph(self, name, wrapper, example):
+        key = (name, _shapes(example))
+        if key in self.graphs:
+            self.graphs.move_to_end(key)
+            return self.graphs[key]
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', torch.jit.TracerWarning)
+            warnings.simplefilter('ignore', DeprecationWarning)   # torch 2.13 points to torch.compile: see the module docstring
+            graph = torch.jit.freeze(torch.jit.trace(wrapper.eval(), example, check_trace=False))
+        self.traces += 1
+        self.graphs[key] = graph
+        while len(self.graphs) > MAX_GRAPHS:
+            self.graphs.popitem(last=False)
+        return graph
+
+    def backbone(self, module, branch):
+        """In place of ``module(branch)`` (the backbone of run_branch_modules)."""
+        x = branch['spatial_features']
+        feats = list(self._graph('backbone', _Backbone(module), x)(x))
+        branch['multi_scale_features'] = feats
+        branch['spatial_features_2d'] = feats[module.output_level]
+        return branch
+
+    def pair(self, batch_dict):
+        """The neck and the head (network and decode) on the pair batch_dict."""
+        t_feats = tuple(batch_dict['template']['multi_scale_features'])
+        s_feats = tuple(batch_dict['search']['multi_scale_features'])
+        wrapper = _NeckHead(self.model.neck, self.model.head)
+        key = ('grid_hw', _shapes((t_feats, s_feats)))
+        if key not in self.grid_hw:   # a python tuple of the head's output, not part of a traced graph
+            self.grid_hw[key] = wrapper.network(t_feats, s_feats)['grid_hw']
+        out = dict(zip(HEAD_KEYS, self._graph('neck_head', wrapper, (t_feats, s_feats))(t_feats, s_feats)))
+        out['grid_hw'] = self.grid_hw[key]
+        batch_dict['head_outputs'] = out
+        batch_dict.update(self.model.head.decode(out, batch_dict['template_size']))
+        return batch_dict
