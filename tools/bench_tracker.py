@@ -12,7 +12,8 @@ reported. Per frame the stages are timed too (crop, pillarize, VFE, scatter, bac
 head with decode; "other" = collate, tensor conversion, tracker bookkeeping).
 
 Variants (cumulative fast-path steps, see pcdet_sot/inference/runner.py): ``reference`` (no
-fast path), ``+inference_mode``, ``+sparse_vfe``, ``fast`` (the default: + template cache),
+fast path), ``+inference_mode``, ``+sparse_vfe``, ``+template_cache``, ``fast`` (the default:
++ template and search stacked in one batch, + TorchScript graphs of the dense modules),
 ``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the Linear layers of backbone, neck
 and head), ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first``
 ``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` (the template branch is then computed
@@ -60,11 +61,12 @@ from tool_utils import KITTI_TRAINING, run_main
 SECTION = '## Tracker speed (tools/bench_tracker.py)'
 DEFAULT_CONFIGS = ('cfgs/kitti_models/pillartrack_car.yaml', 'cfgs/kitti_models/smat_car.yaml')
 FP, FIRST = 'first_and_previous', 'first'
-OFF = dict(inference_mode=False, sparse_vfe=False, cache_template=False)
+OFF = dict(inference_mode=False, sparse_vfe=False, cache_template=False, stack_branches=False, torchscript=False)
 VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     'reference': ('torch', OFF, FP),
     '+inference_mode': ('torch', dict(OFF, inference_mode=True), FP),
     '+sparse_vfe': ('torch', dict(OFF, inference_mode=True, sparse_vfe=True), FP),
+    '+template_cache': ('torch', dict(stack_branches=False, torchscript=False), FP),
     'fast': ('torch', {}, FP),
     'fast+bf16': ('torch', dict(bf16=True), FP),
     'fast+int8': ('torch', dict(int8=True), FP),
@@ -362,8 +364,9 @@ def render(args, device, measured, tables):
 crop + pillarize + network + decode; {args.warmup} warm-up frames, then {args.frames} rounds in which
 every (config, variant) tracks one frame in turn (random order per round): medians per frame. Variants
 are cumulative fast-path steps (`TEST.FAST_PATH`, pcdet_sot/inference/runner.py): `reference`
-(none), `+inference_mode`, `+sparse_vfe` (PFN on the valid points only), `fast`
-(the default: + template cache), `fast+bf16` (+ bf16 autocast of the neck and head), `fast+int8`
+(none), `+inference_mode`, `+sparse_vfe` (PFN on the valid points only), `+template_cache`, `fast`
+(the default: + template and search stacked in one batch, + TorchScript graphs of backbone and
+neck + head), `fast+bf16` (+ bf16 autocast of the neck and head), `fast+int8`
 (+ int8 dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
 Runtime, fixed pillar budget, fp32, worker threads not spinning between runs); `first:*` use
 template mode `first`, where the template branch runs once per tracklet with the cache.

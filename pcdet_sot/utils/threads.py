@@ -9,8 +9,8 @@ core"). With ``OMP_WAIT_POLICY=PASSIVE`` waiting threads sleep instead.
 ``import pcdet_sot`` sets ``OMP_WAIT_POLICY=PASSIVE`` when it is not set and torch is not loaded
 yet (OpenMP reads it once, when torch loads its runtime); the tools import pcdet_sot first for
 that reason. To override: set ``OMP_WAIT_POLICY`` (``ACTIVE`` spins) before Python starts, and
-the thread counts with ``OMP_NUM_THREADS`` (torch intra-op; default: the cores this process may
-run on), ``NUMBA_NUM_THREADS`` (the parallel box IoU) and the dataloader's ``--workers``.
+the thread counts with ``OMP_NUM_THREADS`` (torch intra-op; torch's default: the physical
+cores), ``NUMBA_NUM_THREADS`` (the parallel box IoU) and the dataloader's ``--workers``.
 """
 import os
 import sys
