@@ -96,3 +96,23 @@ def test_search_frame_of_boxes():
     np.testing.assert_array_equal(moved[:, 3:], boxes[:, 3:])
     np.testing.assert_allclose(boxes_from_search_frame(moved, centre), boxes)
     assert boxes_to_search_frame(BOX, centre).shape == (1, 7) and BOX[0] == 4.0
+
+
+def test_axis_aligned_crop_shifts_nothing_by_default():
+    points = np.array([[0.5, 0.5, 0.5, 7.0], [1.5, 0.5, 0.5, 8.0]], np.float32)
+    out = crop_axis_aligned(points, [0, 0, 0], [1, 1, 1])
+    np.testing.assert_array_equal(out, points[:1])
+
+
+def test_template_of_a_wide_flat_box_keeps_its_far_sides():
+    """The pre-cut square must cover the box's footprint (dx, dy), whatever its height."""
+    box = np.array([10.0, -3.0, 0.2, 1.0, 6.0, 0.4, 0.0])
+    local = np.array([[0.0, 2.9, 0.0], [0.0, -2.9, 0.1], [0.45, 2.5, -0.15], [0.0, 0.0, 0.0]])
+    points = np.c_[local + box[:3], np.arange(4.0)].astype(np.float32)
+    out = crop_template(points, box)
+    np.testing.assert_array_equal(np.sort(out[:, 3]), [0.0, 1.0, 2.0, 3.0])
+
+
+def test_a_non_positive_enlarged_size_names_all_three_sizes():
+    with pytest.raises(ValueError, match=r'non-positive size \[ *4\. +2\. +-0\.5 *\]'):
+        enlarge_box([0, 0, 0, 5.0, 3.0, 0.5, 0.0], offset=-1.0)
