@@ -154,3 +154,16 @@ def test_torchscript_is_off_under_bf16_and_int8(network):
     model, _ = network
     assert TorchRunner(model, FastPathOptions(bf16=True)).graphs is None
     assert TorchRunner(model, FastPathOptions(int8=True)).graphs is None
+
+
+def test_prepare_builds_the_batch_1_graphs_so_tracking_builds_none(network):
+    model, processor = network
+    runner = TorchRunner(model, FastPathOptions())
+    runner.graphs.prepare((1,))
+    built = runner.graphs.traces
+    assert built == 3   # backbone on 2 maps and on 1, neck + head on 1 pair
+    tracker = OnlineTracker(model, processor, runner=runner)
+    tracker.init(car_scan(CENTRE), car_box(CENTRE))
+    for step in range(3):
+        tracker.track(car_scan(CENTRE + [0.1 * step, 0, 0]))
+    assert runner.graphs.traces == built

@@ -125,8 +125,9 @@ def frame_part(args):
         model = build_model(cfg, ROOT_DIR / ckpt if ckpt else None, torch.device('cpu'))
         points, boxes, names = real_scan(cfg)
         box = boxes[names.index('Van')]
-        trackers = {'before': tracker_of(cfg, model, BeforeRunner(model)),
-                    'today': tracker_of(cfg, model, AfterRunner(model, FastPathOptions()))}
+        today = AfterRunner(model, FastPathOptions())
+        today.graphs.prepare((1,))
+        trackers = {'before': tracker_of(cfg, model, BeforeRunner(model)), 'today': tracker_of(cfg, model, today)}
         times, outs = {k: [] for k in trackers}, {k: [] for k in trackers}
         for t in trackers.values():
             t.init(points, box)
@@ -207,7 +208,7 @@ def synthetic_tracklets(count, data_path):
 
     ensure_sequences(data_path, split_sequences(CAR_CFG, 'test'), 100, create_logger())
     cfg = cfg_from_yaml_file(CAR_CFG)
-    cfg.DATA_CONFIG.DATA_PATH = str(data_path)
+    cfg.DATA_CONFIG.DATA_PATH = str(Path(data_path) / 'training')
     test_set = build_dataloader(cfg.DATA_CONFIG, 1, False, training=False)[0]
     chosen = sorted(test_set.tracklets, key=len, reverse=True)[:count]
     return [([test_set.frame_dataset.get_points(t.seq, f) for f in t.frames], t.boxes[0]) for t in chosen]
@@ -223,6 +224,7 @@ def spells_part(args):
         model = build_model(cfg, ckpt, torch.device('cpu'))
         for flush in (False, True):
             runner = AfterRunner(model, FastPathOptions(flush_denormal=flush))
+            runner.graphs.prepare((1,))   # as build_tracker does: no graph is built while tracking
             times = []
             for scans, box in tracklets:
                 tracker = tracker_of(cfg, model, runner)

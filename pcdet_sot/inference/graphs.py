@@ -88,6 +88,22 @@ class DenseGraphs:
             self.graphs.popitem(last=False)
         return graph
 
+    def prepare(self, batch_sizes=(1,)):
+        """Build the graphs a ``track_batch`` of each size needs (the backbone on 2B and on B maps,
+        the neck + head on B pairs) now, on zero maps, rather than in the first frames; only for a
+        PointPillarScatter-like ``map_to_bev`` (``num_bev_features``, ``ny``, ``nx``)."""
+        scatter = getattr(self.model, 'map_to_bev', None)
+        if not (self.backbone_applies and all(hasattr(scatter, a) for a in ('num_bev_features', 'ny', 'nx'))):
+            return
+        with torch.inference_mode():
+            for size in batch_sizes:
+                for maps in (2 * size, size):
+                    x = torch.zeros(maps, scatter.num_bev_features, scatter.ny, scatter.nx, device=self.device)
+                    feats = self.backbone(self.model.backbone_2d, {'spatial_features': x})['multi_scale_features']
+                if self.pair_applies:
+                    self.pair({'template': {'multi_scale_features': feats}, 'search': {'multi_scale_features': feats},
+                               'template_size': torch.ones(size, 3, device=self.device)})
+
     def backbone(self, module, branch):
         """In place of ``module(branch)`` (the backbone of run_branch_modules)."""
         x = branch['spatial_features']

@@ -79,11 +79,16 @@ def tracker_factory(cfg, model=None, processor=None, template_mode=None, baselin
 def build_tracker(cfg_file, ckpt, device=None, template_mode=None, set_cfgs=None, backend=None):
     """An :class:`OnlineTracker` from a model config file and a checkpoint (``None``: random
     weights, for testing the plumbing). ``set_cfgs``: ``['KEY.SUB', 'value', ...]`` overrides.
-    ``backend``: ``'torch'`` or ``'onnx'`` (ONNX Runtime; default ``TEST.BACKEND``).
+    ``backend``: ``'torch'`` or ``'onnx'`` (ONNX Runtime; default ``TEST.BACKEND``). The
+    TorchScript graphs of batch 1 (``TEST.FAST_PATH.TORCHSCRIPT``) are built here, not in the
+    first frames.
     """
     cfg = set_experiment_names(cfg_from_yaml_file(cfg_file), cfg_file)  # TAG: the checkpoint identity check
     if set_cfgs:
         cfg_from_list(list(set_cfgs), cfg)
     model = build_model(cfg, ckpt, device)
-    return tracker_factory(cfg, model, build_processor(cfg.DATA_CONFIG), template_mode, backend=backend)()
+    tracker = tracker_factory(cfg, model, build_processor(cfg.DATA_CONFIG), template_mode, backend=backend)()
+    if getattr(tracker.runner, 'graphs', None) is not None:
+        tracker.runner.graphs.prepare((1,))
+    return tracker
 
