@@ -111,8 +111,14 @@ def tracker_of(cfg, model, runner):
 
 
 def load_stamp():
-    load = os.getloadavg()[0]
-    return f'load average {load:.2f} when the part started'
+    """Other runnable processes (``procs_running`` of /proc/stat less this one, the median of 5
+    readings 0.2 s apart) when a part starts: what shared the cores (the load average lags)."""
+    counts = []
+    for _ in range(5):
+        with open('/proc/stat') as f:
+            counts.append(next(int(ln.split()[1]) for ln in f if ln.startswith('procs_running')) - 1)
+        time.sleep(0.2)
+    return f'{int(np.median(counts))} other runnable processes when the part started'
 
 
 # -------------------------------------------------------------------- frame
@@ -147,7 +153,10 @@ def frame_part(args):
             f'rounds after {args.warmup} warm-up frames, the two paths interleaved (one frame each per round, '
             f'random order); median ms per frame end to end (crop, pillarize, network, decode). *Before*: the '
             f'path of commit 1bece5e (`BeforeRunner` in the tool); *today*: the default `TEST.FAST_PATH`. '
-            f'Box difference: the largest coordinate difference over all frames. {load_stamp()}.', '',
+            f'Box difference: the largest coordinate difference between the two trackers\' boxes over all frames, '
+            f'in closed loop (each feeds its own box back, so a rounding difference can grow; the per-call '
+            f'parity is what tests/test_inference_stacking.py and test_inference_fast_path.py assert). '
+            f'{load_stamp()}.', '',
             '| config | weights | before ms | today ms | speed-up | today FPS | box difference |',
             '|---|---|---:|---:|---:|---:|---:|', *rows, '',
             footer('the real KITTI scan 0000/000000 (../shared/data)', f', {thread_settings()}')]
