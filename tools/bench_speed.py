@@ -54,6 +54,7 @@ SMALL = {'PillarTrack small Car': ('cfgs/synthetic_models/pillartrack_small_car.
                                    'checkpoints/synthetic/pillartrack_small_ped.pth'),
          'SMAT small Car': ('cfgs/synthetic_models/smat_small_car.yaml', None)}
 CAR_CFG, CAR_CKPT = SMALL['PillarTrack small Car']
+SCAN = 'the real KITTI scan 0000/000000 (../shared/data)'
 SECTIONS = {part: f'## Small-model speed: {title} (tools/bench_speed.py --parts {part})' for part, title in (
     ('frame', 'one object, one thread'), ('batch', 'many objects per scan'),
     ('spells', 'slow spells'), ('contention', 'a busy core'))}
@@ -121,6 +122,15 @@ def load_stamp():
     return f'{int(np.median(counts))} other runnable processes when the part started'
 
 
+def section(intro, header, rows, data, note=''):
+    """A part's section: the intro paragraph, a table (``header``: its column titles, a title
+    starting with '>' is right-aligned) and the footer."""
+    titles = [h.lstrip('>') for h in header]
+    align = ['---:' if h.startswith('>') else '---' for h in header]
+    return '\n'.join([intro, '', '| ' + ' | '.join(titles) + ' |', '|' + '|'.join(align) + '|', *rows, '',
+                      footer(data, note)])
+
+
 # -------------------------------------------------------------------- frame
 def frame_part(args):
     torch.set_num_threads(1)
@@ -149,18 +159,16 @@ def frame_part(args):
         before, today = (1000 * np.median(times[k]) for k in ('before', 'today'))
         rows.append(f"| {name} | {'shipped' if ckpt else 'random'} | {before:.1f} | {today:.1f} | "
                     f"{before / today:.2f}x | {1000 / today:.0f} | {diff:.1e} |")
-    body = [f'Batch 1, 1 torch thread, the Van of `velodyne/0000/000000.bin` fed every frame; {args.frames} '
+    body = (f'Batch 1, 1 torch thread, the Van of `velodyne/0000/000000.bin` fed every frame; {args.frames} '
             f'rounds after {args.warmup} warm-up frames, the two paths interleaved (one frame each per round, '
             f'random order); median ms per frame end to end (crop, pillarize, network, decode). *Before*: the '
             f'path of commit 1bece5e (`BeforeRunner` in the tool); *today*: the default `TEST.FAST_PATH`. '
             f'Box difference: the largest coordinate difference between the two trackers\' boxes over all frames, '
             f'in closed loop (each feeds its own box back, so a rounding difference can grow; the per-call '
             f'parity is what tests/test_inference_stacking.py and test_inference_fast_path.py assert). '
-            f'{load_stamp()}.', '',
-            '| config | weights | before ms | today ms | speed-up | today FPS | box difference |',
-            '|---|---|---:|---:|---:|---:|---:|', *rows, '',
-            footer('the real KITTI scan 0000/000000 (../shared/data)', f', {thread_settings()}')]
-    return '\n'.join(body)
+            f'{load_stamp()}.')
+    return section(body, ['config', 'weights', '>before ms', '>today ms', '>speed-up', '>today FPS',
+                                   '>box difference'], rows, SCAN, f', {thread_settings()}')
 
 
 # -------------------------------------------------------------------- batch
@@ -192,14 +200,12 @@ def batch_part(args):
         step = float(np.median(steps))
         gflops = counter.get_total_flops() / step / 1e9
         rows.append(f'| {num} | {1000 * step:.1f} | {num / step:.0f} | {gflops:.1f} | {100 * gflops / peak:.0f} % |')
-    body = [f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
+    body = (f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
             f'replicated to N) on that scan, one network call per step, 2 torch threads, shipped small Car '
             f'weights; median of {args.batch_rounds} steps. Executed GFLOP/s: `torch.utils.flop_counter` of one '
-            f'step over its time; fp32 GEMM rate at 2 threads: {peak:.1f} GFLOP/s. {load_stamp()}.', '',
-            '| objects | ms per step | object-frames / s | executed GFLOP/s | of the GEMM rate |',
-            '|---:|---:|---:|---:|---:|', *rows, '',
-            footer('the real KITTI scan 0000/000000 (../shared/data)', f', {thread_settings()}')]
-    return '\n'.join(body)
+            f'step over its time; fp32 GEMM rate at 2 threads: {peak:.1f} GFLOP/s. {load_stamp()}.')
+    return section(body, ['>objects', '>ms per step', '>object-frames / s', '>executed GFLOP/s',
+                                   '>of the GEMM rate'], rows, SCAN, f', {thread_settings()}')
 
 
 # -------------------------------------------------------------------- spells
@@ -249,14 +255,13 @@ def spells_part(args):
         slow = int((ms > 1.5 * base).sum())
         rows.append(f"| {label} | {'on' if flush else 'off'} | {np.median(ms):.1f} | {np.percentile(ms, 99):.1f} | "
                     f"{ms.max():.1f} | {np.median(ms) / base:.2f}x | {slow} of {len(ms)} |")
-    body = [f'Every frame of the {len(tracklets)} longest Car tracklets of the synthetic test split (generator '
+    body = (f'Every frame of the {len(tracklets)} longest Car tracklets of the synthetic test split (generator '
             f'data made by the tool when absent), 1 torch thread, each checkpoint with '
             f'`TEST.FAST_PATH.FLUSH_DENORMAL` off and on. *Slow frames*: over 1.5x the median of the shipped '
-            f'checkpoint with flushing on ({base:.1f} ms). {load_stamp()}.', '',
-            '| checkpoint | flush denormals | median ms | p99 ms | max ms | median / shipped | slow frames |',
-            '|---|---|---:|---:|---:|---:|---:|', *rows, '',
-            footer('synthetic KITTI-format test split (data/synthetic_kitti)', f', {thread_settings()}')]
-    return '\n'.join(body)
+            f'checkpoint with flushing on ({base:.1f} ms). {load_stamp()}.')
+    return section(body, ['checkpoint', 'flush denormals', '>median ms', '>p99 ms', '>max ms',
+                                   '>median / shipped', '>slow frames'], rows,
+                   'synthetic KITTI-format test split (data/synthetic_kitti)', f', {thread_settings()}')
 
 
 # -------------------------------------------------------------------- contention
@@ -310,13 +315,11 @@ def contention_part(args):
             busy_loop.wait()
         shown = {None: 'PASSIVE (pcdet_sot default)', 'unset': 'unset (torch imported first)'}.get(policy, policy)
         rows.append(f'| {threads} | {shown} | {idle:.1f} | {busy:.1f} | {busy / idle:.2f}x |')
-    body = [f'The shipped small Car model on the Van of `velodyne/0000/000000.bin`, batch 1, median ms per frame '
+    body = (f'The shipped small Car model on the Van of `velodyne/0000/000000.bin`, batch 1, median ms per frame '
             f'over {args.contention_frames} frames, one fresh process per row and setting; *busy*: beside a '
-            f'`while True: pass` process that the tool starts and stops. {load_stamp()}.', '',
-            '| torch threads | OMP_WAIT_POLICY | idle ms | beside a busy core ms | busy / idle |',
-            '|---:|---|---:|---:|---:|', *rows, '',
-            footer('the real KITTI scan 0000/000000 (../shared/data)')]
-    return '\n'.join(body)
+            f'`while True: pass` process that the tool starts and stops. {load_stamp()}.')
+    return section(body, ['>torch threads', 'OMP_WAIT_POLICY', '>idle ms', '>beside a busy core ms',
+                                   '>busy / idle'], rows, SCAN)
 
 
 PART_FUNCS = {'frame': frame_part, 'batch': batch_part, 'spells': spells_part, 'contention': contention_part}
