@@ -116,3 +116,18 @@ def test_template_of_a_wide_flat_box_keeps_its_far_sides():
 def test_a_non_positive_enlarged_size_names_all_three_sizes():
     with pytest.raises(ValueError, match=r'non-positive size \[ *4\. +2\. +-0\.5 *\]'):
         enlarge_box([0, 0, 0, 5.0, 3.0, 0.5, 0.0], offset=-1.0)
+
+
+def test_axis_aligned_crop_goes_on_after_points_outside():
+    points = np.array([[5.0, 0.5, 0.5, 0.0],    # outside in x, first
+                       [0.5, 5.0, 0.5, 1.0],    # outside in y
+                       [0.5, 0.5, 5.0, 2.0],    # outside in z
+                       [0.5, 0.5, 0.5, 3.0]], np.float32)
+    np.testing.assert_array_equal(crop_axis_aligned(points, [0, 0, 0], [1, 1, 1])[:, 3], [3.0])
+
+
+def test_template_keeps_points_on_the_top_and_bottom_faces_of_a_tall_thin_box():
+    box = np.array([2.0, 1.0, 0.5, 0.4, 0.3, 3.0, 0.0])
+    local = np.array([[0.0, 0.0, 1.5], [0.0, 0.0, -1.5], [0.1, 0.1, 1.4]])
+    points = np.c_[local + box[:3], np.arange(3.0)].astype(np.float32)
+    np.testing.assert_array_equal(np.sort(crop_template(points, box)[:, 3]), [0.0, 1.0, 2.0])

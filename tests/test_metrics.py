@@ -169,3 +169,10 @@ def test_table_layout():
         '-----------------------------------------------',
         'mean by class      52.50      52.50   1 classes',
         'mean by frame      52.50      52.50           2']
+
+
+def test_success_thresholds_are_the_twenty_one_steps_of_0_05():
+    thresholds, _ = success_curve([0.5])
+    np.testing.assert_array_equal(thresholds * 20, np.arange(21))
+    # an IoU between the last two thresholds (0.95, 1] passes 20 of 21: Success 97.5, not 100
+    assert success_auc([0.97]) == pytest.approx(97.5, abs=1e-9)

@@ -102,6 +102,12 @@ EQUIVALENT = {
         'the compiled crop reads shift[0:3] only: a fourth zero is never read',
     ('crop', 'search_center_of', 'NumberReplacer', 'center = np.asarray(center_xyz, dtype=np.float64).reshape(-1)'):
         _NEGATIVE_RESHAPE,
+    ('crop', None, 'RemoveDecorator', '@numba.njit(cache=True)'):
+        'the same loop in plain Python computes the same crop, only slower',
+    ('crop', None, 'ReplaceTrueWithFalse', '@numba.njit(cache=True)'):
+        "numba's on-disk cache of the compiled loop changes the start-up time, not the result",
+    ('crop', 'boxes_from_search_frame', 'NumberReplacer', 'out = np.array(boxes, dtype=np.float64).reshape(-1, 7)'):
+        _NEGATIVE_RESHAPE,
     ('cross_fpn', 'forward', 'ReplaceUnaryOperator_Delete_USub',
      "fused[i] = fused[i] + F.interpolate(fused[i + 1], size=fused[i].shape[-2:], mode='nearest')"):
         'the maps are 4-D (B, C, H, W): shape[2:] == shape[-2:]',
