@@ -44,6 +44,7 @@ from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 from pcdet_sot.utils.threads import thread_settings
 
 from bench_report import add_write_flag, footer, publish
+from bench_tracker import eager_modules
 from gemm_peak import gemm_throughput
 from tool_utils import KITTI_TRAINING, run_main
 
@@ -190,7 +191,7 @@ def batch_part(args):
         scans = [points] * num
         for _ in range(2):
             track_batch(trackers, scans)
-        with FlopCounterMode(display=False) as counter:
+        with FlopCounterMode(display=False) as counter, eager_modules(runner):
             track_batch(trackers, scans)
         steps = []
         for _ in range(args.batch_rounds):

@@ -159,12 +159,26 @@ def build_entries(configs, variants, threads, points_box_of, timer, device, onnx
 
 
 def executed_gflop(entry, points):
-    with FlopCounterMode(display=False) as counter:
+    with FlopCounterMode(display=False) as counter, eager_modules(entry.runner):
         if entry.flop_fn is not None:
             entry.flop_fn(entry.tracker)
         else:
             entry.tracker.track(points)
     return counter.get_total_flops() / 1e9
+
+
+@contextlib.contextmanager
+def eager_modules(runner):
+    """The runner's modules run eagerly inside: TorchScript graphs do not run under FlopCounterMode,
+    and the eager modules execute the same matrix products."""
+    graphs = getattr(runner, 'graphs', None)
+    if graphs is not None:
+        runner.graphs = None
+    try:
+        yield
+    finally:
+        if graphs is not None:
+            runner.graphs = graphs
 
 
 def warm_up(entries, points_of, frames):

@@ -15,6 +15,8 @@ Only the built-in classes are traced (:class:`PVTv2Siamese`, :class:`CrossFPN` f
 :class:`SetPredictionHead`); other registered modules run eagerly. At most
 :data:`MAX_GRAPHS` graphs are kept (least recently used first out): ``track_batch`` with many
 different batch sizes traces again rather than holding a copy of the weights per size.
+The graphs do not run inside a ``TorchDispatchMode`` such as ``FlopCounterMode``: count the
+operations with ``TORCHSCRIPT`` off (tools/bench_tracker.py ``eager_modules``).
 """
 import warnings
 from collections import OrderedDict
