@@ -167,3 +167,23 @@ def test_check_box_refuses_a_zero_size_on_each_axis_and_keeps_a_negative_z(index
     bad[index] = 0.0
     with pytest.raises(ValueError, match='positive sizes'):
         bu.check_box(bad)
+
+
+@pytest.mark.parametrize('bad', [np.ones(6), np.r_[np.nan, np.ones(6)], np.r_[np.ones(6), np.inf]])
+def test_check_box_refuses_each_fault_on_its_own(bad):
+    with pytest.raises(ValueError, match='7 finite values'):
+        bu.check_box(bad)
+
+
+def test_check_box_takes_small_sizes_and_any_heading():
+    for box in ([0.0, 0.0, 0.0, 0.5, 0.4, 0.3, -0.3], [1.0, 2.0, 3.0, 4.0, 2.0, 1.5, -3.0]):
+        np.testing.assert_array_equal(bu.check_box(box), box)
+
+
+def test_points_in_box_scales_the_size_only_not_centre_or_heading():
+    box = np.array([1.0, 2.0, 10.0, 4.0, 1.0, 1.5, 0.5])
+    assert bu.points_in_box(box[None, :3], box)[0]               # the centre, default scale
+    assert bu.points_in_box(box[None, :3], box, scale=2.0)[0]    # the centre stays where it is
+    along = box[:3] + 3.0 * np.array([np.cos(0.5), np.sin(0.5), 0.0])   # 3 m along the box's x axis
+    assert not bu.points_in_box(along[None], box)[0]
+    assert bu.points_in_box(along[None], box, scale=2.0)[0]      # the heading is not scaled

@@ -76,7 +76,11 @@ EQUIVALENT = {
         ('points_in_boxes_mask', 'boxes = _as_boxes(boxes).reshape(-1, 7)'),
         ('offset_box', 'offset = np.asarray(offset, dtype=np.float64).reshape(-1)'),
         ('boxes_camera_to_lidar', 'boxes_cam = np.asarray(boxes_cam, dtype=np.float64).reshape(-1, 7)'),
-        ('boxes_lidar_to_camera', 'boxes = _as_boxes(boxes_lidar).reshape(-1, 7)'))},
+        ('boxes_lidar_to_camera', 'boxes = _as_boxes(boxes_lidar).reshape(-1, 7)'),
+        ('world_to_box_boxes', 'boxes = _as_boxes(boxes).reshape(-1, 7)'),
+        ('box_to_world_boxes', 'boxes = _as_boxes(boxes).reshape(-1, 7)'))},
+    ('box_utils', 'offset_box', 'NumberReplacer', 'box[:3] = box_to_world_points(offset[None, :3], box)[0]'):
+        '(the [-1] mutant) the array has one row: row -1 is row 0',
     ('box_utils', None, 'RemoveDecorator', '@numba.njit(cache=True)'):
         'the same loop in plain Python computes the same mask, only slower',
     ('box_utils', None, 'ReplaceTrueWithFalse', '@numba.njit(cache=True)'):
