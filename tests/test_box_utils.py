@@ -183,6 +183,7 @@ def test_check_box_takes_small_sizes_and_any_heading():
 def test_points_in_box_scales_the_size_only_not_centre_or_heading():
     box = np.array([1.0, 2.0, 10.0, 4.0, 1.0, 1.5, 0.5])
     assert bu.points_in_box(box[None, :3], box)[0]               # the centre, default scale
+    assert bu.points_in_box((box[:3] + [0.5 * np.cos(0.5), 0.5 * np.sin(0.5), 0.2])[None], box)[0]
     assert bu.points_in_box(box[None, :3], box, scale=2.0)[0]    # the centre stays where it is
     along = box[:3] + 3.0 * np.array([np.cos(0.5), np.sin(0.5), 0.0])   # 3 m along the box's x axis
     assert not bu.points_in_box(along[None], box)[0]
