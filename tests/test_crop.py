@@ -131,3 +131,15 @@ def test_template_keeps_points_on_the_top_and_bottom_faces_of_a_tall_thin_box():
     local = np.array([[0.0, 0.0, 1.5], [0.0, 0.0, -1.5], [0.1, 0.1, 1.4]])
     points = np.c_[local + box[:3], np.arange(3.0)].astype(np.float32)
     np.testing.assert_array_equal(np.sort(crop_template(points, box)[:, 3]), [0.0, 1.0, 2.0])
+
+
+@pytest.mark.parametrize('size, offset', [([5.0, 3.0, 1.0], -1.0), ([1.0, 3.0, 3.0], -1.0), ([2.0, 3.0, 3.0], -2.5)])
+def test_an_enlarged_size_of_zero_or_less_on_any_axis_is_refused(size, offset):
+    with pytest.raises(ValueError, match='non-positive size'):
+        enlarge_box([0.0, 0.0, 0.0, *size, 0.0], offset=offset)
+
+
+def test_template_of_a_needle_box_keeps_the_points_on_its_end_faces():
+    box = np.array([0.0, 0.0, 0.0, 4.0, 0.01, 1.0, 0.0])
+    points = np.array([[2.0, 0.0, 0.0, 0.0], [-2.0, 0.0, 0.0, 1.0]], np.float32)
+    np.testing.assert_array_equal(np.sort(crop_template(points, box)[:, 3]), [0.0, 1.0])

@@ -97,10 +97,12 @@ EQUIVALENT = {
     ('box_utils', 'offset_box', 'NumberReplacer', 'if offset.shape[0] == 4:'):
         'offset is 1-D after reshape(-1): shape[-1] == shape[0]',
     ('crop', 'crop_template', 'NumberReplacer', 'half_xy = 0.5 * np.hypot(big[3], big[4]) + 1e-3'):
-        '(the + 1.001 mutant) a wider axis-aligned pre-cut keeps more candidates; the exact rotated test '
-        'after it decides, so the crop is the same',
+        '(the + 1.001 and 1.5 * mutants) a wider axis-aligned pre-cut keeps more candidates; the exact '
+        'rotated test after it decides, so the crop is the same',
     ('crop', 'crop_template', 'NumberReplacer', 'half = np.array([half_xy, half_xy, 0.5 * big[5] + 1e-3])'):
-        '(the + 1.001 mutant) a taller pre-cut keeps more candidates; the exact test after it decides',
+        '(the + 1.001 and 1.5 * mutants) a taller pre-cut keeps more candidates; the exact test after it decides',
+    ('crop', 'boxes_to_search_frame', 'NumberReplacer', 'out = np.array(boxes, dtype=np.float64).reshape(-1, 7)'):
+        _NEGATIVE_RESHAPE,
     ('crop', 'crop_template', 'NumberReplacer',
      'near = _crop_axis_aligned(points, big[:3] - half, big[:3] + half, np.zeros(3))'):
         'the compiled crop reads shift[0:3] only: a fourth zero is never read',
