@@ -106,8 +106,8 @@ EQUIVALENT = {
     ('crop', 'crop_template', 'NumberReplacer',
      'near = _crop_axis_aligned(points, big[:3] - half, big[:3] + half, np.zeros(3))'):
         'the compiled crop reads shift[0:3] only: a fourth zero is never read',
-    ('crop', 'search_center_of', 'NumberReplacer', 'center = np.asarray(center_xyz, dtype=np.float64).reshape(-1)'):
-        _NEGATIVE_RESHAPE,
+    **{('crop', function, 'NumberReplacer', 'center = np.asarray(center_xyz, dtype=np.float64).reshape(-1)'):
+       _NEGATIVE_RESHAPE for function in ('search_center_of', 'crop_search')},
     ('crop', None, 'RemoveDecorator', '@numba.njit(cache=True)'):
         'the same loop in plain Python computes the same crop, only slower',
     ('crop', None, 'ReplaceTrueWithFalse', '@numba.njit(cache=True)'):
