@@ -8,8 +8,8 @@ the head's network (per pair batch) are traced once per input shape and frozen
 modules' up to float rounding, within the fast-path bound of tests/test_inference_fast_path.py;
 ``torch.jit.optimize_for_inference`` on top (oneDNN weight prepacking) made the backbone faster
 but moved headings past that bound on random weights, and made the neck + head slower, so it
-is not used (torch.compile, which torch 2.13 points to instead, took minutes to build). The VFE and the scatter, whose shapes follow the point
-count, and the head's decode stay eager.
+is not used (torch.compile, which torch 2.13 points to instead, took minutes to build). The VFE
+and the scatter, whose shapes follow the point count, and the head's decode stay eager.
 
 Only the built-in classes are traced (:class:`PVTv2Siamese`, :class:`CrossFPN` followed by
 :class:`SetPredictionHead`); other registered modules run eagerly. At most
@@ -74,6 +74,9 @@ class DenseGraphs:
         self.pair_applies = (isinstance(getattr(model, 'neck', None), CrossFPN)
                              and isinstance(getattr(model, 'head', None), SetPredictionHead)
                              and [n for n in model.module_topology if n not in model.branch_modules] == ['neck', 'head'])
+        # the traced wrappers, made once (not per frame)
+        self._backbone = _Backbone(model.backbone_2d) if self.backbone_applies else None
+        self._neck_head = _NeckHead(model.neck, model.head) if self.pair_applies else None
 
     def _graph(self, name, wrapper, example):
         key = (name, _shapes(example))
@@ -109,7 +112,7 @@ class DenseGraphs:
     def backbone(self, module, branch):
         """In place of ``module(branch)`` (the backbone of run_branch_modules)."""
         x = branch['spatial_features']
-        feats = list(self._graph('backbone', _Backbone(module), x)(x))
+        feats = list(self._graph('backbone', self._backbone, x)(x))
         branch['multi_scale_features'] = feats
         branch['spatial_features_2d'] = feats[module.output_level]
         return branch
@@ -118,11 +121,10 @@ class DenseGraphs:
         """The neck and the head (network and decode) on the pair batch_dict."""
         t_feats = tuple(batch_dict['template']['multi_scale_features'])
         s_feats = tuple(batch_dict['search']['multi_scale_features'])
-        wrapper = _NeckHead(self.model.neck, self.model.head)
         key = ('grid_hw', _shapes((t_feats, s_feats)))
         if key not in self.grid_hw:   # a python tuple of the head's output, not part of a traced graph
-            self.grid_hw[key] = wrapper.network(t_feats, s_feats)['grid_hw']
-        out = dict(zip(HEAD_KEYS, self._graph('neck_head', wrapper, (t_feats, s_feats))(t_feats, s_feats)))
+            self.grid_hw[key] = self._neck_head.network(t_feats, s_feats)['grid_hw']
+        out = dict(zip(HEAD_KEYS, self._graph('neck_head', self._neck_head, (t_feats, s_feats))(t_feats, s_feats)))
         out['grid_hw'] = self.grid_hw[key]
         batch_dict['head_outputs'] = out
         batch_dict.update(self.model.head.decode(out, batch_dict['template_size']))

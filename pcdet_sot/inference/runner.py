@@ -31,7 +31,7 @@ STACK_BRANCHES     True    the template and search branches (same grid) through 
                            the pair modules then get only ``multi_scale_features`` of each
                            branch, as with a cached template)
 TORCHSCRIPT        True    the backbone and the neck + head network as TorchScript graphs,
-                           traced per input shape, frozen, optimized for inference on the CPU
+                           traced per input shape and frozen
                            (:mod:`pcdet_sot.inference.graphs`; equal up to float rounding; only
                            with BF16 and INT8 off, else ignored)
 FLUSH_DENORMAL     True    ``torch.set_flush_denormal(True)`` when a CPU runner is built
