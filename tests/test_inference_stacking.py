@@ -167,3 +167,18 @@ def test_prepare_builds_the_batch_1_graphs_so_tracking_builds_none(network):
     for step in range(3):
         tracker.track(car_scan(CENTRE + [0.1 * step, 0, 0]))
     assert runner.graphs.traces == built
+
+
+def test_predict_walks_the_modules_only_to_leave_training_mode(network, monkeypatch):
+    model, processor = network
+    samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 2)
+    runner = TorchRunner(model, FastPathOptions(torchscript=False))
+    walks = []
+    real_train = type(model).train
+    monkeypatch.setattr(type(model), 'train', lambda self, mode=True: walks.append(mode) or real_train(self, mode))
+    first = runner.predict(samples)
+    assert walks == []   # already in eval mode: no walk over the modules per call
+    model.train()
+    again = runner.predict(samples)
+    assert walks == [True, False] and not any(m.training for m in model.modules())
+    np.testing.assert_array_equal(first[0], again[0])

@@ -38,6 +38,9 @@ FLUSH_DENORMAL     True    ``torch.set_flush_denormal(True)`` when a CPU runner 
                            (process-wide): denormal floats, which weights and activations of
                            some checkpoints produce, make each CPU operation on them many
                            times slower (docs/benchmarks.md, slow spells)
+KEEP_HEAP          True    :func:`pcdet_sot.utils.heap.keep_freed_memory` when a CPU runner is
+                           built (process-wide, glibc only): large tensors come from malloc's
+                           heap, not from fresh pages that fault on first write
 ================== ======= =================================================================
 
 Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and the decode,
@@ -53,6 +56,7 @@ import torch
 
 from ..datasets.processor.pair import PairProcessor, load_data_to_device
 from ..models.vfe.pillar_vfe import PillarVFE
+from ..utils.heap import keep_freed_memory
 from .graphs import DenseGraphs
 from .pfn import pfn_points
 from .quantize import quantize_linear_int8
@@ -72,6 +76,7 @@ class FastPathOptions:
     stack_branches: bool = True
     torchscript: bool = True
     flush_denormal: bool = True
+    keep_heap: bool = True
 
     def __post_init__(self):
         both = [m for m in self.int8_modules if m in self.bf16_modules] if self.int8 and self.bf16 else []
@@ -96,7 +101,7 @@ class FastPathOptions:
     def reference(cls):
         """Every step off: the model's own modules under ``torch.no_grad``."""
         return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False,
-                   stack_branches=False, torchscript=False, flush_denormal=False)
+                   stack_branches=False, torchscript=False, flush_denormal=False, keep_heap=False)
 
 
 FAST_PATH_KEYS = (bool, {f.name.upper(): [str] if f.name.endswith('_modules') else bool
@@ -207,6 +212,8 @@ class TorchRunner:
         self.graphs = DenseGraphs(self.model, self.device) if scripted else None
         if self.options.flush_denormal and self.device.type == 'cpu':
             torch.set_flush_denormal(True)
+        if self.options.keep_heap and self.device.type == 'cpu':
+            keep_freed_memory()
         self.timer = None
 
     def _check_modules(self):
@@ -312,7 +319,8 @@ class TorchRunner:
         collate = collate or PairProcessor.collate_batch
         batch_dict = load_data_to_device(collate(samples), self.device)
         entries = [None] * num
-        self.model.eval()
+        if self.model.training:   # put back in eval mode after a model.train(); no module walk per call
+            self.model.eval()
         with torch.inference_mode() if self.options.inference_mode else torch.no_grad():
             if not self.stepwise:
                 with self._around('network'):

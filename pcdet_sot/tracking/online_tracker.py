@@ -36,15 +36,15 @@ its template mode stacks (none for ``first``, the latest for ``previous`` and
 ``first_and_previous``, at most ``max_templates - 1`` for ``all``).
 
 :func:`track_batch` advances several trackers with one network call; ``tracker.track`` is
-``track_batch([tracker], [points])[0]``.
+``track_batch([tracker], [points])[0]``. It checks each distinct scan once however many
+trackers share it: the way to track every object a detector hands over in a scan.
 
 The network runs through a runner (:class:`pcdet_sot.inference.runner.TorchRunner` with the
 ``TEST.FAST_PATH`` options by default, or the ONNX Runtime one); a tracker keeps the template
 features the runner returns while :meth:`OnlineTracker.template_key` stays the same.
 """
-from collections import deque
-
 import logging
+from collections import deque
 
 import numpy as np
 
@@ -73,6 +73,10 @@ def clean_points(points, num_features):
     if points.ndim != 2 or points.shape[1] != num_features:
         raise ValueError(f"points must be (N, {num_features}): [{point_columns(num_features)}] as the config's "
                          f"DATA_CONFIG.NUM_POINT_FEATURES = {num_features} says, got shape {points.shape}")
+    with np.errstate(invalid='ignore', over='ignore'):
+        total = points.sum(dtype=np.float64)   # NaN or inf when a value is (float32 values cannot overflow it)
+    if np.isfinite(total):
+        return points, 0
     finite = np.isfinite(points).all(axis=1)
     dropped = int(points.shape[0] - np.count_nonzero(finite))
     return (points[finite] if dropped else points), dropped
@@ -245,7 +249,11 @@ def track_batch(trackers, points_list):
         raise ValueError('track_batch needs trackers that share one model and processor (and runner settings)')
     if any(t.prev_box is None for t in trackers):
         raise RuntimeError('call tracker.init(points, box) before tracker.track(points)')
-    cleaned = [t._clean(p) for t, p in zip(trackers, points_list)]  # every scan checked before any tracker moves
+    by_scan = {}   # every scan checked (once, however many trackers share it) before any tracker moves
+    for t, p in zip(trackers, points_list):
+        if id(p) not in by_scan:
+            by_scan[id(p)] = t._clean(p)
+    cleaned = [by_scan[id(p)] for p in points_list]
     samples = [t.prepare(p, dropped) for t, (p, dropped) in zip(trackers, cleaned)]
     active = [i for i, s in enumerate(samples) if s is not None]
     preds = {}

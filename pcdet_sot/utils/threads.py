@@ -36,5 +36,8 @@ def thread_settings():
     """What the CPU work runs with, for benchmark stamps: torch threads, the wait policy, numba threads."""
     import torch
 
+    from .heap import freed_memory_kept
+
     return dict(torch_threads=torch.get_num_threads(), wait_policy=os.environ.get(WAIT_POLICY, 'unset (spin)'),
-                numba_threads=os.environ.get('NUMBA_NUM_THREADS', 'default'), cores=available_cores())
+                numba_threads=os.environ.get('NUMBA_NUM_THREADS', 'default'), cores=available_cores(),
+                freed_memory_kept=freed_memory_kept())
