@@ -79,10 +79,13 @@ def padded_sparse_vfe(vfe, branch):
 
 
 class BeforeRunner(TorchRunner):
-    """The inference path of commit 1bece5e, for the side-by-side figures."""
+    """The inference path of commit 1bece5e, for the side-by-side figures (malloc's setting is
+    process-wide: this runner leaves it as it is, so in a process with a default runner both
+    paths run with freed memory kept)."""
 
     def __init__(self, model):
-        super().__init__(model, FastPathOptions(stack_branches=False, torchscript=False, flush_denormal=False))
+        super().__init__(model, FastPathOptions(stack_branches=False, torchscript=False, flush_denormal=False,
+                                                keep_heap=False))
 
     def encode_branch(self, branch):
         with conv_spatial_reduction():
@@ -90,6 +93,7 @@ class BeforeRunner(TorchRunner):
 
     def predict(self, *args, **kwargs):
         torch.set_flush_denormal(False)
+        self.model.eval()   # 1bece5e walked the modules on every call
         return super().predict(*args, **kwargs)
 
 
@@ -173,40 +177,76 @@ def frame_part(args):
 
 
 # -------------------------------------------------------------------- batch
-def batch_part(args):
+BATCH_CHILD = '''
+import sys, time
+sys.path.insert(0, {tools!r})
+import bench_speed as b
+b.batch_child(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]))
+'''
+
+
+def batch_child(path, num, rounds):
+    """One ``track_batch`` timing in this (fresh) process: prints ``STEP_MS`` and, for today's
+    path, ``GFLOP`` per step. *before*: :class:`BeforeRunner`, each tracker given its own view of
+    the scan (1bece5e checked the scan once per tracker), malloc's default settings."""
     torch.set_num_threads(2)
     cfg = cfg_from_yaml_file(CAR_CFG)
     model = build_model(cfg, ROOT_DIR / CAR_CKPT, torch.device('cpu'))
-    runner = TorchRunner(model, FastPathOptions())
-    points, boxes, names = real_scan(cfg)
+    runner = BeforeRunner(model) if path == 'before' else TorchRunner(model, FastPathOptions())
+    points, boxes, _ = real_scan(cfg)
+    processor = build_processor(cfg.DATA_CONFIG)
+    trackers = [OnlineTracker(model, processor, runner=runner) for _ in range(num)]
+    for i, t in enumerate(trackers):
+        t.init(points, boxes[i % len(boxes)])
+    scans = [points[:] for _ in range(num)] if path == 'before' else [points] * num
+    for _ in range(2):
+        track_batch(trackers, scans)
+    if path == 'today':
+        with FlopCounterMode(display=False) as counter, eager_modules(runner):
+            track_batch(trackers, scans)
+        print('GFLOP', counter.get_total_flops() / 1e9)
+    steps = []
+    for _ in range(rounds):
+        start = time.perf_counter()
+        track_batch(trackers, scans)
+        steps.append(time.perf_counter() - start)
+    print('STEP_MS', 1000 * float(np.median(steps)))
+
+
+def run_child(code, argv, what):
+    """``{KEY: float}`` of the ``KEY value`` lines a child process prints."""
+    done = subprocess.run([sys.executable, '-c', code.format(tools=str(Path(__file__).resolve().parent)), *argv],
+                          capture_output=True, text=True, timeout=1800, cwd=ROOT_DIR)
+    values = dict(ln.split()[:2] for ln in done.stdout.splitlines() if ln[:1].isupper() and len(ln.split()) == 2)
+    if done.returncode or not values:
+        raise RuntimeError(f'{what} failed:\n{done.stderr[-2000:]}')
+    return {k: float(v) for k, v in values.items()}
+
+
+def batch_part(args):
+    torch.set_num_threads(2)
+    cfg = cfg_from_yaml_file(CAR_CFG)
+    _, boxes, _ = real_scan(cfg)
     peak = gemm_throughput([2])[('float32', 2)]
     rows = []
     for num in args.objects:
-        trackers = [tracker_of(cfg, model, runner) for _ in range(num)]
-        processor = trackers[0].processor
-        for t in trackers:
-            t.processor = processor
-        for i, t in enumerate(trackers):
-            t.init(points, boxes[i % len(boxes)])
-        scans = [points] * num
-        for _ in range(2):
-            track_batch(trackers, scans)
-        with FlopCounterMode(display=False) as counter, eager_modules(runner):
-            track_batch(trackers, scans)
-        steps = []
-        for _ in range(args.batch_rounds):
-            start = time.perf_counter()
-            track_batch(trackers, scans)
-            steps.append(time.perf_counter() - start)
-        step = float(np.median(steps))
-        gflops = counter.get_total_flops() / step / 1e9
-        rows.append(f'| {num} | {1000 * step:.1f} | {num / step:.0f} | {gflops:.1f} | {100 * gflops / peak:.0f} % |')
+        results = {}
+        for path in (('before', 'today') if num % 2 else ('today', 'before')):
+            results[path] = run_child(BATCH_CHILD, [path, str(num), str(args.batch_rounds)], f'batch {path} {num}')
+        before, today = results['before']['STEP_MS'] / 1000, results['today']['STEP_MS'] / 1000
+        gflops = results['today']['GFLOP'] / today
+        rows.append(f'| {num} | {1000 * before:.1f} | {1000 * today:.1f} | {num / before:.0f} | {num / today:.0f} | '
+                    f'{before / today:.2f}x | {gflops:.1f} | {100 * gflops / peak:.0f} % |')
     body = (f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
             f'replicated to N) on that scan, one network call per step, 2 torch threads, shipped small Car '
-            f'weights; median of {args.batch_rounds} steps. Executed GFLOP/s: `torch.utils.flop_counter` of one '
-            f'step over its time; fp32 GEMM rate at 2 threads: {peak:.1f} GFLOP/s. {load_stamp()}.')
-    return section(body, ['>objects', '>ms per step', '>object-frames / s', '>executed GFLOP/s',
-                                   '>of the GEMM rate'], rows, SCAN, f', {thread_settings()}')
+            f'weights; median of {args.batch_rounds} steps after 2, one fresh process per path and N (the order '
+            f'alternates). *Before*: the path of commit 1bece5e (`BeforeRunner`; the scan checked once per '
+            f'tracker; malloc\'s default settings); *today*: the default `TEST.FAST_PATH` (`KEEP_HEAP` among '
+            f'them). Executed GFLOP/s: `torch.utils.flop_counter` of one step of today\'s path over its time; '
+            f'fp32 GEMM rate at 2 threads: {peak:.1f} GFLOP/s. {load_stamp()}.')
+    return section(body, ['>objects', '>before ms per step', '>today ms per step', '>before object-frames / s',
+                          '>today object-frames / s', '>speed-up', '>today executed GFLOP/s', '>of the GEMM rate'],
+                   rows, SCAN, f', 2 torch threads, {os.environ.get("OMP_WAIT_POLICY", "unset")} wait policy')
 
 
 # -------------------------------------------------------------------- spells
@@ -319,8 +359,54 @@ def contention_part(args):
     body = (f'The shipped small Car model on the Van of `velodyne/0000/000000.bin`, batch 1, median ms per frame '
             f'over {args.contention_frames} frames, one fresh process per row and setting; *busy*: beside a '
             f'`while True: pass` process that the tool starts and stops. {load_stamp()}.')
-    return section(body, ['>torch threads', 'OMP_WAIT_POLICY', '>idle ms', '>beside a busy core ms',
-                                   '>busy / idle'], rows, SCAN)
+    per_frame = section(body, ['>torch threads', 'OMP_WAIT_POLICY', '>idle ms', '>beside a busy core ms',
+                               '>busy / idle'], rows, SCAN)
+    return per_frame + '\n\n' + wall_times(args)
+
+
+def wall_commands(tracklets, out):
+    """(name, argv) of the user commands timed whole: their defaults (threads, policy) untouched."""
+    return [('tools/test.py, small Car, shipped weights', [
+                'tools/test.py', '--cfg_file', CAR_CFG, '--ckpt', CAR_CKPT, '--max_tracklets', str(tracklets),
+                '--output_root', str(out)]),
+            ('tools/demo.py --classes Car', [
+                'tools/demo.py', '--classes', 'Car', '--max_tracklets', str(tracklets), '--num_plots', '0',
+                '--output_dir', str(out / 'demo')])]
+
+
+def timed_command(argv):
+    env = {k: v for k, v in os.environ.items() if k not in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS')}
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, *argv], env=env, capture_output=True, text=True, timeout=1800,
+                          cwd=ROOT_DIR)
+    if done.returncode:
+        raise RuntimeError(f'{" ".join(argv)} failed:\n{done.stderr[-2000:]}')
+    return time.perf_counter() - start
+
+
+def wall_times(args):
+    """Wall time of whole user commands, idle and beside a busy core (goal 4 of issue 18)."""
+    import tempfile
+
+    synthetic_tracklets(0, ROOT_DIR / 'data' / 'synthetic_kitti')   # the test sequences, made when absent
+    rows = []
+    with tempfile.TemporaryDirectory(prefix='bench_speed_') as tmp:
+        for name, argv in wall_commands(args.wall_tracklets, Path(tmp)):
+            timed_command(argv)   # warm-up: page cache, numba cache
+            idle = timed_command(argv)
+            busy_loop = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+            try:
+                busy = timed_command(argv)
+            finally:
+                busy_loop.kill()
+                busy_loop.wait()
+            rows.append(f'| {name} | {idle:.1f} | {busy:.1f} | {busy / idle:.2f}x |')
+    body = (f'Wall time of whole commands as a user runs them (default threads and wait policy, '
+            f'`--max_tracklets {args.wall_tracklets}`, the first {args.wall_tracklets} synthetic Car test '
+            f'tracklets), after one warm-up run; *busy*: beside a `while True: pass` process that the tool starts '
+            f'and stops. {load_stamp()}.')
+    return section(body, ['command', '>idle s', '>beside a busy core s', '>busy / idle'], rows,
+                   'synthetic KITTI-format test split (data/synthetic_kitti)')
 
 
 PART_FUNCS = {'frame': frame_part, 'batch': batch_part, 'spells': spells_part, 'contention': contention_part}
@@ -335,6 +421,7 @@ def main(argv=None):
     parser.add_argument('--batch_rounds', type=int, default=10)
     parser.add_argument('--tracklets', type=int, default=6, help='synthetic Car tracklets of the spells part')
     parser.add_argument('--contention_frames', type=int, default=30)
+    parser.add_argument('--wall_tracklets', type=int, default=6, help='tracklets of the timed whole commands')
     add_write_flag(parser)
     args = parser.parse_args(argv)
     if not (KITTI_TRAINING / 'velodyne' / '0000' / '000000.bin').exists():

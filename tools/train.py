@@ -12,7 +12,6 @@ training on the same run folder refuses to start while the first runs (``train.l
 """
 import argparse
 import copy
-import os
 
 import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads, pcdet_sot/utils/threads.py)
 import torch
@@ -29,6 +28,7 @@ from pcdet_sot.train_utils.train_loop import build_grad_scaler, create_tb_writer
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils import common_utils
 from pcdet_sot.utils.rng_state import resume_rng_state
+from pcdet_sot.utils.threads import default_workers
 from tool_utils import build_dataloader_or_hint, run_main
 
 
@@ -38,7 +38,7 @@ def parse_config(argv=None):
     parser.add_argument('--batch_size', type=int, default=None,
                         help='total batch size over all processes (default: BATCH_SIZE_PER_GPU x processes)')
     parser.add_argument('--epochs', type=int, default=None, help='default: OPTIMIZATION.NUM_EPOCHS')
-    parser.add_argument('--workers', type=int, default=min(4, max((os.cpu_count() or 1) - 2, 0)),
+    parser.add_argument('--workers', type=int, default=default_workers(),
                         help='dataloader workers per process (default: cores - 2, at most 4; 0 on a 2-core '
                              'machine, where a worker would take a core from the network)')
     parser.add_argument('--extra_tag', type=str, default='default', help='sub-folder of the run')

@@ -32,6 +32,13 @@ def available_cores():
     return len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count() or 1
 
 
+def default_workers():
+    """Dataloader workers per training process (``tools/train.py --workers``): the cores left
+    after the network's two, at most 4; 0 on a 2-core machine, where a worker would take a core
+    from the network (docs/benchmarks.md, "Training speed")."""
+    return min(4, max(available_cores() - 2, 0))
+
+
 def thread_settings():
     """What the CPU work runs with, for benchmark stamps: torch threads, the wait policy, numba threads."""
     import torch

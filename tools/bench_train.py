@@ -1,0 +1,151 @@
+"""Training speed of the small Car config: the data pipeline and the training step (issue 18, goal 5).
+
+    python tools/bench_train.py [--batches 12] [--write]
+
+Three measurements, written to the ``## Training speed (tools/bench_train.py)`` section of
+docs/benchmarks.md with ``--write`` (printed in any case):
+
+* **pipeline**: training pairs per second of the DataLoader alone (``make_training_pair``:
+  scan reads, crops, augmentation, pillarization, collate), with 0 workers (the main process)
+  and with 1 worker;
+* **step**: seconds per training iteration of the network alone (forward, loss, backward,
+  optimizer step) on batches drawn beforehand, PVTv2's spatial reduction as the convolution
+  module (*before*, the form of commit 1bece5e) and as one matrix product over patches
+  (*today*, ``pvt_v2.patch_conv``), interleaved in one process, each path training its own copy
+  of one initialisation on the same batches;
+* **loop**: seconds per iteration of the whole loop (DataLoader + step) with the documented
+  worker count (:func:`pcdet_sot.utils.threads.default_workers`, what ``tools/train.py`` uses)
+  and with one worker more; the pipeline is the bottleneck where the loop takes much longer
+  than the step.
+
+The pairs are drawn in training mode from the synthetic test sequences (made when absent, as
+the demo does): the train split is 3.9 GB to make, and a pair's work does not depend on the split.
+Torch runs with its default threads (the cores), as in ``tools/train.py``.
+"""
+import argparse
+import copy
+import random
+import time
+
+import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads)
+import numpy as np
+import torch
+
+from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
+from pcdet_sot.datasets import build_dataloader, load_data_to_device
+from pcdet_sot.datasets.processor import data_info_from_config
+from pcdet_sot.models import build_network
+from pcdet_sot.train_utils import build_optimizer
+from pcdet_sot.utils.threads import default_workers
+
+from bench_report import add_write_flag, publish
+from bench_speed import CAR_CFG, conv_spatial_reduction, load_stamp, section, synthetic_tracklets
+from tool_utils import run_main
+
+SECTION = '## Training speed (tools/bench_train.py)'
+DATA = ROOT_DIR / 'data' / 'synthetic_kitti'
+
+
+def loader(cfg, workers, batch_size):
+    cfg = copy.deepcopy(cfg)
+    cfg.DATA_CONFIG.DATA_PATH = str(DATA / 'training')
+    return build_dataloader(cfg.DATA_CONFIG, batch_size, False, workers=workers, training=True, split='test',
+                            seed=0)[1]
+
+
+def pipeline_rate(cfg, workers, batches, batch_size):
+    """Pairs per second of ``batches`` batches after the first (worker start-up left out)."""
+    it = iter(loader(cfg, workers, batch_size))
+    next(it)
+    start = time.perf_counter()
+    pairs = sum(int(next(it)['batch_size']) for _ in range(batches))
+    return pairs / (time.perf_counter() - start)
+
+
+def train_step(model, optimizer, batch):
+    batch = load_data_to_device(copy.deepcopy(batch), torch.device('cpu'))
+    optimizer.zero_grad(set_to_none=True)
+    loss, _, _ = model(batch)
+    loss.backward()
+    optimizer.step()
+
+
+def new_model(cfg):
+    torch.manual_seed(0)
+    model = build_network(cfg.MODEL, data_info_from_config(cfg.DATA_CONFIG)).train()
+    return model, build_optimizer(model, cfg.OPTIMIZATION)
+
+
+def step_times(cfg, batches):
+    """Median s per step of each path, interleaved (one step each per batch, random order)."""
+    paths = {'before': new_model(cfg), 'today': new_model(cfg)}
+    times, rng = {k: [] for k in paths}, random.Random(0)
+    for i, batch in enumerate(batches):
+        order = list(paths)
+        rng.shuffle(order)
+        for key in order:
+            start = time.perf_counter()
+            if key == 'before':
+                with conv_spatial_reduction():
+                    train_step(*paths[key], batch)
+            else:
+                train_step(*paths[key], batch)
+            if i >= 2:   # warm-up steps
+                times[key].append(time.perf_counter() - start)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
+def loop_time(cfg, workers, batches, batch_size):
+    """Median s per iteration of DataLoader + step over ``batches`` iterations after two."""
+    model, optimizer = new_model(cfg)
+    times, it = [], iter(loader(cfg, workers, batch_size))
+    for i in range(batches + 2):
+        start = time.perf_counter()
+        train_step(model, optimizer, next(it))
+        if i >= 2:
+            times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def measure(args):
+    cfg = cfg_from_yaml_file(CAR_CFG)
+    batch_size = int(cfg.OPTIMIZATION.BATCH_SIZE_PER_GPU)
+    synthetic_tracklets(0, DATA)   # the test sequences, made when absent
+    rates = {w: pipeline_rate(cfg, w, args.batches, batch_size) for w in (0, 1)}
+    it = iter(loader(cfg, 0, batch_size))
+    steps = step_times(cfg, [next(it) for _ in range(args.batches + 2)])
+    documented = default_workers()
+    loops = {w: loop_time(cfg, w, args.batches, batch_size) for w in (documented, documented + 1)}
+    return batch_size, rates, steps, documented, loops
+
+
+def render(args, batch_size, rates, steps, documented, loops):
+    per_batch = {w: batch_size / r for w, r in rates.items()}
+    rows = [f"| pipeline, {w} worker{'s' if w != 1 else ''} | {rates[w]:.1f} pairs / s | "
+            f"{per_batch[w]:.3f} s per batch of {batch_size} | |" for w in rates]
+    rows += [f"| step, spatial reduction as a conv (before, 1bece5e) | {steps['before']:.3f} s | | |",
+             f"| step, as one product over patches (today) | {steps['today']:.3f} s | "
+             f"{steps['before'] / steps['today']:.2f}x | |"]
+    rows += [f"| loop, {w} worker{'s' if w != 1 else ''}{' (documented default)' if w == documented else ''} | "
+             f"{loops[w]:.3f} s | | {loops[w] / steps['today']:.2f}x the step |" for w in loops]
+    body = (f'Small PillarTrack Car (`{CAR_CFG}`), batch {batch_size}, torch default threads '
+            f'({torch.get_num_threads()}); pairs drawn in training mode from the synthetic test sequences. '
+            f'*Pipeline*: the DataLoader alone, {args.batches} batches after the first. *Step*: forward, loss, '
+            f'backward and optimizer step on {args.batches} batches drawn beforehand (after 2 warm-up steps), '
+            f'the two forms interleaved in one process. *Loop*: DataLoader and step together, median of '
+            f'{args.batches} iterations after 2, with `tools/train.py`\'s default `--workers` on this machine '
+            f'({documented}) and one more. {load_stamp()}.')
+    return section(body, ['measurement', '>rate or time', '>per batch / speed-up', '>loop / step'], rows,
+                   'synthetic KITTI-format test split (data/synthetic_kitti)')
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--batches', type=int, default=12)
+    add_write_flag(parser)
+    args = parser.parse_args(argv)
+    publish(SECTION, render(args, *measure(args)), write=args.write)
+
+
+if __name__ == '__main__':
+    run_main(main)
