@@ -115,3 +115,17 @@ def test_wrong_point_width_is_reported():
     batch['voxels'] = batch['voxels'][..., :3]
     with pytest.raises(ValueError, match=r'voxels must be \(M, P, 4\)'):
         vfe(batch)
+
+
+@pytest.mark.parametrize('bits', [1, 2, 3, 4])
+def test_pyramid_encode_written_in_place_is_the_stacked_definition_bit_for_bit(bits):
+    from pcdet_sot.models.vfe.pyramid_pillar_vfe import _pyramid_levels
+
+    g = torch.Generator().manual_seed(bits)
+    f = torch.randn(40, 32, 10, generator=g) * 20
+    f[0] = torch.randint(-40, 40, (32, 10), generator=g).float() + 0.5   # halves round to even
+    f[1, :, 0] = 2.0 ** bits * torch.arange(-16, 16).float()              # exact multiples of the top scale
+    assert torch.equal(pyramid_encode(f, bits), _pyramid_levels(f, bits))
+    leaf = f.clone().requires_grad_(True)                                  # autograd takes the stacked form
+    pyramid_encode(leaf, bits).sum().backward()
+    assert leaf.grad is not None and torch.isfinite(leaf.grad).all()

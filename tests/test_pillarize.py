@@ -113,3 +113,23 @@ def test_from_config_needs_the_mode():
     assert Pillarizer.from_config(cfg, True).max_number_of_voxels == 16
     with pytest.raises(KeyError, match="no 'test' entry"):
         Pillarizer.from_config(cfg, False)
+
+
+def test_collate_puts_the_sample_index_before_each_pillar_cell_in_sample_order():
+    from pcdet_sot.datasets.processor.pair import BRANCHES, PairProcessor
+
+    rng = np.random.default_rng(0)
+
+    def branch(m):
+        return dict(voxels=rng.random((m, 4, 4), dtype=np.float32), voxel_num_points=rng.integers(1, 4, m),
+                    voxel_coords=rng.integers(0, 64, (m, 3)).astype(np.int32))
+
+    samples = [dict(template=branch(m), search=branch(m + 2), template_size=np.ones(3, np.float32))
+               for m in (3, 0, 5)]   # the middle sample has no template pillar
+    batch = PairProcessor.collate_batch(samples)
+    for name in BRANCHES:
+        coords = batch[name]['voxel_coords']
+        rows = [np.c_[np.full(len(s[name]['voxel_coords']), i), s[name]['voxel_coords']] for i, s in enumerate(samples)]
+        np.testing.assert_array_equal(coords, np.concatenate(rows))
+        assert coords.dtype == np.int32 and batch[name]['batch_size'] == 3
+        np.testing.assert_array_equal(batch[name]['voxels'], np.concatenate([s[name]['voxels'] for s in samples]))

@@ -44,7 +44,7 @@ from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 from pcdet_sot.utils.threads import thread_settings
 
 from bench_report import add_write_flag, footer, publish
-from bench_tracker import eager_modules
+from bench_tracker import StageTimer, eager_modules
 from gemm_peak import gemm_throughput
 from tool_utils import KITTI_TRAINING, run_main
 
@@ -55,6 +55,7 @@ SMALL = {'PillarTrack small Car': ('cfgs/synthetic_models/pillartrack_small_car.
                                    'checkpoints/synthetic/pillartrack_small_ped.pth'),
          'SMAT small Car': ('cfgs/synthetic_models/smat_small_car.yaml', None)}
 CAR_CFG, CAR_CKPT = SMALL['PillarTrack small Car']
+DENSE_MODULES = ('PVTv2Siamese', 'CrossFPN', 'SetPredictionHead')   # flop-counter keys of the traced graphs
 SCAN = 'the real KITTI scan 0000/000000 (../shared/data)'
 SECTIONS = {part: f'## Small-model speed: {title} (tools/bench_speed.py --parts {part})' for part, title in (
     ('frame', 'one object, one thread'), ('batch', 'many objects per scan'),
@@ -204,13 +205,19 @@ def batch_child(path, num, rounds):
     if path == 'today':
         with FlopCounterMode(display=False) as counter, eager_modules(runner):
             track_batch(trackers, scans)
+        dense = sum(sum(v.values()) for k, v in counter.get_flop_counts().items() if k in DENSE_MODULES)
         print('GFLOP', counter.get_total_flops() / 1e9)
-    steps = []
+        print('DENSE_GFLOP', dense / 1e9)
+    steps, dense_times = [], []
+    runner.timer = StageTimer()
     for _ in range(rounds):
+        runner.timer.frame.clear()
         start = time.perf_counter()
         track_batch(trackers, scans)
         steps.append(time.perf_counter() - start)
+        dense_times.append(runner.timer.frame['backbone_2d'] + runner.timer.frame['neck_head'])
     print('STEP_MS', 1000 * float(np.median(steps)))
+    print('DENSE_MS', 1000 * float(np.median(dense_times)))
 
 
 def run_child(code, argv, what):
@@ -235,17 +242,23 @@ def batch_part(args):
             results[path] = run_child(BATCH_CHILD, [path, str(num), str(args.batch_rounds)], f'batch {path} {num}')
         before, today = results['before']['STEP_MS'] / 1000, results['today']['STEP_MS'] / 1000
         gflops = results['today']['GFLOP'] / today
+        dense_s = results['today']['DENSE_MS'] / 1000
+        dense = results['today']['DENSE_GFLOP'] / dense_s
         rows.append(f'| {num} | {1000 * before:.1f} | {1000 * today:.1f} | {num / before:.0f} | {num / today:.0f} | '
-                    f'{before / today:.2f}x | {gflops:.1f} | {100 * gflops / peak:.0f} % |')
+                    f'{before / today:.2f}x | {gflops:.1f} | {100 * gflops / peak:.0f} % | {1000 * dense_s:.1f} | '
+                    f'{100 * dense / peak:.0f} % |')
     body = (f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
             f'replicated to N) on that scan, one network call per step, 2 torch threads, shipped small Car '
             f'weights; median of {args.batch_rounds} steps after 2, one fresh process per path and N (the order '
             f'alternates). *Before*: the path of commit 1bece5e (`BeforeRunner`; the scan checked once per '
             f'tracker; malloc\'s default settings); *today*: the default `TEST.FAST_PATH` (`KEEP_HEAP` among '
             f'them). Executed GFLOP/s: `torch.utils.flop_counter` of one step of today\'s path over its time; '
-            f'fp32 GEMM rate at 2 threads: {peak:.1f} GFLOP/s. {load_stamp()}.')
+            f'fp32 GEMM rate at 2 threads: {peak:.1f} GFLOP/s. *Dense network*: the backbone and neck + head '
+            f'graphs alone (their time within the step, their flops over it): the share of the GEMM rate that '
+            f'the rest of the step (crops, pillarization, VFE) cannot raise. {load_stamp()}.')
     return section(body, ['>objects', '>before ms per step', '>today ms per step', '>before object-frames / s',
-                          '>today object-frames / s', '>speed-up', '>today executed GFLOP/s', '>of the GEMM rate'],
+                          '>today object-frames / s', '>speed-up', '>today executed GFLOP/s', '>of the GEMM rate',
+                          '>dense network ms', '>dense network, of the GEMM rate'],
                    rows, SCAN, f', 2 torch threads, {os.environ.get("OMP_WAIT_POLICY", "unset")} wait policy')
 
 

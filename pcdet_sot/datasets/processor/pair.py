@@ -66,11 +66,14 @@ class PairProcessor:
         batch = dict(batch_size=batch_size)
         for branch in BRANCHES:
             parts = [s[branch] for s in samples]
-            coords = [np.pad(p['voxel_coords'], ((0, 0), (1, 0)), constant_values=i) for i, p in enumerate(parts)]
+            counts = [len(p['voxel_coords']) for p in parts]
+            coords = np.empty((sum(counts), 4), dtype=np.int32)   # [sample index, z, y, x]
+            coords[:, 0] = np.repeat(np.arange(batch_size), counts)
+            if parts:
+                np.concatenate([p['voxel_coords'] for p in parts], out=coords[:, 1:], casting='unsafe')
             batch[branch] = dict(voxels=np.concatenate([p['voxels'] for p in parts]),
                                  voxel_num_points=np.concatenate([p['voxel_num_points'] for p in parts]),
-                                 voxel_coords=np.concatenate(coords).astype(np.int32),
-                                 batch_size=batch_size)
+                                 voxel_coords=coords, batch_size=batch_size)
         for key in PAIR_KEYS:
             present = [key in s for s in samples]
             if any(present):

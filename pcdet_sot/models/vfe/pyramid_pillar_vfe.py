@@ -14,6 +14,24 @@ def pyramid_encode(features, bits):
     """
     if bits < 1:
         raise ValueError(f"PyramidPillarVFE needs BITS >= 1, got {bits}")
+    if features.requires_grad or torch.jit.is_tracing() or torch.onnx.is_in_onnx_export():
+        return _pyramid_levels(features, bits)   # the in-place form below is for eager data only
+    # each level computed in place in its contiguous slab of one buffer, then one interleaving
+    # copy; scale * q is exact (q an integer, scale a power of 2), so this is the definition's
+    # result bit for bit (_pyramid_levels)
+    out = features.new_empty((bits + 1,) + features.shape)
+    residual = out[bits]
+    residual.copy_(features)
+    for i in range(bits):
+        scale = 2.0 ** (bits - i)
+        torch.div(residual, scale, out=out[i])
+        out[i].round_()
+        residual.sub_(out[i], alpha=scale)
+    return out.movedim(0, -1).flatten(-2)
+
+
+def _pyramid_levels(features, bits):
+    """:func:`pyramid_encode` as a list of levels stacked (autograd-friendly, the definition)."""
     residual = features
     levels = []
     for scale in (2.0 ** (bits - i) for i in range(bits)):
