@@ -145,3 +145,15 @@ def test_bench_tracker_measure_runs_end_to_end_on_small_configs(kitti_root, monk
     assert set(measured['profiles']) == {'reference', 'fast'} and '| fast |' in measured['parity']
     body = tool.render(args, device, measured, tool.tabulate(args, device, list(args.variants), measured))
     assert '### 1 thread(s)' in body and 'pillartrack_small_car / smat_small_car' in body
+
+
+def test_bench_tracker_small_names_the_small_configs_and_refuses_configs_beside_it():
+    tool = load_tool('bench_tracker')
+    assert tool.parse_args([]).configs == list(tool.DEFAULT_CONFIGS)
+    assert tool.parse_args(['--small']).configs == list(tool.SMALL_CONFIGS)
+    from pcdet_sot.config import ROOT_DIR
+
+    assert all((ROOT_DIR / c).is_file() for c in tool.SMALL_CONFIGS)
+    with pytest.raises(SystemExit):
+        tool.parse_args(['--small', '--configs', 'a.yaml', 'b.yaml'])
+    assert tool.SMALL_SECTION != tool.SECTION

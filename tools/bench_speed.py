@@ -44,9 +44,9 @@ from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 from pcdet_sot.utils.threads import thread_settings
 
 from bench_report import add_write_flag, footer, publish
-from bench_tracker import StageTimer, eager_modules
 from gemm_peak import gemm_throughput
 from tool_utils import KITTI_TRAINING, run_main
+from tracker_timing import StageTimer, eager_modules
 
 PARTS = ('frame', 'batch', 'spells', 'contention')
 SMALL = {'PillarTrack small Car': ('cfgs/synthetic_models/pillartrack_small_car.yaml',

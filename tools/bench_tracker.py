@@ -31,35 +31,33 @@ printed, and written into docs/benchmarks.md with ``--write``.
 :func:`measure` runs it, :func:`tabulate` makes the tables, :func:`render` the section.
 """
 import argparse
-import contextlib
 import copy
 import io
 import os
-import time
-from collections import Counter, defaultdict
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads, pcdet_sot/utils/threads.py)
 import torch
-from torch.utils.flop_counter import FlopCounterMode
 
 from pcdet_sot.config import cfg_from_yaml_file
-from pcdet_sot.datasets import KittiTrackingDataset
 from pcdet_sot.inference.onnx_export import INPUT_NAMES, ExportableTracker, export_onnx, onnx_feeds
 from pcdet_sot.inference.onnx_runner import OnnxRunner
 from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers, runner_parity
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
-from pcdet_sot.models.model_utils import flops as _flops  # noqa: F401  (registers the CPU attention formula)
 from pcdet_sot.tracking.builder import build_model, build_processor
 from pcdet_sot.tracking.online_tracker import OnlineTracker
 
 from bench_report import add_write_flag, cpu_flags, footer, publish
 from gemm_peak import gemm_dtype, gemm_throughput
 from tool_utils import KITTI_TRAINING, run_main
+from tracker_timing import Entry, StageTimer, executed_gflop, load_frame, run_block, sample_of, warm_up
 
 SECTION = '## Tracker speed (tools/bench_tracker.py)'
+SMALL_SECTION = '## Tracker speed, the small configs (tools/bench_tracker.py --small)'
 DEFAULT_CONFIGS = ('cfgs/kitti_models/pillartrack_car.yaml', 'cfgs/kitti_models/smat_car.yaml')
+SMALL_CONFIGS = ('cfgs/synthetic_models/pillartrack_small_car.yaml', 'cfgs/synthetic_models/smat_small_car.yaml')
 FP, FIRST = 'first_and_previous', 'first'
 OFF = dict(inference_mode=False, sparse_vfe=False, cache_template=False, stack_branches=False, torchscript=False)
 VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
@@ -80,54 +78,6 @@ DEFAULT_VARIANTS = [v for v in VARIANTS if v != 'fast+bf16_all']
 STAGES = ('crop', 'pillarize', 'vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head', 'neck_head', 'network', 'other')
 STAGE_TITLES = ('crop', 'pillarize', 'VFE', 'scatter', 'backbone', 'neck', 'head + decode',
                 'neck + head (TorchScript) + decode', 'ORT network', 'other')
-
-
-class StageTimer:
-    """``with timer(name):`` adds the block's wall time to ``timer.frame[name]``."""
-
-    def __init__(self):
-        self.frame = defaultdict(float)
-
-    @contextlib.contextmanager
-    def __call__(self, name):
-        start = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.frame[name] += time.perf_counter() - start
-
-    def wrap(self, fn, name):
-        def timed(*args, **kwargs):
-            with self(name):
-                return fn(*args, **kwargs)
-        return timed
-
-
-def load_frame(root, data_config, seq, frame, obj):
-    """The scan and the box of the first ``obj`` object (a class name) of one KITTI-layout frame."""
-    cfg = copy.deepcopy(data_config)
-    cfg.SPLITS = {'test': [int(seq)]}
-    frames = KittiTrackingDataset(cfg, 'test', root_path=root)
-    ann = frames.get_frame(seq, frame)
-    names = list(ann['names'])
-    if obj not in names:
-        raise ValueError(f'no {obj} in frame {frame} of sequence {seq} under {root}; there are {sorted(set(names))}')
-    return frames.get_points(seq, frame), ann['boxes'][names.index(obj)]
-
-
-class Entry:
-    """One (config, variant) tracker and its measurements."""
-
-    def __init__(self, config, variant, tracker, runner, flop_fn):
-        self.config, self.variant, self.tracker, self.runner, self.flop_fn = config, variant, tracker, runner, flop_fn
-        self.times, self.stages, self.status = [], [], Counter()
-
-
-def sample_of(tracker, points):
-    """The network input the tracker's next step would build (read-only)."""
-    proc, center = tracker.processor, tracker.search_center()
-    return proc.prepare_sample(tracker.template_points(), proc.crop_search(points, center), tracker.size.copy(),
-                               center, search_heading=tracker.prev_box[6])
 
 
 def build_entries(configs, variants, threads, points_box_of, timer, device, onnx_cache):
@@ -156,51 +106,6 @@ def build_entries(configs, variants, threads, points_box_of, timer, device, onnx
             tracker.init(points, box)
             entries.append(Entry(cfg_file, name, tracker, runner, flop_fn))
     return entries
-
-
-def executed_gflop(entry, points):
-    with FlopCounterMode(display=False) as counter, eager_modules(entry.runner):
-        if entry.flop_fn is not None:
-            entry.flop_fn(entry.tracker)
-        else:
-            entry.tracker.track(points)
-    return counter.get_total_flops() / 1e9
-
-
-@contextlib.contextmanager
-def eager_modules(runner):
-    """The runner's modules run eagerly inside: TorchScript graphs do not run under FlopCounterMode,
-    and the eager modules execute the same matrix products."""
-    graphs = getattr(runner, 'graphs', None)
-    if graphs is not None:
-        runner.graphs = None
-    try:
-        yield
-    finally:
-        if graphs is not None:
-            runner.graphs = graphs
-
-
-def warm_up(entries, points_of, frames):
-    for e in entries:
-        for _ in range(frames):
-            e.tracker.track(points_of[e.config])
-
-
-def run_block(entries, points_of, frames, timer, seed=0):
-    rng = np.random.default_rng(seed)
-    for _ in range(frames):
-        for i in rng.permutation(len(entries)):  # a new order every round: no fixed predecessor
-            e = entries[i]
-            timer.frame = defaultdict(float)
-            start = time.perf_counter()
-            e.tracker.track(points_of[e.config])
-            total = time.perf_counter() - start
-            stages = dict(timer.frame)
-            stages['other'] = total - sum(stages.values())
-            e.times.append(total)
-            e.stages.append(stages)
-            e.status[e.tracker.last_status] += 1
 
 
 def parity_table(configs, variants, points_box_of, count):
@@ -431,7 +336,11 @@ output layers filled with noise (`pcdet_sot.inference.parity`) so that upstream 
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('--configs', nargs=2, default=list(DEFAULT_CONFIGS))
+    parser.add_argument('--configs', nargs=2, default=None,
+                        help='PillarTrack and SMAT configs (default: the paper-size KITTI ones)')
+    parser.add_argument('--small', action='store_true',
+                        help='the small synthetic configs (random weights, as the paper-size ones), '
+                             'in their own section')
     parser.add_argument('--variants', nargs='+', default=DEFAULT_VARIANTS, choices=list(VARIANTS))
     parser.add_argument('--frames', type=int, default=30, help='timed rounds (one frame per tracker each)')
     parser.add_argument('--warmup', type=int, default=5)
@@ -445,7 +354,11 @@ def parse_args(argv=None):
     parser.add_argument('--profile', type=int, default=3,
                         help='frames of torch.profiler on the first config, reference and fast (0: none)')
     add_write_flag(parser)
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.small and args.configs is not None:
+        parser.error('--small names its configs: give --configs or --small, not both')
+    args.configs = list(SMALL_CONFIGS if args.small else args.configs or DEFAULT_CONFIGS)
+    return args
 
 
 def main(argv=None):
@@ -455,7 +368,7 @@ def main(argv=None):
     measured = measure(args, device, variants)
     tables = tabulate(args, device, variants, measured)
     print(measured['parity'])
-    publish(SECTION, render(args, device, measured, tables), write=args.write)
+    publish(SMALL_SECTION if args.small else SECTION, render(args, device, measured, tables), write=args.write)
 
 
 if __name__ == '__main__':

@@ -1,0 +1,105 @@
+"""Timing machinery of the speed tools (bench_tracker.py, bench_speed.py): stage timers, the
+frame loader, the interleaved timing loop, flop counting with the TorchScript graphs set aside."""
+import contextlib
+import copy
+import time
+from collections import Counter, defaultdict
+
+import numpy as np
+from torch.utils.flop_counter import FlopCounterMode
+
+from pcdet_sot.datasets import KittiTrackingDataset
+from pcdet_sot.models.model_utils import flops as _flops  # noqa: F401  (registers the CPU attention formula)
+
+
+class StageTimer:
+    """``with timer(name):`` adds the block's wall time to ``timer.frame[name]``."""
+
+    def __init__(self):
+        self.frame = defaultdict(float)
+
+    @contextlib.contextmanager
+    def __call__(self, name):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.frame[name] += time.perf_counter() - start
+
+    def wrap(self, fn, name):
+        def timed(*args, **kwargs):
+            with self(name):
+                return fn(*args, **kwargs)
+        return timed
+
+
+def load_frame(root, data_config, seq, frame, obj):
+    """The scan and the box of the first ``obj`` object (a class name) of one KITTI-layout frame."""
+    cfg = copy.deepcopy(data_config)
+    cfg.SPLITS = {'test': [int(seq)]}
+    frames = KittiTrackingDataset(cfg, 'test', root_path=root)
+    ann = frames.get_frame(seq, frame)
+    names = list(ann['names'])
+    if obj not in names:
+        raise ValueError(f'no {obj} in frame {frame} of sequence {seq} under {root}; there are {sorted(set(names))}')
+    return frames.get_points(seq, frame), ann['boxes'][names.index(obj)]
+
+
+class Entry:
+    """One (config, variant) tracker and its measurements."""
+
+    def __init__(self, config, variant, tracker, runner, flop_fn):
+        self.config, self.variant, self.tracker, self.runner, self.flop_fn = config, variant, tracker, runner, flop_fn
+        self.times, self.stages, self.status = [], [], Counter()
+
+
+def sample_of(tracker, points):
+    """The network input the tracker's next step would build (read-only)."""
+    proc, center = tracker.processor, tracker.search_center()
+    return proc.prepare_sample(tracker.template_points(), proc.crop_search(points, center), tracker.size.copy(),
+                               center, search_heading=tracker.prev_box[6])
+
+
+def executed_gflop(entry, points):
+    with FlopCounterMode(display=False) as counter, eager_modules(entry.runner):
+        if entry.flop_fn is not None:
+            entry.flop_fn(entry.tracker)
+        else:
+            entry.tracker.track(points)
+    return counter.get_total_flops() / 1e9
+
+
+@contextlib.contextmanager
+def eager_modules(runner):
+    """The runner's modules run eagerly inside: TorchScript graphs do not run under FlopCounterMode,
+    and the eager modules execute the same matrix products."""
+    graphs = getattr(runner, 'graphs', None)
+    if graphs is not None:
+        runner.graphs = None
+    try:
+        yield
+    finally:
+        if graphs is not None:
+            runner.graphs = graphs
+
+
+def warm_up(entries, points_of, frames):
+    for e in entries:
+        for _ in range(frames):
+            e.tracker.track(points_of[e.config])
+
+
+def run_block(entries, points_of, frames, timer, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(frames):
+        for i in rng.permutation(len(entries)):  # a new order every round: no fixed predecessor
+            e = entries[i]
+            timer.frame = defaultdict(float)
+            start = time.perf_counter()
+            e.tracker.track(points_of[e.config])
+            total = time.perf_counter() - start
+            stages = dict(timer.frame)
+            stages['other'] = total - sum(stages.values())
+            e.times.append(total)
+            e.stages.append(stages)
+            e.status[e.tracker.last_status] += 1
