@@ -12,7 +12,10 @@ import platform
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
+
+import numpy as np
 
 from pcdet_sot.config import ROOT_DIR
 
@@ -111,3 +114,23 @@ def publish(heading, body, write=False, bench_file=BENCH_FILE):
     if write:
         write_section(heading, body, bench_file)
         print(f'\nwritten to {bench_file}')
+
+
+def load_stamp():
+    """Other runnable processes (``procs_running`` of /proc/stat less this one, the median of 5
+    readings 0.2 s apart) when a part starts: what shared the cores (the load average lags)."""
+    counts = []
+    for _ in range(5):
+        with open('/proc/stat') as f:
+            counts.append(next(int(ln.split()[1]) for ln in f if ln.startswith('procs_running')) - 1)
+        time.sleep(0.2)
+    return f'{int(np.median(counts))} other runnable processes when the part started'
+
+
+def section(intro, header, rows, data, note=''):
+    """A part's section: the intro paragraph, a table (``header``: its column titles, a title
+    starting with '>' is right-aligned) and the footer."""
+    titles = [h.lstrip('>') for h in header]
+    align = ['---:' if h.startswith('>') else '---' for h in header]
+    return '\n'.join([intro, '', '| ' + ' | '.join(titles) + ' |', '|' + '|'.join(align) + '|', *rows, '',
+                      footer(data, note)])

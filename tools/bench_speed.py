@@ -43,10 +43,10 @@ from pcdet_sot.tracking.builder import build_model, build_processor
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 from pcdet_sot.utils.threads import thread_settings
 
-from bench_report import add_write_flag, footer, publish
+from bench_report import add_write_flag, load_stamp, publish, section
 from gemm_peak import gemm_throughput
 from tool_utils import KITTI_TRAINING, run_main
-from tracker_timing import StageTimer, eager_modules
+from tracker_timing import StageTimer, eager_modules, run_child, timed_command
 
 PARTS = ('frame', 'batch', 'spells', 'contention')
 SMALL = {'PillarTrack small Car': ('cfgs/synthetic_models/pillartrack_small_car.yaml',
@@ -115,26 +115,6 @@ def real_scan(cfg):
 
 def tracker_of(cfg, model, runner):
     return OnlineTracker(model, build_processor(cfg.DATA_CONFIG), runner=runner)
-
-
-def load_stamp():
-    """Other runnable processes (``procs_running`` of /proc/stat less this one, the median of 5
-    readings 0.2 s apart) when a part starts: what shared the cores (the load average lags)."""
-    counts = []
-    for _ in range(5):
-        with open('/proc/stat') as f:
-            counts.append(next(int(ln.split()[1]) for ln in f if ln.startswith('procs_running')) - 1)
-        time.sleep(0.2)
-    return f'{int(np.median(counts))} other runnable processes when the part started'
-
-
-def section(intro, header, rows, data, note=''):
-    """A part's section: the intro paragraph, a table (``header``: its column titles, a title
-    starting with '>' is right-aligned) and the footer."""
-    titles = [h.lstrip('>') for h in header]
-    align = ['---:' if h.startswith('>') else '---' for h in header]
-    return '\n'.join([intro, '', '| ' + ' | '.join(titles) + ' |', '|' + '|'.join(align) + '|', *rows, '',
-                      footer(data, note)])
 
 
 # -------------------------------------------------------------------- frame
@@ -218,16 +198,6 @@ def batch_child(path, num, rounds):
         dense_times.append(runner.timer.frame['backbone_2d'] + runner.timer.frame['neck_head'])
     print('STEP_MS', 1000 * float(np.median(steps)))
     print('DENSE_MS', 1000 * float(np.median(dense_times)))
-
-
-def run_child(code, argv, what):
-    """``{KEY: float}`` of the ``KEY value`` lines a child process prints."""
-    done = subprocess.run([sys.executable, '-c', code.format(tools=str(Path(__file__).resolve().parent)), *argv],
-                          capture_output=True, text=True, timeout=1800, cwd=ROOT_DIR)
-    values = dict(ln.split()[:2] for ln in done.stdout.splitlines() if ln[:1].isupper() and len(ln.split()) == 2)
-    if done.returncode or not values:
-        raise RuntimeError(f'{what} failed:\n{done.stderr[-2000:]}')
-    return {k: float(v) for k, v in values.items()}
 
 
 def batch_part(args):
@@ -346,15 +316,10 @@ def contention_run(threads, policy, frames):
     env = {k: v for k, v in os.environ.items() if k not in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS')}
     if policy not in (None, 'unset'):
         env['OMP_WAIT_POLICY'] = policy
-    code = CHILD.format(tools=str(Path(__file__).resolve().parent))
+    code = CHILD
     if policy is None:   # the default of a pcdet_sot process
         code = code.replace("if os.environ.get('OMP_WAIT_POLICY') is None:", 'if False:')
-    done = subprocess.run([sys.executable, '-c', code, threads, str(frames)], env=env, capture_output=True,
-                          text=True, timeout=900, cwd=ROOT_DIR)
-    lines = [ln for ln in done.stdout.splitlines() if ln.startswith('MEDIAN_MS')]
-    if done.returncode or not lines:
-        raise RuntimeError(f'contention child ({threads} threads, {policy}) failed:\n{done.stderr[-2000:]}')
-    return float(lines[0].split()[1])
+    return run_child(code, [threads, str(frames)], f'contention child ({threads} threads, {policy})', env)['MEDIAN_MS']
 
 
 def contention_part(args):
@@ -385,16 +350,6 @@ def wall_commands(tracklets, out):
             ('tools/demo.py --classes Car', [
                 'tools/demo.py', '--classes', 'Car', '--max_tracklets', str(tracklets), '--num_plots', '0',
                 '--output_dir', str(out / 'demo')])]
-
-
-def timed_command(argv):
-    env = {k: v for k, v in os.environ.items() if k not in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS')}
-    start = time.perf_counter()
-    done = subprocess.run([sys.executable, *argv], env=env, capture_output=True, text=True, timeout=1800,
-                          cwd=ROOT_DIR)
-    if done.returncode:
-        raise RuntimeError(f'{" ".join(argv)} failed:\n{done.stderr[-2000:]}')
-    return time.perf_counter() - start
 
 
 def wall_times(args):

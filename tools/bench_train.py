@@ -38,8 +38,8 @@ from pcdet_sot.models import build_network
 from pcdet_sot.train_utils import build_optimizer
 from pcdet_sot.utils.threads import default_workers
 
-from bench_report import add_write_flag, publish
-from bench_speed import CAR_CFG, conv_spatial_reduction, load_stamp, section, synthetic_tracklets
+from bench_report import add_write_flag, load_stamp, publish, section
+from bench_speed import CAR_CFG, conv_spatial_reduction, synthetic_tracklets
 from tool_utils import run_main
 
 SECTION = '## Training speed (tools/bench_train.py)'

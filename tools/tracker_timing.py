@@ -1,13 +1,19 @@
-"""Timing machinery of the speed tools (bench_tracker.py, bench_speed.py): stage timers, the
-frame loader, the interleaved timing loop, flop counting with the TorchScript graphs set aside."""
+"""Timing machinery of the speed tools (bench_tracker.py, bench_speed.py, bench_train.py): stage
+timers, the frame loader, the interleaved timing loop, flop counting with the TorchScript graphs
+set aside, child processes and whole commands timed."""
 import contextlib
 import copy
+import os
+import subprocess
+import sys
 import time
 from collections import Counter, defaultdict
+from pathlib import Path
 
 import numpy as np
 from torch.utils.flop_counter import FlopCounterMode
 
+from pcdet_sot.config import ROOT_DIR
 from pcdet_sot.datasets import KittiTrackingDataset
 from pcdet_sot.models.model_utils import flops as _flops  # noqa: F401  (registers the CPU attention formula)
 
@@ -103,3 +109,25 @@ def run_block(entries, points_of, frames, timer, seed=0):
             e.times.append(total)
             e.stages.append(stages)
             e.status[e.tracker.last_status] += 1
+
+
+def run_child(code, argv, what, env=None):
+    """``{KEY: float}`` of the ``KEY value`` lines a child process (``python -c code argv``, ``{tools}``
+    in ``code`` replaced by this folder) prints."""
+    done = subprocess.run([sys.executable, '-c', code.format(tools=str(Path(__file__).resolve().parent)), *argv],
+                          capture_output=True, text=True, timeout=1800, cwd=ROOT_DIR, env=env)
+    values = dict(ln.split()[:2] for ln in done.stdout.splitlines() if ln[:1].isupper() and len(ln.split()) == 2)
+    if done.returncode or not values:
+        raise RuntimeError(f'{what} failed:\n{done.stderr[-2000:]}')
+    return {k: float(v) for k, v in values.items()}
+
+
+def timed_command(argv):
+    """Wall seconds of ``python argv`` from the repository root, with the default thread settings."""
+    env = {k: v for k, v in os.environ.items() if k not in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS')}
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, *argv], env=env, capture_output=True, text=True, timeout=1800,
+                          cwd=ROOT_DIR)
+    if done.returncode:
+        raise RuntimeError(f'{" ".join(argv)} failed:\n{done.stderr[-2000:]}')
+    return time.perf_counter() - start
