@@ -180,3 +180,95 @@ def test_proposals_take_top_foreground_cells():
     np.testing.assert_allclose(out['enc_coords'][0, :, :2].numpy(), (centres + torch.tensor([0.1, -0.1])).numpy(),
                                atol=1e-6)
     np.testing.assert_allclose(out['enc_coords'][0, :, 2].numpy(), -0.8, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- defaults and edges
+def focal_reference(logits, targets, alpha=0.25, gamma=2.0):
+    """-alpha_t (1 - p_t)^gamma log(p_t) for 0 / 1 targets, written out per element."""
+    p = torch.sigmoid(logits.double())
+    p_t = torch.where(targets > 0.5, p, 1 - p)
+    alpha_t = torch.where(targets > 0.5, torch.full_like(p, alpha), torch.full_like(p, 1 - alpha))
+    return -alpha_t * (1 - p_t) ** gamma * torch.log(p_t)
+
+
+def test_sigmoid_focal_loss_defaults_are_alpha_quarter_gamma_two():
+    from pcdet_sot.models.heads.set_matching import sigmoid_focal_loss
+
+    logits = torch.tensor([[-2.0, 0.7], [1.5, -0.3], [3.0, -4.0]], dtype=torch.float64)
+    targets = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]], dtype=torch.float64)
+    torch.testing.assert_close(sigmoid_focal_loss(logits, targets), focal_reference(logits, targets))
+
+
+def matcher_reference(logits, coords, gt, cls_w=2.0, center_w=5.0, angle_w=2.0, a=0.25, g=2.0):
+    def pos(p):
+        return a * (1 - p) ** g * -torch.log(p + 1e-8)
+
+    def neg(p):
+        return (1 - a) * p ** g * -torch.log(1 - p + 1e-8)
+    fg, bg = torch.sigmoid(logits[:, 1]), torch.sigmoid(logits[:, 0])
+    cls = pos(fg) - neg(fg) + neg(bg) - pos(bg)
+    center = torch.sqrt(((coords[:, :3] - gt[:3]) ** 2).sum(1))
+    diff = torch.atan2(coords[:, 3], coords[:, 4]) - gt[6]
+    angle = torch.abs(torch.remainder(diff + math.pi, 2 * math.pi) - math.pi)
+    return cls_w * cls + center_w * center + angle_w * angle
+
+
+def test_matcher_default_cost_is_two_five_two_with_the_focal_epsilon():
+    """Logits of +-18.42 (p within 1e-8 of 0 or 1, float64) make the 1e-8 inside each log count."""
+    gt = torch.tensor([0.5, -0.5, -1.0, 2.2, 1.2, 1.5, 0.4], dtype=torch.float64)
+    logits = torch.tensor([[-1.0, 2.0], [0.5, -0.5], [18.42, -18.42], [-18.42, 18.42]], dtype=torch.float64)
+    heads = [0.4, 1.9, -2.5, 3.0]
+    coords = torch.tensor([[0.5 + i, -0.5 - 0.3 * i, -1.0 + 0.2 * i, math.sin(h), math.cos(h)]
+                           for i, h in enumerate(heads)], dtype=torch.float64)
+    cost = HungarianMatcher().cost_matrix(logits, coords, gt, 2)
+    assert cost.shape == (4, 2) and torch.equal(cost[:, 0], cost[:, 1])
+    torch.testing.assert_close(cost[:, 0], matcher_reference(logits, coords, gt), rtol=1e-9, atol=1e-9)
+
+
+def loss_reference(logits, coords, matched, targets, cls_w=2.0, reg_w=5.0, code=(1.0, 1.0, 1.5, 1.0, 1.0)):
+    cls_target = torch.zeros_like(logits)
+    cls_target[..., 0] = 1.0
+    reg = coords.new_zeros(())
+    for b, idx in enumerate(matched):
+        for q in idx.tolist():
+            cls_target[b, q] = torch.tensor([0.0, 1.0], dtype=logits.dtype)
+            reg = reg + sum(w * abs(c - t) for w, c, t in zip(code, coords[b, q], targets[b]))
+    norm = max(sum(len(i) for i in matched), 1)
+    cls = focal_reference(logits, cls_target).sum() / norm
+    return cls_w * cls + reg_w * reg / norm, cls, reg / norm
+
+
+@pytest.mark.parametrize('matched', [[[1], []], [[0, 2], [1]], [[], []]])
+def test_set_loss_defaults_on_unequal_probabilities(matched):
+    """SetLoss() against the loss written out: weights 2 and 5, CODE_WEIGHTS [1, 1, 1.5, 1, 1],
+    alpha 0.25, gamma 2; the normaliser is the number of matches (1 when there is none)."""
+    g = torch.Generator().manual_seed(len(sum(matched, [])))
+    logits = torch.randn(2, 3, 2, generator=g, dtype=torch.float64) * 2
+    coords = torch.randn(2, 3, 5, generator=g, dtype=torch.float64)
+    targets = torch.randn(2, 5, generator=g, dtype=torch.float64)
+    idx = [torch.tensor(m, dtype=torch.long) for m in matched]
+    loss, cls, reg, num = SetLoss()(logits, coords, idx, targets)
+    ref_loss, ref_cls, ref_reg = loss_reference(logits, coords, idx, targets)
+    assert num == len(sum(matched, []))
+    torch.testing.assert_close(cls, ref_cls)
+    torch.testing.assert_close(reg, ref_reg.to(reg.dtype))
+    torch.testing.assert_close(loss, ref_loss.to(loss.dtype))
+
+
+@pytest.mark.parametrize('centre, cells', [
+    ((-2.0, 0.3), [8]),       # on the map's low x edge (inclusive): the nearest cell (-1.5, 0.5)
+    ((-1.95, 0.3), [8]),      # just inside, left of the first cell centre
+    ((-2.3, 0.3), []),        # off the map on the low side, by less than a cell
+    ((1.95, -0.3), [7]),      # just inside the high x edge
+    ((2.0, -0.3), []),        # on the high x edge: the map is [lo, hi), off
+    ((2.3, -0.3), []),
+    ((0.3, -2.3), []),        # x on the map, y off below
+    ((0.3, 2.3), []),         # x on the map, y off above
+    ((-1.9, 1.2), [12]),      # the nearest cell by both coordinates: (-1.5, 1.5)
+])
+def test_footprint_of_a_box_smaller_than_a_cell_at_the_map_edges(centre, cells):
+    """A 0.1 m box holds no cell centre: it goes to the cell nearest its centre when the centre is
+    on the map [-2, 2) x [-2, 2) (cells of 1 m centred at -1.5 ... 1.5), to none otherwise."""
+    centres = make_head().cell_centers(4, 4).numpy()
+    box = np.array([centre[0], centre[1], -1.0, 0.1, 0.1, 0.1, 0.0])
+    assert cells_in_footprint(box, centres, np.array([1.0, 1.0])).tolist() == cells

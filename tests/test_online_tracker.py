@@ -188,3 +188,97 @@ def test_finite_rows_at_the_float32_limit_are_kept():
     kept, dropped = clean_points(points, 4)
     assert dropped == 2
     np.testing.assert_array_equal(kept, points[:1])
+
+
+def moving_scans(count, step=0.3, n=120):
+    centres = [np.array([step * k, 0.0, -0.8]) for k in range(count)]
+    return centres, [car_scan(c, n=n, seed=k, fill=0.8) for k, c in enumerate(centres)]
+
+
+@pytest.mark.parametrize('max_templates, kept', [(None, 16), (3, 3), (2, 2)])
+def test_mode_all_stacks_the_first_crop_and_the_latest_ones_up_to_max_templates(processor, max_templates, kept):
+    centres, scans = moving_scans(20)
+    kwargs = {} if max_templates is None else {'max_templates': max_templates}
+    tracker = OnlineTracker(CentroidNet(), processor, 'all', **kwargs)
+    tracker.init(scans[0], car_box(centres[0]))
+    assert tracker.template_key() == (0,)
+    for scan in scans[1:]:
+        tracker.track(scan)
+    assert tracker.template_key() == (0,) + tuple(range(20 - kept + 1, 20))   # crop ids 1, 2, ... per frame
+
+
+def test_crop_ids_and_the_template_key_of_first_and_previous(processor):
+    centres, scans = moving_scans(3)
+    tracker = OnlineTracker(CentroidNet(), processor)
+    tracker.init(scans[0], car_box(centres[0]))
+    assert tracker.template_key() == (0,)
+    tracker.track(scans[1])
+    assert tracker.template_key() == (0, 1)
+    tracker.track(scans[2])
+    assert tracker.template_key() == (0, 2)
+
+
+@pytest.mark.parametrize('bad', [True, 3.0, 1, 0, '4'])
+def test_max_templates_must_be_an_int_of_at_least_two(processor, bad):
+    with pytest.raises(ValueError, match='max_templates'):
+        OnlineTracker(CentroidNet(), processor, 'all', max_templates=bad)
+
+
+def test_the_tracker_holds_its_model_in_eval_mode_and_needs_a_model_or_a_runner(processor):
+    net = CentroidNet().train()
+    tracker = OnlineTracker(net, processor)
+    assert tracker.model is net and not net.training
+    assert (tracker.last_dropped_points, tracker.dropped_points) == (0, 0)
+    with pytest.raises(ValueError, match='a model or a runner'):
+        OnlineTracker(None, processor)
+
+
+def test_an_empty_first_template_gives_no_points_with_the_scan_columns(processor):
+    tracker = OnlineTracker(CentroidNet(), processor, 'first')
+    tracker.init(car_scan(np.array([20.0, 0, 0])), car_box(np.array([0.0, 0.0, -0.8])))
+    assert tracker.template_points().shape == (0, 4) and tracker.template_key() == ()
+
+
+def test_point_columns_name_the_extra_features():
+    from pcdet_sot.tracking.online_tracker import point_columns
+
+    assert point_columns(3) == 'x, y, z'
+    assert point_columns(6) == 'x, y, z, intensity, feature 4, feature 5'
+
+
+def test_clean_scans_log_nothing_and_the_first_dirty_one_logs_once(processor, caplog):
+    import logging
+
+    centres, scans = moving_scans(4)
+    tracker = OnlineTracker(CentroidNet(), processor)
+    with caplog.at_level(logging.WARNING, logger='pcdet_sot.tracking.online_tracker'):
+        tracker.init(scans[0], car_box(centres[0]))
+        tracker.track(scans[1])
+        assert not caplog.records
+        for scan in scans[2:]:
+            dirty = scan.copy()
+            dirty[:3, 0] = np.nan
+            tracker.track(dirty)
+    assert sum('NaN or inf' in r.message for r in caplog.records) == 1
+    assert (tracker.last_dropped_points, tracker.dropped_points) == (3, 6)
+
+
+def test_finish_without_a_foreground_flag_keeps_the_previous_box(processor):
+    centres, scans = moving_scans(2)
+    tracker = OnlineTracker(CentroidNet(), processor)
+    tracker.init(scans[0], car_box(centres[0]))
+    points, dropped = tracker._clean(scans[1])
+    assert tracker.prepare(points, dropped) is not None
+    box = tracker.finish(np.array([[0.3, 0.0, -0.8, 4.0, 1.8, 1.5, 0.0]]))
+    assert tracker.last_status == 'no_foreground'
+    np.testing.assert_allclose(box, car_box(centres[0]))
+
+
+def test_track_batch_refuses_trackers_with_another_processor(processor):
+    net = CentroidNet()
+    a, b = OnlineTracker(net, processor), OnlineTracker(net, toy_processor())
+    centres, scans = moving_scans(2)
+    for t in (a, b):
+        t.init(scans[0], car_box(centres[0]))
+    with pytest.raises(ValueError, match='share one model and processor'):
+        track_batch([a, b], [scans[1], scans[1]])

@@ -114,6 +114,18 @@ EQUIVALENT = {
         "numba's on-disk cache of the compiled loop changes the start-up time, not the result",
     ('crop', 'boxes_from_search_frame', 'NumberReplacer', 'out = np.array(boxes, dtype=np.float64).reshape(-1, 7)'):
         _NEGATIVE_RESHAPE,
+    ('set_matching', 'box_to_target', 'NumberReplacer',
+     'return torch.cat([gt_boxes[:, :3], gt_boxes[:, 6:7].sin(), gt_boxes[:, 6:7].cos()], dim=1)'):
+        '(the 6:8 mutants) a box has 7 columns: gt_boxes[:, 6:8] is gt_boxes[:, 6:7]',
+    ('set_matching', 'cells_in_footprint', 'NumberReplacer',
+     'pts = np.concatenate([cell_centers, np.full((len(cell_centers), 1), gt_box[2])], axis=1)'):
+        'points_in_boxes_mask reads the first 3 columns of the points: a second z column is never read',
+    ('set_matching', 'cells_in_footprint', 'NumberReplacer',
+     'inside = np.flatnonzero(points_in_boxes_mask(pts, gt_box[None])[:, 0])'):
+        'one box, so the mask has one column: [:, -1] is [:, 0]',
+    ('set_matching', '__call__', 'NumberReplacer', 'if num_copies == 0:'):
+        '(the == -1 mutant) linear_sum_assignment on a (Q, 0) cost assigns nothing: without the early return '
+        'the result is the same empty index',
     ('cross_fpn', 'forward', 'ReplaceUnaryOperator_Delete_USub',
      "fused[i] = fused[i] + F.interpolate(fused[i + 1], size=fused[i].shape[-2:], mode='nearest')"):
         'the maps are 4-D (B, C, H, W): shape[2:] == shape[-2:]',
