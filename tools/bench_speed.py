@@ -14,8 +14,9 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
 * **batch**: ``track_batch`` over 1, 8, 32 and 128 objects of the real scan (its labelled
   objects, replicated), 2 threads: object-frames per second and the executed GFLOP/s as a
   share of this machine's fp32 GEMM rate (tools/gemm_peak.py) at the same thread count.
-* **spells**: time of every frame of synthetic test tracklets for several checkpoints, with
-  and without ``TEST.FAST_PATH.FLUSH_DENORMAL``: the slow spells of denormal floats.
+* **spells**: time of every frame of synthetic test tracklets for several checkpoints (shipped,
+  random, after one short epoch of training, a float16 export), with and without
+  ``TEST.FAST_PATH.FLUSH_DENORMAL``: the slow spells of denormal floats.
 * **contention**: per-frame time of the small Car model with 1 or 2 torch threads and each
   OpenMP wait policy, on an idle machine and beside a busy loop this tool starts and stops.
 """
@@ -233,10 +234,14 @@ def batch_part(args):
 
 
 # -------------------------------------------------------------------- spells
-def spell_checkpoints():
-    """(label, config, checkpoint or None for random weights)."""
+SHORT_TRAINING = 'short training'   # spell_checkpoints: the weights of short_trained_model
+
+
+def spell_checkpoints(iters=200):
+    """(label, config, checkpoint, or None for random weights, or SHORT_TRAINING)."""
     return [('shipped small Car', CAR_CFG, ROOT_DIR / CAR_CKPT),
             ('random weights (seed 0)', CAR_CFG, None),
+            (f'after one short epoch ({iters} iterations from seed 0)', CAR_CFG, SHORT_TRAINING),
             ('KITTI-replay Ped, float16 export', 'cfgs/kitti_replay_models/pillartrack_small_ped.yaml',
              ROOT_DIR / 'checkpoints' / 'kitti_replay' / 'pillartrack_small_ped.pth')]
 
@@ -254,13 +259,16 @@ def synthetic_tracklets(count, data_path):
 
 
 def spells_part(args):
+    import bench_train   # it imports this module
+
     torch.set_num_threads(1)
     tracklets = synthetic_tracklets(args.tracklets, ROOT_DIR / 'data' / 'synthetic_kitti')
     results = {}
-    for label, cfg_file, ckpt in spell_checkpoints():
+    for label, cfg_file, ckpt in spell_checkpoints(args.short_epoch):
         cfg = cfg_from_yaml_file(cfg_file)
         torch.manual_seed(0)
-        model = build_model(cfg, ckpt, torch.device('cpu'))
+        model = bench_train.short_trained_model(cfg, args.short_epoch) if ckpt == SHORT_TRAINING else \
+            build_model(cfg, ckpt, torch.device('cpu'))
         for flush in (False, True):
             runner = AfterRunner(model, FastPathOptions(flush_denormal=flush))
             runner.graphs.prepare((1,))   # as build_tracker does: no graph is built while tracking
@@ -388,6 +396,9 @@ def main(argv=None):
     parser.add_argument('--objects', type=int, nargs='+', default=[1, 8, 32, 128])
     parser.add_argument('--batch_rounds', type=int, default=10)
     parser.add_argument('--tracklets', type=int, default=6, help='synthetic Car tracklets of the spells part')
+    parser.add_argument('--short_epoch', type=int, default=200,
+                        help='training iterations of the spells part\'s "one short epoch" checkpoint '
+                             '(tools/demo.py trains epochs of 200)')
     parser.add_argument('--contention_frames', type=int, default=30)
     parser.add_argument('--wall_tracklets', type=int, default=6, help='tracklets of the timed whole commands')
     add_write_flag(parser)

@@ -107,6 +107,18 @@ def loop_time(cfg, workers, batches, batch_size):
     return float(np.median(times))
 
 
+def short_trained_model(cfg, iters):
+    """The small model after ``iters`` training iterations from seed 0 (batch of the config, pairs of
+    the synthetic test sequences, as :func:`loader` draws them), denormals not flushed as in a
+    training process: the checkpoint of a user's first short epoch."""
+    torch.set_flush_denormal(False)
+    model, optimizer = new_model(cfg)
+    batches = iter(loader(cfg, 0, int(cfg.OPTIMIZATION.BATCH_SIZE_PER_GPU)))
+    for _ in range(iters):
+        train_step(model, optimizer, next(batches))
+    return model.eval()
+
+
 def measure(args):
     cfg = cfg_from_yaml_file(CAR_CFG)
     batch_size = int(cfg.OPTIMIZATION.BATCH_SIZE_PER_GPU)

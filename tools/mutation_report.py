@@ -126,6 +126,17 @@ EQUIVALENT = {
     ('set_matching', '__call__', 'NumberReplacer', 'if num_copies == 0:'):
         '(the == -1 mutant) linear_sum_assignment on a (Q, 0) cost assigns nothing: without the early return '
         'the result is the same empty index',
+    ('online_tracker', 'track', 'NumberReplacer', 'return track_batch([self], [points])[0]'):
+        'track_batch of one tracker returns a list of one box: [-1] is [0]',
+    ('online_tracker', 'search_center', 'NumberReplacer',
+     'return search_center_of(self.motion.predict(self.prev_box)[:3])'):
+        'search_center_of reads x and y only: [:2] gives the same search centre',
+    ('online_tracker', 'finish', 'NumberReplacer', 'box = boxes_from_search_frame(pred_box, self.search_center())[0]'):
+        'one box in, one row out: [-1] is [0]',
+    ('online_tracker', 'track_batch', 'NumberReplacer',
+     'model, processor, runner = trackers[0].model, trackers[0].processor, trackers[0].runner'):
+        "(the trackers[-1] mutants) the check after it makes every tracker share the processor (the same object) "
+        "and a runner of one signature (model, options, device), so the last tracker's compute what the first's do",
     ('cross_fpn', 'forward', 'ReplaceUnaryOperator_Delete_USub',
      "fused[i] = fused[i] + F.interpolate(fused[i + 1], size=fused[i].shape[-2:], mode='nearest')"):
         'the maps are 4-D (B, C, H, W): shape[2:] == shape[-2:]',
