@@ -259,7 +259,7 @@ def test_clean_scans_log_nothing_and_the_first_dirty_one_logs_once(processor, ca
             dirty = scan.copy()
             dirty[:3, 0] = np.nan
             tracker.track(dirty)
-    assert sum('NaN or inf' in r.message for r in caplog.records) == 1
+            assert sum('NaN or inf' in r.message for r in caplog.records) == 1   # at the first dirty scan
     assert (tracker.last_dropped_points, tracker.dropped_points) == (3, 6)
 
 
@@ -267,11 +267,45 @@ def test_finish_without_a_foreground_flag_keeps_the_previous_box(processor):
     centres, scans = moving_scans(2)
     tracker = OnlineTracker(CentroidNet(), processor)
     tracker.init(scans[0], car_box(centres[0]))
-    points, dropped = tracker._clean(scans[1])
-    assert tracker.prepare(points, dropped) is not None
+    points, _ = tracker._clean(scans[1])
+    assert tracker.prepare(points) is not None   # no rows dropped unless told
+    assert (tracker.last_dropped_points, tracker.dropped_points) == (0, 0)
     box = tracker.finish(np.array([[0.3, 0.0, -0.8, 4.0, 1.8, 1.5, 0.0]]))
     assert tracker.last_status == 'no_foreground'
     np.testing.assert_allclose(box, car_box(centres[0]))
+
+
+def test_a_crop_without_points_leaves_the_latest_crop_with_points_in_the_template(processor):
+    centres, scans = moving_scans(3)
+    tracker = OnlineTracker(CentroidNet(), processor)
+    tracker.init(scans[0], car_box(centres[0]))
+    tracker.track(scans[1])
+    assert tracker.template_key() == (0, 1)
+    assert tracker.prepare(tracker._clean(scans[2])[0]) is not None
+    tracker.finish(np.array([[40.0, 40.0, -0.8, 4.0, 1.8, 1.5, 0.0]]), has_foreground=True)   # no points there
+    assert tracker.last_status == 'ok' and tracker.template_key() == (0, 1)
+
+
+def test_clean_points_names_a_wrong_column_count():
+    from pcdet_sot.tracking.online_tracker import clean_points
+
+    with pytest.raises(ValueError, match=r'points must be \(N, 4\).*got shape \(10, 5\)'):
+        clean_points(np.zeros((10, 5), np.float32), 4)
+    with pytest.raises(ValueError, match=r'got shape \(10,\)'):
+        clean_points(np.zeros(10, np.float32), 4)
+
+
+def test_track_batch_refuses_trackers_whose_runners_differ(processor):
+    from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
+
+    net = CentroidNet()
+    a = OnlineTracker(net, processor)
+    b = OnlineTracker(net, processor, runner=TorchRunner(net, FastPathOptions(inference_mode=False)))
+    centres, scans = moving_scans(2)
+    for t in (a, b):
+        t.init(scans[0], car_box(centres[0]))
+    with pytest.raises(ValueError, match='runner settings'):
+        track_batch([a, b], [scans[1], scans[1]])
 
 
 def test_track_batch_refuses_trackers_with_another_processor(processor):

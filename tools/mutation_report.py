@@ -131,6 +131,9 @@ EQUIVALENT = {
     ('online_tracker', 'search_center', 'NumberReplacer',
      'return search_center_of(self.motion.predict(self.prev_box)[:3])'):
         'search_center_of reads x and y only: [:2] gives the same search centre',
+    ('online_tracker', '_template_parts', 'NumberReplacer', 'parts = list(self._later)[-1:] or [first]'):
+        "(the [-2:] and [-0:] mutants) in mode 'previous' the later crops are a deque of at most one: every "
+        "slice of it is [-1:]",
     ('online_tracker', 'finish', 'NumberReplacer', 'box = boxes_from_search_frame(pred_box, self.search_center())[0]'):
         'one box in, one row out: [-1] is [0]',
     ('online_tracker', 'track_batch', 'NumberReplacer',
