@@ -197,6 +197,9 @@ def test_sigmoid_focal_loss_defaults_are_alpha_quarter_gamma_two():
     logits = torch.tensor([[-2.0, 0.7], [1.5, -0.3], [3.0, -4.0]], dtype=torch.float64)
     targets = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]], dtype=torch.float64)
     torch.testing.assert_close(sigmoid_focal_loss(logits, targets), focal_reference(logits, targets))
+    for gamma in (1.5, 3.0):   # an odd or fractional power tells 1 - p_t from p_t - 1
+        torch.testing.assert_close(sigmoid_focal_loss(logits, targets, 0.4, gamma),
+                                   focal_reference(logits, targets, 0.4, gamma))
 
 
 def matcher_reference(logits, coords, gt, cls_w=2.0, center_w=5.0, angle_w=2.0, a=0.25, g=2.0):
