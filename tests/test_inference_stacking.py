@@ -15,7 +15,7 @@ from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
 from pcdet_sot.tracking.builder import build_model, build_processor
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 
-from stand_in_net import car_box, car_scan
+from stand_in_net import CentroidNet, car_box, car_scan, toy_processor
 
 CENTRE = np.array([12.0, 3.0, -0.8])
 CFG = 'cfgs/synthetic_models/pillartrack_small_car.yaml'
@@ -182,3 +182,22 @@ def test_predict_walks_the_modules_only_to_leave_training_mode(network, monkeypa
     again = runner.predict(samples)
     assert walks == [True, False] and not any(m.training for m in model.modules())
     np.testing.assert_array_equal(first[0], again[0])
+
+
+def test_track_batch_checks_a_scan_shared_by_many_trackers_once(monkeypatch):
+    processor = toy_processor()
+    from pcdet_sot.tracking import online_tracker
+
+    checked = []
+    real = online_tracker.clean_points
+    monkeypatch.setattr(online_tracker, 'clean_points', lambda p, n: checked.append(id(p)) or real(p, n))
+    starts = [np.array([0.0, 0.0, -0.8]), np.array([30.0, -4.0, -0.8]), np.array([-8.0, 12.0, -0.8])]
+    scan = np.concatenate([car_scan(s, seed=i) for i, s in enumerate(starts)]).astype(np.float32)
+    other = car_scan(starts[0], seed=7).astype(np.float32)
+    net = CentroidNet()
+    trackers = [OnlineTracker(net, processor) for _ in range(4)]
+    for t, s in zip(trackers, starts + starts[:1]):
+        t.init(scan, car_box(s))
+    checked.clear()
+    track_batch(trackers, [scan, scan, scan, other])
+    assert sorted(checked) == sorted([id(scan), id(other)])

@@ -158,24 +158,6 @@ def test_constant_velocity_smoothing_range():
         ConstantVelocity(smoothing=1.0)
 
 
-def test_track_batch_checks_a_scan_shared_by_many_trackers_once(processor, monkeypatch):
-    from pcdet_sot.tracking import online_tracker
-
-    checked = []
-    real = online_tracker.clean_points
-    monkeypatch.setattr(online_tracker, 'clean_points', lambda p, n: checked.append(id(p)) or real(p, n))
-    starts = [np.array([0.0, 0.0, -0.8]), np.array([30.0, -4.0, -0.8]), np.array([-8.0, 12.0, -0.8])]
-    scan = np.concatenate([car_scan(s, seed=i) for i, s in enumerate(starts)]).astype(np.float32)
-    other = car_scan(starts[0], seed=7).astype(np.float32)
-    net = CentroidNet()
-    trackers = [OnlineTracker(net, processor) for _ in range(4)]
-    for t, s in zip(trackers, starts + starts[:1]):
-        t.init(scan, car_box(s))
-    checked.clear()
-    track_batch(trackers, [scan, scan, scan, other])
-    assert sorted(checked) == sorted([id(scan), id(other)])
-
-
 def test_finite_rows_at_the_float32_limit_are_kept():
     from pcdet_sot.tracking.online_tracker import clean_points
 
