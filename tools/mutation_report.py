@@ -130,7 +130,7 @@ EQUIVALENT = {
         'track_batch of one tracker returns a list of one box: [-1] is [0]',
     ('online_tracker', 'search_center', 'NumberReplacer',
      'return search_center_of(self.motion.predict(self.prev_box)[:3])'):
-        'search_center_of reads x and y only: [:2] gives the same search centre',
+        'search_center_of reads x and y only: a slice that keeps them ([:2], [:4]) gives the same search centre',
     ('online_tracker', '_template_parts', 'NumberReplacer', 'parts = list(self._later)[-1:] or [first]'):
         "(the [-2:] and [-0:] mutants) in mode 'previous' the later crops are a deque of at most one: every "
         "slice of it is [-1:]",
