@@ -329,7 +329,7 @@ def main(argv=None):
         if args.keep is not None:
             command += ' --keep DIR' + (' --rerun_survivors' if args.rerun_survivors else '')
         results = {key: run_module(key, work, sys.stderr, args.rerun_survivors) for key in args.modules}
-        commit = origin.read_text()
+        commit = origin.read_text().strip()
     publish(SECTION, render(results, command, commit), write=args.write, bench_file=TESTING_FILE)
     return results
 
