@@ -63,7 +63,8 @@ def pipeline_rate(cfg, workers, batches, batch_size):
 
 
 def train_step(model, optimizer, batch):
-    batch = load_data_to_device(copy.deepcopy(batch), torch.device('cpu'))
+    """One iteration on ``batch`` (a collated batch_dict; its arrays become tensors in place)."""
+    batch = load_data_to_device(batch, torch.device('cpu'))
     optimizer.zero_grad(set_to_none=True)
     loss, _, _ = model(batch)
     loss.backward()
@@ -84,12 +85,13 @@ def step_times(cfg, batches):
         order = list(paths)
         rng.shuffle(order)
         for key in order:
+            own = copy.deepcopy(batch)   # each path converts its own copy (outside the timed step)
             start = time.perf_counter()
             if key == 'before':
                 with conv_spatial_reduction():
-                    train_step(*paths[key], batch)
+                    train_step(*paths[key], own)
             else:
-                train_step(*paths[key], batch)
+                train_step(*paths[key], own)
             if i >= 2:   # warm-up steps
                 times[key].append(time.perf_counter() - start)
     return {k: float(np.median(v)) for k, v in times.items()}

@@ -40,7 +40,7 @@ def parse_config(argv=None):
     parser.add_argument('--epochs', type=int, default=None, help='default: OPTIMIZATION.NUM_EPOCHS')
     parser.add_argument('--workers', type=int, default=default_workers(),
                         help='dataloader workers per process (default: cores - 2, at most 4; 0 on a 2-core '
-                             'machine, where a worker would take a core from the network)')
+                             'machine; docs/benchmarks.md "Training speed" times it against one more)')
     parser.add_argument('--extra_tag', type=str, default='default', help='sub-folder of the run')
     parser.add_argument('--ckpt', type=str, default=None, help='resume from this checkpoint')
     parser.add_argument('--pretrained_model', type=str, default=None,

@@ -34,8 +34,8 @@ def available_cores():
 
 def default_workers():
     """Dataloader workers per training process (``tools/train.py --workers``): the cores left
-    after the network's two, at most 4; 0 on a 2-core machine, where a worker would take a core
-    from the network (docs/benchmarks.md, "Training speed")."""
+    after two for the network, at most 4; 0 on a 2-core machine (docs/benchmarks.md, "Training
+    speed", times this default against one worker more)."""
     return min(4, max(available_cores() - 2, 0))
 
 
