@@ -268,7 +268,7 @@ def test_template_cache_is_exact_and_skips_the_template_branch(real_frame, netwo
     calls = []
     hook = model.backbone_2d.register_forward_hook(lambda m, i, o: calls.append(o['spatial_features'].shape[0]))
     try:
-        eager = FastPathOptions(torchscript=False)   # the hook counts calls of the eager backbone module
+        eager = FastPathOptions(dense_engine='eager')   # the hook counts calls of the eager backbone module
         cached, tracker, new_templates = _tracker_run(model, processor, points, box, mode, eager)
         with_cache = sum(calls)  # maps through the backbone (one stacked call per step: STACK_BRANCHES)
         calls.clear()

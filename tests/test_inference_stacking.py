@@ -73,7 +73,7 @@ def test_stacked_branches_give_the_unstacked_boxes_in_one_backbone_call(network,
     results = {}
     try:
         for stack in (True, False):
-            runner = TorchRunner(model, FastPathOptions(stack_branches=stack, cache_template=False, torchscript=False))
+            runner = TorchRunner(model, FastPathOptions(stack_branches=stack, cache_template=False, dense_engine='eager'))
             trackers = [OnlineTracker(model, processor, runner=runner) for _ in range(num)]
             for t in trackers:
                 t.init(scan, box)
@@ -137,7 +137,7 @@ def test_torchscript_graphs_agree_with_the_eager_modules_and_are_traced_once_per
     model, processor = network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 3)
     runner = TorchRunner(model, FastPathOptions())
-    eager = TorchRunner(model, FastPathOptions(torchscript=False))
+    eager = TorchRunner(model, FastPathOptions(dense_engine='eager'))
     assert eager.graphs is None and runner.graphs.backbone_applies and runner.graphs.pair_applies
     for batch in ([samples[0]], [samples[1]], samples):
         scripted, plain = runner.predict(batch), eager.predict(batch)
@@ -172,7 +172,7 @@ def test_prepare_builds_the_batch_1_graphs_so_tracking_builds_none(network):
 def test_predict_walks_the_modules_only_to_leave_training_mode(network, monkeypatch):
     model, processor = network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 2)
-    runner = TorchRunner(model, FastPathOptions(torchscript=False))
+    runner = TorchRunner(model, FastPathOptions(dense_engine='eager'))
     walks = []
     real_train = type(model).train
     monkeypatch.setattr(type(model), 'train', lambda self, mode=True: walks.append(mode) or real_train(self, mode))

@@ -86,7 +86,7 @@ class BeforeRunner(TorchRunner):
     paths run with freed memory kept)."""
 
     def __init__(self, model):
-        super().__init__(model, FastPathOptions(stack_branches=False, torchscript=False, flush_denormal=False,
+        super().__init__(model, FastPathOptions(stack_branches=False, dense_engine='eager', flush_denormal=False,
                                                 keep_heap=False))
 
     def encode_branch(self, branch):

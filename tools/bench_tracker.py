@@ -59,12 +59,12 @@ SMALL_SECTION = '## Tracker speed, the small configs (tools/bench_tracker.py --s
 DEFAULT_CONFIGS = ('cfgs/kitti_models/pillartrack_car.yaml', 'cfgs/kitti_models/smat_car.yaml')
 SMALL_CONFIGS = ('cfgs/synthetic_models/pillartrack_small_car.yaml', 'cfgs/synthetic_models/smat_small_car.yaml')
 FP, FIRST = 'first_and_previous', 'first'
-OFF = dict(inference_mode=False, sparse_vfe=False, cache_template=False, stack_branches=False, torchscript=False)
+OFF = dict(inference_mode=False, sparse_vfe=False, cache_template=False, stack_branches=False, dense_engine='eager')
 VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     'reference': ('torch', OFF, FP),
     '+inference_mode': ('torch', dict(OFF, inference_mode=True), FP),
     '+sparse_vfe': ('torch', dict(OFF, inference_mode=True, sparse_vfe=True), FP),
-    '+template_cache': ('torch', dict(stack_branches=False, torchscript=False), FP),
+    '+template_cache': ('torch', dict(stack_branches=False, dense_engine='eager'), FP),
     'fast': ('torch', {}, FP),
     'fast+bf16': ('torch', dict(bf16=True), FP),
     'fast+int8': ('torch', dict(int8=True), FP),

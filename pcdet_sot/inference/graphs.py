@@ -11,6 +11,10 @@ but moved headings past that bound on random weights, and made the neck + head s
 is not used (torch.compile, which torch 2.13 points to instead, took minutes to build). The VFE
 and the scatter, whose shapes follow the point count, and the head's decode stay eager.
 
+``TEST.FAST_PATH.DENSE_ENGINE`` picks the engine: ``torchscript`` (this module), ``onnxruntime``
+(:mod:`pcdet_sot.inference.ort_graphs`: the same wrappers exported to ONNX and run by ONNX
+Runtime, whose per-operation cost on these small maps is lower) or ``eager`` (no graphs).
+
 Only the built-in classes are traced (:class:`PVTv2Siamese`, :class:`CrossFPN` followed by
 :class:`SetPredictionHead`); other registered modules run eagerly. At most
 :data:`MAX_GRAPHS` graphs are kept (least recently used first out): ``track_batch`` with many
@@ -56,14 +60,27 @@ class _NeckHead(nn.Module):
         return self.head.forward_network(fused)
 
 
-def _shapes(example):
+def _shapes(example, batch=True):
+    """The shapes and dtypes of a tensor or nested tuples of them (``batch`` False: without dim 0)."""
     if isinstance(example, (tuple, list)):
-        return tuple(_shapes(e) for e in example)
-    return tuple(example.shape), example.dtype
+        return tuple(_shapes(e, batch) for e in example)
+    return tuple(example.shape[0 if batch else 1:]), example.dtype
+
+
+def flat_tensors(example):
+    """The tensors of nested tuples / lists, in order."""
+    if isinstance(example, (tuple, list)):
+        return [t for e in example for t in flat_tensors(e)]
+    return [example]
 
 
 class DenseGraphs:
-    """The traced graphs of one eval-mode model, built on first use per input shape."""
+    """The traced graphs of one eval-mode model, built on first use per input shape.
+
+    Subclasses change how a graph is built (:meth:`build`) and which inputs share one
+    (:meth:`graph_key`): the ONNX Runtime engine (:mod:`pcdet_sot.inference.ort_graphs`) builds
+    one graph for most batch sizes.
+    """
 
     def __init__(self, model, device):
         self.model, self.device = model, torch.device(device)
@@ -78,15 +95,24 @@ class DenseGraphs:
         self._backbone = _Backbone(model.backbone_2d) if self.backbone_applies else None
         self._neck_head = _NeckHead(model.neck, model.head) if self.pair_applies else None
 
-    def _graph(self, name, wrapper, example):
-        key = (name, _shapes(example))
-        if key in self.graphs:
-            self.graphs.move_to_end(key)
-            return self.graphs[key]
+    def build(self, key, wrapper, example):
+        """A callable ``graph(*example) -> tuple of tensors`` computing ``wrapper(*example)``
+        (``key``: :meth:`graph_key` of ``example``)."""
         with warnings.catch_warnings():
             warnings.simplefilter('ignore', torch.jit.TracerWarning)
             warnings.simplefilter('ignore', DeprecationWarning)   # torch 2.13 points to torch.compile: see the module docstring
-            graph = torch.jit.freeze(torch.jit.trace(wrapper.eval(), example, check_trace=False))
+            return torch.jit.freeze(torch.jit.trace(wrapper.eval(), example, check_trace=False))
+
+    def graph_key(self, name, example):
+        """Inputs with equal keys run the same graph: here, those of equal shapes."""
+        return name, _shapes(example)
+
+    def _graph(self, name, wrapper, example):
+        key = self.graph_key(name, example)
+        if key in self.graphs:
+            self.graphs.move_to_end(key)
+            return self.graphs[key]
+        graph = self.build(key, wrapper, example)
         self.traces += 1
         self.graphs[key] = graph
         while len(self.graphs) > MAX_GRAPHS:
@@ -121,7 +147,7 @@ class DenseGraphs:
         """The neck and the head (network and decode) on the pair batch_dict."""
         t_feats = tuple(batch_dict['template']['multi_scale_features'])
         s_feats = tuple(batch_dict['search']['multi_scale_features'])
-        key = ('grid_hw', _shapes((t_feats, s_feats)))
+        key = ('grid_hw', _shapes((t_feats, s_feats), batch=False))
         if key not in self.grid_hw:   # a python tuple of the head's output, not part of a traced graph
             self.grid_hw[key] = self._neck_head.network(t_feats, s_feats)['grid_hw']
         out = dict(zip(HEAD_KEYS, self._graph('neck_head', self._neck_head, (t_feats, s_feats))(t_feats, s_feats)))
@@ -129,3 +155,16 @@ class DenseGraphs:
         batch_dict['head_outputs'] = out
         batch_dict.update(self.model.head.decode(out, batch_dict['template_size']))
         return batch_dict
+
+
+DENSE_ENGINES = ('torchscript', 'onnxruntime', 'eager')   # TEST.FAST_PATH.DENSE_ENGINE
+
+
+def dense_graphs(engine, model, device):
+    """The :class:`DenseGraphs` of ``engine`` (one of :data:`DENSE_ENGINES` but ``eager``)."""
+    if engine == 'torchscript':
+        return DenseGraphs(model, device)
+    if engine == 'onnxruntime':
+        from .ort_graphs import OrtDenseGraphs
+        return OrtDenseGraphs(model, device)
+    raise ValueError(f"TEST.FAST_PATH.DENSE_ENGINE {engine!r} builds no graphs; valid: {', '.join(DENSE_ENGINES[:2])}")

@@ -30,10 +30,12 @@ STACK_BRANCHES     True    the template and search branches (same grid) through 
                            per-call cost of the many small ops (equal up to float rounding;
                            the pair modules then get only ``multi_scale_features`` of each
                            branch, as with a cached template)
-TORCHSCRIPT        True    the backbone and the neck + head network as TorchScript graphs,
-                           traced per input shape and frozen
-                           (:mod:`pcdet_sot.inference.graphs`; equal up to float rounding; only
-                           with BF16 and INT8 off, else ignored)
+DENSE_ENGINE       torch-  the backbone and the neck + head network as graphs, built per input
+                   script  shape (:mod:`pcdet_sot.inference.graphs`; equal up to float rounding):
+                           ``torchscript`` (traced and frozen), ``onnxruntime`` (exported and
+                           run by ONNX Runtime, CPU only, needs the ``onnx`` extra; lower
+                           per-operation cost, docs/benchmarks.md) or ``eager`` (no graphs);
+                           graphs only with BF16 and INT8 off, else eager
 FLUSH_DENORMAL     True    ``torch.set_flush_denormal(True)`` when a CPU runner is built
                            (process-wide): denormal floats, which weights and activations of
                            some checkpoints produce, make each CPU operation on them many
@@ -57,7 +59,7 @@ import torch
 from ..datasets.processor.pair import PairProcessor, load_data_to_device
 from ..models.vfe.pillar_vfe import PillarVFE
 from ..utils.heap import keep_freed_memory
-from .graphs import DenseGraphs
+from .graphs import DENSE_ENGINES, dense_graphs
 from .pfn import pfn_points
 from .quantize import quantize_linear_int8
 
@@ -74,11 +76,14 @@ class FastPathOptions:
     int8: bool = False
     int8_modules: tuple = ('backbone_2d', 'neck', 'head')
     stack_branches: bool = True
-    torchscript: bool = True
+    dense_engine: str = 'torchscript'
     flush_denormal: bool = True
     keep_heap: bool = True
 
     def __post_init__(self):
+        if self.dense_engine not in DENSE_ENGINES:
+            raise ValueError(f"TEST.FAST_PATH.DENSE_ENGINE {self.dense_engine!r} is not an engine; valid: "
+                             f"{', '.join(DENSE_ENGINES)}")
         both = [m for m in self.int8_modules if m in self.bf16_modules] if self.int8 and self.bf16 else []
         if both:
             raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to {both} (INT8_MODULES and '
@@ -93,18 +98,21 @@ class FastPathOptions:
         keys = {f.name.upper(): f.name for f in fields(cls)}
         unknown = sorted(set(value) - set(keys))
         if unknown:
-            raise KeyError(f"unknown TEST.FAST_PATH keys {unknown}; valid: {', '.join(keys)}")
-        kwargs = {keys[k]: (tuple(v) if k.endswith('_MODULES') else bool(v)) for k, v in value.items()}
+            renamed = ' (TORCHSCRIPT is now DENSE_ENGINE: torchscript, onnxruntime or eager)' \
+                if 'TORCHSCRIPT' in unknown else ''
+            raise KeyError(f"unknown TEST.FAST_PATH keys {unknown}{renamed}; valid: {', '.join(keys)}")
+        kwargs = {keys[k]: (tuple(v) if k.endswith('_MODULES') else v if k == 'DENSE_ENGINE' else bool(v))
+                  for k, v in value.items()}
         return cls(**kwargs)
 
     @classmethod
     def reference(cls):
         """Every step off: the model's own modules under ``torch.no_grad``."""
         return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False,
-                   stack_branches=False, torchscript=False, flush_denormal=False, keep_heap=False)
+                   stack_branches=False, dense_engine='eager', flush_denormal=False, keep_heap=False)
 
 
-FAST_PATH_KEYS = (bool, {f.name.upper(): [str] if f.name.endswith('_modules') else bool
+FAST_PATH_KEYS = (bool, {f.name.upper(): [str] if f.name.endswith('_modules') else str if f.name == 'dense_engine' else bool
                          for f in fields(FastPathOptions)})  # TEST.FAST_PATH (pcdet_sot.config_schema)
 
 
@@ -208,8 +216,8 @@ class TorchRunner:
         self.use_sparse_vfe = self.options.sparse_vfe and self.stepwise and sparse_vfe_applies(model.vfe)
         self.caches_template = self.options.cache_template and self.stepwise
         self.stacks_branches = self.options.stack_branches and self.stepwise
-        scripted = self.options.torchscript and self.stepwise and not (self.options.bf16 or self.options.int8)
-        self.graphs = DenseGraphs(self.model, self.device) if scripted else None
+        graphs = self.options.dense_engine != 'eager' and self.stepwise and not (self.options.bf16 or self.options.int8)
+        self.graphs = dense_graphs(self.options.dense_engine, self.model, self.device) if graphs else None
         if self.options.flush_denormal and self.device.type == 'cpu':
             torch.set_flush_denormal(True)
         if self.options.keep_heap and self.device.type == 'cpu':

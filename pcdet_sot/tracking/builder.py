@@ -80,7 +80,7 @@ def build_tracker(cfg_file, ckpt, device=None, template_mode=None, set_cfgs=None
     """An :class:`OnlineTracker` from a model config file and a checkpoint (``None``: random
     weights, for testing the plumbing). ``set_cfgs``: ``['KEY.SUB', 'value', ...]`` overrides.
     ``backend``: ``'torch'`` or ``'onnx'`` (ONNX Runtime; default ``TEST.BACKEND``). The
-    TorchScript graphs of batch 1 (``TEST.FAST_PATH.TORCHSCRIPT``) are built here, not in the
+    dense graphs of batch 1 (``TEST.FAST_PATH.DENSE_ENGINE``) are built here, not in the
     first frames.
     """
     cfg = set_experiment_names(cfg_from_yaml_file(cfg_file), cfg_file)  # TAG: the checkpoint identity check

@@ -1,0 +1,93 @@
+"""The dense graphs of :mod:`pcdet_sot.inference.graphs` run by ONNX Runtime
+(``TEST.FAST_PATH.DENSE_ENGINE: onnxruntime``).
+
+The same wrappers as the TorchScript engine (the backbone on a stack of maps; the neck and the
+head's network on a batch of pairs) are exported to ONNX in memory (``torch.onnx``'s
+TorchScript exporter, opset :data:`~pcdet_sot.inference.onnx_export.OPSET`) with the batch as a
+dynamic axis, so one graph serves every batch size of ``track_batch`` but those of one tracker's
+frame (:data:`STATIC_BATCHES`: 1 or 2 maps, 1 pair), which get graphs of fixed shapes (ONNX
+Runtime plans those better: 1.5-2 ms less per frame of the small models, docs/benchmarks.md).
+A session is built on first use per key, with ``torch.get_num_threads()`` intra-op threads at that moment and
+worker threads that sleep between runs (they do not spin against torch's threads or another
+process). Inputs and outputs cross as numpy arrays sharing the tensors' memory. The VFE, the
+scatter and the head's decode stay eager, as with TorchScript. CPU only.
+
+Unlike ``TEST.BACKEND: onnx`` (:mod:`pcdet_sot.inference.onnx_runner`: the whole network with
+a dense VFE, pair by pair), this engine keeps every other fast-path step: the sparse VFE, the
+template cache and the stacked branches.
+"""
+import io
+import warnings
+
+import numpy as np
+import torch
+
+from .graphs import DenseGraphs, _shapes, flat_tensors
+from .onnx_export import OPSET
+
+STATIC_BATCHES = (1, 2)
+
+
+def _ort():
+    try:
+        import onnxruntime
+    except ImportError as error:
+        raise ImportError('TEST.FAST_PATH.DENSE_ENGINE onnxruntime needs the onnxruntime package: '
+                          'pip install -e ".[onnx]", or set TEST.FAST_PATH.DENSE_ENGINE torchscript') from error
+    return onnxruntime
+
+
+class OrtGraph:
+    """One ONNX Runtime session called like a traced graph: ``graph(*tensors) -> tuple of tensors``."""
+
+    def __init__(self, session, input_names):
+        self.session = session
+        used = {i.name for i in session.get_inputs()}   # the exporter drops inputs the graph never reads
+        self.inputs = [(i, name) for i, name in enumerate(input_names) if name in used]
+        self.outputs = [o.name for o in session.get_outputs()]
+
+    def __call__(self, *args):
+        flat = flat_tensors(args)
+        feeds = {name: np.ascontiguousarray(flat[i].detach().numpy()) for i, name in self.inputs}
+        return tuple(torch.from_numpy(out) for out in self.session.run(self.outputs, feeds))
+
+
+class OrtDenseGraphs(DenseGraphs):
+    """:class:`DenseGraphs` whose graphs are ONNX Runtime sessions."""
+
+    def __init__(self, model, device):
+        if torch.device(device).type != 'cpu':
+            raise ValueError(f'TEST.FAST_PATH.DENSE_ENGINE onnxruntime runs on the CPU, the runner device is {device}; '
+                             f'use DENSE_ENGINE torchscript there')
+        self.ort = _ort()
+        super().__init__(model, device)
+
+    def graph_key(self, name, example):
+        """Batches of :data:`STATIC_BATCHES` by shape; other batch sizes share the dynamic graph."""
+        batch = flat_tensors(example)[0].shape[0]
+        static = batch in STATIC_BATCHES
+        return name, batch if static else 'dynamic', _shapes(example, batch=static)
+
+    def build(self, key, wrapper, example):
+        dynamic = key[1] == 'dynamic'
+        args = example if isinstance(example, tuple) else (example,)
+        inputs = [f'input_{i}' for i in range(len(flat_tensors(args)))]
+        with torch.inference_mode():
+            num_outputs = len(flat_tensors(wrapper(*args)))
+        outputs = [f'output_{i}' for i in range(num_outputs)]
+        buffer = io.BytesIO()
+        with torch.no_grad(), warnings.catch_warnings():
+            # the exporter's deprecation notice and the tracer's shape-to-int warnings (the map
+            # shapes are fixed per graph; the batch axis is dynamic and checked in the tests)
+            warnings.simplefilter('ignore', DeprecationWarning)
+            warnings.simplefilter('ignore', torch.jit.TracerWarning)
+            torch.onnx.export(wrapper.eval(), args, buffer, input_names=inputs, output_names=outputs,
+                              dynamic_axes={n: {0: 'batch'} for n in inputs + outputs} if dynamic else None,
+                              opset_version=OPSET,
+                              do_constant_folding=True, dynamo=False)
+        options = self.ort.SessionOptions()
+        options.intra_op_num_threads = torch.get_num_threads()
+        options.inter_op_num_threads = 1
+        options.add_session_config_entry('session.intra_op.allow_spinning', '0')
+        session = self.ort.InferenceSession(buffer.getvalue(), options, providers=['CPUExecutionProvider'])
+        return OrtGraph(session, inputs)

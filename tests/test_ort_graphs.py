@@ -1,0 +1,102 @@
+"""The ONNX Runtime engine of the dense graphs (``TEST.FAST_PATH.DENSE_ENGINE: onnxruntime``, issue 18)."""
+import numpy as np
+import pytest
+import torch
+
+from pcdet_sot.config import cfg_from_yaml_file
+from pcdet_sot.config_schema import check_config
+from pcdet_sot.inference.graphs import dense_graphs
+from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers
+from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
+from pcdet_sot.tracking.builder import build_model, build_processor
+from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
+
+from stand_in_net import car_box, car_scan
+
+pytest.importorskip('onnxruntime', reason='the onnxruntime engine needs the onnx extra (pip install -e ".[onnx]")')
+
+CENTRE = np.array([12.0, 3.0, -0.8])
+CFG = 'cfgs/synthetic_models/pillartrack_small_car.yaml'
+ORT = FastPathOptions(dense_engine='onnxruntime')
+
+
+@pytest.fixture(scope='module')
+def network():
+    cfg = cfg_from_yaml_file(CFG)
+    torch.manual_seed(0)
+    model = randomize_untrained_layers(build_model(cfg, None, torch.device('cpu')), seed=2)
+    return model, build_processor(cfg.DATA_CONFIG)
+
+
+def test_ort_graphs_agree_with_the_eager_modules_at_every_batch_size(network):
+    model, processor = network
+    samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 5)
+    runner = TorchRunner(model, ORT)
+    eager = TorchRunner(model, FastPathOptions(dense_engine='eager'))
+    assert type(runner.graphs).__name__ == 'OrtDenseGraphs'
+    built = []
+    for batch in ([samples[0]], samples[1:4], samples, samples[:2]):
+        fast, plain = runner.predict(batch), eager.predict(batch)
+        np.testing.assert_allclose(fast[0], plain[0], atol=1e-5)
+        np.testing.assert_allclose(fast[2], plain[2], atol=1e-6)
+        np.testing.assert_array_equal(fast[1], plain[1])
+        built.append(runner.graphs.traces)
+    # batch 1: backbone on 2 maps + neck/head on 1 pair (fixed shapes); 3 and 5 share the
+    # dynamic-batch graphs (backbone on 6 and 10 maps, neck/head on 3 and 5 pairs); batch 2:
+    # the backbone's 4 maps are dynamic, its 2 pairs fixed
+    assert built == [2, 4, 4, 5]
+    assert {key[1] for key in runner.graphs.graphs} == {1, 2, 'dynamic'}
+
+
+def test_ort_engine_tracks_as_torchscript_in_closed_loop(network):
+    model, processor = network
+    boxes = {}
+    for engine in ('torchscript', 'onnxruntime'):
+        runner = TorchRunner(model, FastPathOptions(dense_engine=engine))
+        trackers = [OnlineTracker(model, processor, runner=runner) for _ in range(2)]
+        for i, t in enumerate(trackers):
+            t.init(car_scan(CENTRE + [0.5 * i, 0, 0]), car_box(CENTRE + [0.5 * i, 0, 0]))
+        out = []
+        for step in range(4):
+            scans = [car_scan(CENTRE + [0.5 * i + 0.2 * step, 0, 0]) for i in range(2)]
+            out.append(track_batch(trackers, scans))
+        boxes[engine] = np.array(out)
+    np.testing.assert_allclose(boxes['onnxruntime'], boxes['torchscript'], atol=1e-4)
+
+
+def test_ort_graph_threads_follow_torch_at_build_time(network):
+    model, processor = network
+    sample = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 1)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        runner = TorchRunner(model, ORT)
+        runner.predict(sample)
+        session = next(iter(runner.graphs.graphs.values())).session
+        assert session.get_session_options().intra_op_num_threads == 1
+        assert session.get_session_options().get_session_config_entry('session.intra_op.allow_spinning') == '0'
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_dense_engine_values_and_the_renamed_key_are_named(network):
+    model, _ = network
+    with pytest.raises(ValueError, match="DENSE_ENGINE 'ort' is not an engine; valid: torchscript, onnxruntime, eager"):
+        FastPathOptions(dense_engine='ort')
+    with pytest.raises(KeyError, match='TORCHSCRIPT is now DENSE_ENGINE'):
+        FastPathOptions.from_config({'FAST_PATH': {'TORCHSCRIPT': False}})
+    assert FastPathOptions.from_config({'FAST_PATH': {'DENSE_ENGINE': 'onnxruntime'}}) == ORT
+    assert FastPathOptions.reference().dense_engine == 'eager'
+    assert TorchRunner(model, FastPathOptions(dense_engine='eager')).graphs is None
+    assert TorchRunner(model, FastPathOptions(dense_engine='onnxruntime', int8=True)).graphs is None
+    with pytest.raises(ValueError, match='onnxruntime runs on the CPU, the runner device is cuda'):
+        dense_graphs('onnxruntime', model, 'cuda')
+
+
+def test_dense_engine_is_a_string_key_of_the_config_schema():
+    cfg = cfg_from_yaml_file(CFG)
+    cfg.TEST.FAST_PATH.DENSE_ENGINE = 'onnxruntime'
+    check_config(cfg)
+    cfg.TEST.FAST_PATH.DENSE_ENGINE = True
+    with pytest.raises(ValueError, match='DENSE_ENGINE'):
+        check_config(cfg)
