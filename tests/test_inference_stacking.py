@@ -8,7 +8,7 @@ from easydict import EasyDict
 
 from pcdet_sot.config import cfg_from_yaml_file
 from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers
-from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, stack_branch_dicts
+from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, sparse_vfe_forward, stack_branch_dicts
 from pcdet_sot.models.backbones_2d.pvt_v2 import patch_conv
 from pcdet_sot.models.model_utils.dummy_inputs import random_branch
 from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
@@ -201,3 +201,82 @@ def test_track_batch_checks_a_scan_shared_by_many_trackers_once(monkeypatch):
     checked.clear()
     track_batch(trackers, [scan, scan, scan, other])
     assert sorted(checked) == sorted([id(scan), id(other)])
+
+
+@pytest.mark.parametrize('cls, extra', [(PillarVFE, {}), (PillarVFE, {'USE_ABSLOTE_XYZ': False}), (PyramidPillarVFE, {}),
+                                        (PyramidPillarVFE, {'BITS': 2}), (PillarVFE, {'WITH_DISTANCE': True}),
+                                        (PyramidPillarVFE, {'WITH_DISTANCE': True})])
+def test_the_numba_point_features_are_the_tensor_rows(cls, extra):
+    from pcdet_sot.inference.point_features import kernel_applies, valid_point_features
+
+    vfe = cls(EasyDict(NUM_FILTERS=[32], **extra), 4, INFO['voxel_size'], INFO['point_cloud_range'])
+    branch = random_branch(INFO, [150, 40], 16, np.random.default_rng(3))
+    branch['voxel_num_points'][:5] = 0
+    branch['voxel_num_points'][5] = 16   # a full pillar
+    branch['voxel_num_points'][6] = 20   # a count over the 16 slots: the mean divides by the count, as the tensor form
+    expected, expected_index = vfe.valid_point_features(branch)
+    rows, pillar_index = valid_point_features(vfe, branch)
+    assert kernel_applies(vfe) and rows.dtype == torch.float32
+    np.testing.assert_array_equal(pillar_index.numpy(), expected_index.numpy())
+    if vfe.with_distance:   # the distance column may differ in its last bit (sqrt of a sum of squares)
+        torch.testing.assert_close(rows, expected, atol=1e-6, rtol=1e-6)
+    else:
+        assert torch.equal(rows, expected)
+
+
+def test_the_numba_point_features_apply_only_to_the_feature_code_they_reproduce():
+    from pcdet_sot.inference.point_features import kernel_applies, valid_point_features
+
+    class OwnEncoding(PyramidPillarVFE):
+        def encode(self, features):
+            return features * 2
+
+    class OwnInputs(PillarVFE):
+        def _branch_inputs(self, batch_dict):
+            return super()._branch_inputs(batch_dict)
+
+    args = (4, INFO['voxel_size'], INFO['point_cloud_range'])
+    assert not kernel_applies(OwnEncoding(EasyDict(NUM_FILTERS=[32]), *args))
+    assert not kernel_applies(OwnInputs(EasyDict(NUM_FILTERS=[32]), *args))
+    branch = random_branch(INFO, [20], 16, np.random.default_rng(0))
+    with pytest.raises(TypeError, match='OwnEncoding has its own point features or encoding'):
+        valid_point_features(OwnEncoding(EasyDict(NUM_FILTERS=[32]), *args), branch)
+    vfe = PillarVFE(EasyDict(NUM_FILTERS=[32]), *args)
+    branch['voxels'] = branch['voxels'][..., :3]
+    with pytest.raises(ValueError, match=r'voxels must be \(M, P, 4\)'):
+        valid_point_features(vfe, branch)
+
+
+def test_the_numba_pillar_max_is_the_scatter_max():
+    from pcdet_sot.inference.point_features import pillar_max
+
+    rng = np.random.default_rng(1)
+    values = torch.from_numpy(rng.normal(size=(300, 8)).astype(np.float32))
+    pillar_index = torch.from_numpy(np.sort(rng.integers(0, 60, 300)))
+    pillar_index[pillar_index == 7] = 8   # pillar 7 has no row: 0
+    expected = values.new_full((64, 8), float('-inf')).scatter_reduce_(
+        0, pillar_index[:, None].expand_as(values), values, 'amax')
+    expected = torch.where(torch.isfinite(expected), expected, torch.zeros_like(expected))
+    out = pillar_max(values, pillar_index, 64)
+    assert torch.equal(out, expected) and out[7].eq(0).all() and out[60:].eq(0).all()
+    assert (out[8] != 0).all()
+
+
+def test_the_runner_uses_the_numba_point_features_on_the_cpu(network, monkeypatch):
+    from pcdet_sot.inference import point_features
+
+    model, processor = network
+    samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 2)
+    calls = []
+    real = point_features._features
+    monkeypatch.setattr(point_features, '_features', lambda *a: calls.append(1) or real(*a))
+    runner = TorchRunner(model, FastPathOptions(dense_engine='eager'))
+    tensor_rows = TorchRunner(model, FastPathOptions(dense_engine='eager'))
+    tensor_rows._vfe_step = sparse_vfe_forward   # the tensor rows of vfe.valid_point_features
+    assert runner.uses_point_kernel
+    fast = runner.predict(samples)
+    assert calls == [1]   # template and search stacked: one pass
+    plain = tensor_rows.predict(samples)
+    assert calls == [1]
+    np.testing.assert_allclose(fast[0], plain[0], atol=1e-5)
+    assert not TorchRunner(model, FastPathOptions(sparse_vfe=False)).uses_point_kernel

@@ -10,7 +10,10 @@ key                default what it does
 INFERENCE_MODE     True    ``torch.inference_mode`` instead of ``no_grad`` (exact)
 SPARSE_VFE         True    the PFN on the valid points only, not on every padded slot
                            (:func:`pcdet_sot.inference.pfn.pfn_valid_points`; equal up to
-                           float rounding, the tolerance tests/test_inference_fast_path.py holds)
+                           float rounding, the tolerance tests/test_inference_fast_path.py holds);
+                           on the CPU its input rows come from one numba pass
+                           (:mod:`pcdet_sot.inference.point_features`, bit-equal but for the
+                           distance column) for the VFEs that module names
 CACHE_TEMPLATE     True    keep a tracker's template features while its template is unchanged
                            (template mode ``first``: computed once per tracklet; see
                            :meth:`pcdet_sot.tracking.online_tracker.OnlineTracker.template_key`)
@@ -52,6 +55,7 @@ A runner's :meth:`TorchRunner.predict` takes ``prepare_sample`` dicts and return
 so the ONNX Runtime runner (:mod:`pcdet_sot.inference.onnx_runner`) can stand in for it.
 """
 import contextlib
+import functools
 from dataclasses import dataclass, fields
 
 import torch
@@ -61,6 +65,8 @@ from ..models.vfe.pillar_vfe import PillarVFE
 from ..utils.heap import keep_freed_memory
 from .graphs import DENSE_ENGINES, dense_graphs
 from .pfn import pfn_points
+from .point_features import kernel_applies
+from .point_features import valid_point_features as kernel_point_features
 from .quantize import quantize_linear_int8
 
 TEMPLATE_FEATURES = 'multi_scale_features'  # the last branch module's output (docs/architecture.md)
@@ -128,9 +134,12 @@ def sparse_vfe_applies(vfe):
     return pillar_vfe_family(vfe) and vfe.mask_padded_slots
 
 
-def sparse_vfe_forward(vfe, branch):
-    """``vfe(branch)`` in eval mode with the PFN on the valid points only: writes ``pillar_features`` (M, C)."""
-    features, pillar_index = vfe.valid_point_features(branch)
+def sparse_vfe_forward(vfe, branch, point_kernel=False):
+    """``vfe(branch)`` in eval mode with the PFN on the valid points only: writes ``pillar_features``
+    (M, C). ``point_kernel``: the PFN's input rows from the numba pass of
+    :mod:`pcdet_sot.inference.point_features` (CPU; the VFEs of its ``kernel_applies``)."""
+    features, pillar_index = (kernel_point_features(vfe, branch) if point_kernel
+                              else vfe.valid_point_features(branch))
     branch['pillar_features'] = pfn_points(vfe.pfn_layers, features, pillar_index, branch['voxels'].shape[0])
     return branch
 
@@ -214,6 +223,8 @@ class TorchRunner:
         self._check_modules()
         self.model = self._int8_copy(model) if self.options.int8 else model
         self.use_sparse_vfe = self.options.sparse_vfe and self.stepwise and sparse_vfe_applies(model.vfe)
+        self.uses_point_kernel = self.use_sparse_vfe and self.device.type == 'cpu' and kernel_applies(model.vfe)
+        self._vfe_step = functools.partial(sparse_vfe_forward, point_kernel=self.uses_point_kernel)
         self.caches_template = self.options.cache_template and self.stepwise
         self.stacks_branches = self.options.stack_branches and self.stepwise
         graphs = self.options.dense_engine != 'eager' and self.stepwise and not (self.options.bf16 or self.options.int8)
@@ -270,7 +281,7 @@ class TorchRunner:
     # -- the network, step by step ------------------------------------------------------------
     def encode_branch(self, branch):
         """The branch modules (VFE, scatter, backbone) on one branch dict."""
-        replace = {'vfe': sparse_vfe_forward} if self.use_sparse_vfe else {}
+        replace = {'vfe': self._vfe_step} if self.use_sparse_vfe else {}
         if self.graphs is not None and self.graphs.backbone_applies:
             replace['backbone_2d'] = self.graphs.backbone
         return run_branch_modules(self.model, branch, replace, self._around, self._after)
