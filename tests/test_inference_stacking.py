@@ -227,20 +227,21 @@ def test_the_numba_point_features_are_the_tensor_rows(cls, extra):
 def test_the_numba_point_features_apply_only_to_the_feature_code_they_reproduce():
     from pcdet_sot.inference.point_features import kernel_applies, valid_point_features
 
-    class OwnEncoding(PyramidPillarVFE):
+    class OwnEncoding(PyramidPillarVFE):   # its encode is applied to the kernel's rows
         def encode(self, features):
-            return features * 2
+            return super().encode(features) * 2
 
     class OwnInputs(PillarVFE):
         def _branch_inputs(self, batch_dict):
             return super()._branch_inputs(batch_dict)
 
     args = (4, INFO['voxel_size'], INFO['point_cloud_range'])
-    assert not kernel_applies(OwnEncoding(EasyDict(NUM_FILTERS=[32]), *args))
-    assert not kernel_applies(OwnInputs(EasyDict(NUM_FILTERS=[32]), *args))
     branch = random_branch(INFO, [20], 16, np.random.default_rng(0))
-    with pytest.raises(TypeError, match='OwnEncoding has its own point features or encoding'):
-        valid_point_features(OwnEncoding(EasyDict(NUM_FILTERS=[32]), *args), branch)
+    own = OwnEncoding(EasyDict(NUM_FILTERS=[32]), *args)
+    assert kernel_applies(own) and torch.equal(valid_point_features(own, branch)[0], own.valid_point_features(branch)[0])
+    assert not kernel_applies(OwnInputs(EasyDict(NUM_FILTERS=[32]), *args))
+    with pytest.raises(TypeError, match='OwnInputs has its own point features'):
+        valid_point_features(OwnInputs(EasyDict(NUM_FILTERS=[32]), *args), branch)
     vfe = PillarVFE(EasyDict(NUM_FILTERS=[32]), *args)
     branch['voxels'] = branch['voxels'][..., :3]
     with pytest.raises(ValueError, match=r'voxels must be \(M, P, 4\)'):
@@ -268,8 +269,8 @@ def test_the_runner_uses_the_numba_point_features_on_the_cpu(network, monkeypatc
     model, processor = network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 2)
     calls = []
-    real = point_features._features
-    monkeypatch.setattr(point_features, '_features', lambda *a: calls.append(1) or real(*a))
+    real = point_features._raw_features
+    monkeypatch.setattr(point_features, '_raw_features', lambda *a: calls.append(1) or real(*a))
     runner = TorchRunner(model, FastPathOptions(dense_engine='eager'))
     tensor_rows = TorchRunner(model, FastPathOptions(dense_engine='eager'))
     tensor_rows._vfe_step = sparse_vfe_forward   # the tensor rows of vfe.valid_point_features
