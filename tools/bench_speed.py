@@ -128,9 +128,11 @@ def frame_part(args):
         model = build_model(cfg, ROOT_DIR / ckpt if ckpt else None, torch.device('cpu'))
         points, boxes, names = real_scan(cfg)
         box = boxes[names.index('Van')]
-        today = AfterRunner(model, FastPathOptions())
-        today.graphs.prepare((1,))
-        trackers = {'before': tracker_of(cfg, model, BeforeRunner(model)), 'today': tracker_of(cfg, model, today)}
+        trackers = {'before': tracker_of(cfg, model, BeforeRunner(model))}
+        for path, engine in (('today', 'torchscript'), ('ort', 'onnxruntime')):
+            runner = AfterRunner(model, FastPathOptions(dense_engine=engine))
+            runner.graphs.prepare((1,))
+            trackers[path] = tracker_of(cfg, model, runner)
         times, outs = {k: [] for k in trackers}, {k: [] for k in trackers}
         for t in trackers.values():
             t.init(points, box)
@@ -142,20 +144,24 @@ def frame_part(args):
                 outs[key].append(trackers[key].track(points))
                 if rnd >= args.warmup:
                     times[key].append(time.perf_counter() - start)
-        diff = np.abs(np.stack(outs['before']) - np.stack(outs['today'])).max()
-        before, today = (1000 * np.median(times[k]) for k in ('before', 'today'))
+        diff = {k: np.abs(np.stack(outs['before']) - np.stack(outs[k])).max() for k in ('today', 'ort')}
+        before, today, ort = (1000 * np.median(times[k]) for k in ('before', 'today', 'ort'))
         rows.append(f"| {name} | {'shipped' if ckpt else 'random'} | {before:.1f} | {today:.1f} | "
-                    f"{before / today:.2f}x | {1000 / today:.0f} | {diff:.1e} |")
+                    f"{before / today:.2f}x | {1000 / today:.0f} | {ort:.1f} | {before / ort:.2f}x | {1000 / ort:.0f} | "
+                    f"{diff['today']:.1e} | {diff['ort']:.1e} |")
     body = (f'Batch 1, 1 torch thread, the Van of `velodyne/0000/000000.bin` fed every frame; {args.frames} '
-            f'rounds after {args.warmup} warm-up frames, the two paths interleaved (one frame each per round, '
+            f'rounds after {args.warmup} warm-up frames, the three paths interleaved (one frame each per round, '
             f'random order); median ms per frame end to end (crop, pillarize, network, decode). *Before*: the '
-            f'path of commit 1bece5e (`BeforeRunner` in the tool); *today*: the default `TEST.FAST_PATH`. '
-            f'Box difference: the largest coordinate difference between the two trackers\' boxes over all frames, '
-            f'in closed loop (each feeds its own box back, so a rounding difference can grow; the per-call '
-            f'parity is what tests/test_inference_stacking.py and test_inference_fast_path.py assert). '
-            f'{load_stamp()}.')
+            f'path of commit 1bece5e (`BeforeRunner` in the tool); *today*: the default `TEST.FAST_PATH`; '
+            f'*ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime` (backbone and neck + head run '
+            f'by ONNX Runtime). Goal: 5 ms (200 FPS). '
+            f'Box difference: the largest coordinate difference between that path\'s boxes and *before*\'s over '
+            f'all frames, in closed loop (each feeds its own box back, so a rounding difference can grow; the '
+            f'per-call parity is what tests/test_inference_stacking.py, test_inference_fast_path.py and '
+            f'test_ort_graphs.py assert). {load_stamp()}.')
     return section(body, ['config', 'weights', '>before ms', '>today ms', '>speed-up', '>today FPS',
-                                   '>box difference'], rows, SCAN, f', {thread_settings()}')
+                          '>ORT graphs ms', '>speed-up', '>ORT graphs FPS', '>box difference, today',
+                          '>box difference, ORT graphs'], rows, SCAN, f', {thread_settings()}')
 
 
 # -------------------------------------------------------------------- batch
@@ -174,7 +180,8 @@ def batch_child(path, num, rounds):
     torch.set_num_threads(2)
     cfg = cfg_from_yaml_file(CAR_CFG)
     model = build_model(cfg, ROOT_DIR / CAR_CKPT, torch.device('cpu'))
-    runner = BeforeRunner(model) if path == 'before' else TorchRunner(model, FastPathOptions())
+    runner = BeforeRunner(model) if path == 'before' else \
+        TorchRunner(model, FastPathOptions(dense_engine='onnxruntime' if path == 'ort' else 'torchscript'))
     points, boxes, _ = real_scan(cfg)
     processor = build_processor(cfg.DATA_CONFIG)
     trackers = [OnlineTracker(model, processor, runner=runner) for _ in range(num)]
@@ -183,7 +190,7 @@ def batch_child(path, num, rounds):
     scans = [points[:] for _ in range(num)] if path == 'before' else [points] * num
     for _ in range(2):
         track_batch(trackers, scans)
-    if path == 'today':
+    if path != 'before':
         with FlopCounterMode(display=False) as counter, eager_modules(runner):
             track_batch(trackers, scans)
         dense = sum(sum(v.values()) for k, v in counter.get_flop_counts().items() if k in DENSE_MODULES)
@@ -209,15 +216,17 @@ def batch_part(args):
     rows = []
     for num in args.objects:
         results = {}
-        for path in (('before', 'today') if num % 2 else ('today', 'before')):
+        for path in (('before', 'today', 'ort') if num % 2 else ('ort', 'today', 'before')):
             results[path] = run_child(BATCH_CHILD, [path, str(num), str(args.batch_rounds)], f'batch {path} {num}')
         before, today = results['before']['STEP_MS'] / 1000, results['today']['STEP_MS'] / 1000
         gflops = results['today']['GFLOP'] / today
         dense_s = results['today']['DENSE_MS'] / 1000
         dense = results['today']['DENSE_GFLOP'] / dense_s
+        ort = results['ort']['STEP_MS'] / 1000
+        ort_share = results['ort']['GFLOP'] / ort / peak
         rows.append(f'| {num} | {1000 * before:.1f} | {1000 * today:.1f} | {num / before:.0f} | {num / today:.0f} | '
                     f'{before / today:.2f}x | {gflops:.1f} | {100 * gflops / peak:.0f} % | {1000 * dense_s:.1f} | '
-                    f'{100 * dense / peak:.0f} % |')
+                    f'{100 * dense / peak:.0f} % | {1000 * ort:.1f} | {num / ort:.0f} | {100 * ort_share:.0f} % |')
     body = (f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
             f'replicated to N) on that scan, one network call per step, 2 torch threads, shipped small Car '
             f'weights; median of {args.batch_rounds} steps after 2, one fresh process per path and N (the order '
@@ -226,10 +235,13 @@ def batch_part(args):
             f'them). Executed GFLOP/s: `torch.utils.flop_counter` of one step of today\'s path over its time; '
             f'fp32 GEMM rate at 2 threads: {peak:.1f} GFLOP/s. *Dense network*: the backbone and neck + head '
             f'graphs alone (their time within the step, their flops over it): the share of the GEMM rate that '
-            f'the rest of the step (crops, pillarization, VFE) cannot raise. {load_stamp()}.')
+            f'the rest of the step (crops, pillarization, VFE) cannot raise. *ORT graphs*: today with '
+            f'`TEST.FAST_PATH.DENSE_ENGINE onnxruntime` (its own fresh process). Goal: 40 % of the GEMM rate at '
+            f'{max(args.objects)} objects. {load_stamp()}.')
     return section(body, ['>objects', '>before ms per step', '>today ms per step', '>before object-frames / s',
                           '>today object-frames / s', '>speed-up', '>today executed GFLOP/s', '>of the GEMM rate',
-                          '>dense network ms', '>dense network, of the GEMM rate'],
+                          '>dense network ms', '>dense network, of the GEMM rate', '>ORT graphs ms per step',
+                          '>ORT graphs object-frames / s', '>ORT graphs, of the GEMM rate'],
                    rows, SCAN, f', 2 torch threads, {os.environ.get("OMP_WAIT_POLICY", "unset")} wait policy')
 
 

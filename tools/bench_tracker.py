@@ -14,9 +14,9 @@ head with decode; "other" = collate, tensor conversion, tracker bookkeeping).
 Variants (cumulative fast-path steps, see pcdet_sot/inference/runner.py): ``reference`` (no
 fast path), ``+inference_mode``, ``+sparse_vfe``, ``+template_cache``, ``fast`` (the default:
 + template and search stacked in one batch, + TorchScript graphs of the dense modules),
-``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the Linear layers of backbone, neck
+``fast+ort_graphs`` (those graphs run by ONNX Runtime, ``DENSE_ENGINE: onnxruntime``), ``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the Linear layers of backbone, neck
 and head), ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first``
-``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` (the template branch is then computed
+``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` / ``first:fast+ort_graphs`` (the template branch is then computed
 once per tracklet); not by default: ``fast+bf16_all`` (bf16 autocast of every module, the
 backbone included).
 
@@ -66,18 +66,20 @@ VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     '+sparse_vfe': ('torch', dict(OFF, inference_mode=True, sparse_vfe=True), FP),
     '+template_cache': ('torch', dict(stack_branches=False, dense_engine='eager'), FP),
     'fast': ('torch', {}, FP),
+    'fast+ort_graphs': ('torch', dict(dense_engine='onnxruntime'), FP),
     'fast+bf16': ('torch', dict(bf16=True), FP),
     'fast+int8': ('torch', dict(int8=True), FP),
     'onnx': ('onnx', None, FP),
     'first:no_cache': ('torch', dict(cache_template=False), FIRST),
     'first:fast': ('torch', {}, FIRST),
     'first:fast+int8': ('torch', dict(int8=True), FIRST),
+    'first:fast+ort_graphs': ('torch', dict(dense_engine='onnxruntime'), FIRST),
     'fast+bf16_all': ('torch', dict(bf16=True, bf16_modules=('vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head')), FP),
 }
 DEFAULT_VARIANTS = [v for v in VARIANTS if v != 'fast+bf16_all']
 STAGES = ('crop', 'pillarize', 'vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head', 'neck_head', 'network', 'other')
 STAGE_TITLES = ('crop', 'pillarize', 'VFE', 'scatter', 'backbone', 'neck', 'head + decode',
-                'neck + head (TorchScript) + decode', 'ORT network', 'other')
+                'neck + head (graph) + decode', 'ORT network', 'other')
 
 
 def build_entries(configs, variants, threads, points_box_of, timer, device, onnx_cache):
@@ -285,7 +287,8 @@ every (config, variant) tracks one frame in turn (random order per round): media
 are cumulative fast-path steps (`TEST.FAST_PATH`, pcdet_sot/inference/runner.py): `reference`
 (none), `+inference_mode`, `+sparse_vfe` (PFN on the valid points only), `+template_cache`, `fast`
 (the default: + template and search stacked in one batch, + TorchScript graphs of backbone and
-neck + head), `fast+bf16` (+ bf16 autocast of the neck and head), `fast+int8`
+neck + head), `fast+ort_graphs` (those graphs run by ONNX Runtime: `DENSE_ENGINE: onnxruntime`),
+`fast+bf16` (+ bf16 autocast of the neck and head), `fast+int8`
 (+ int8 dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
 Runtime, fixed pillar budget, fp32, worker threads not spinning between runs); `first:*` use
 template mode `first`, where the template branch runs once per tracklet with the cache.

@@ -44,11 +44,11 @@ The network runs through a runner (:class:`pcdet_sot.inference.runner.TorchRunne
 features the runner returns while :meth:`OnlineTracker.template_key` stays the same.
 """
 import logging
-from collections import deque
+from collections import Counter, deque
 
 import numpy as np
 
-from ..datasets.processor.crop import boxes_from_search_frame, search_center_of
+from ..datasets.processor.crop import ScanIndex, boxes_from_search_frame, search_center_of
 from ..inference.runner import TorchRunner
 from ..utils.box_utils import check_box
 from .motion import build_motion_model
@@ -58,6 +58,9 @@ STATUS_OK = 'ok'
 FALLBACKS = ('empty_search', 'empty_template', 'no_foreground')
 LOGGER = logging.getLogger(__name__)
 DEFAULT_MAX_TEMPLATES = 16  # template mode 'all': crops stacked at most (TEST.MAX_TEMPLATES)
+# track_batch indexes a scan (ScanIndex) that at least this many trackers share: indexing the
+# real scan costs about as much as 4 of its whole-scan crops, and each tracker crops it twice
+INDEX_MIN_TRACKERS = 4
 
 
 def point_columns(num_features):
@@ -192,7 +195,8 @@ class OnlineTracker:
 
     def prepare(self, points, dropped=0):
         """The network sample for ``points`` (cleaned by :func:`clean_points`, ``dropped`` rows
-        removed), or None when a fallback applies (status set)."""
+        removed; an array or a :class:`~pcdet_sot.datasets.processor.crop.ScanIndex` of it), or
+        None when a fallback applies (status set)."""
         if self.prev_box is None:
             raise RuntimeError('call tracker.init(points, box) before tracker.track(points)')
         self._count_dropped(dropped)
@@ -236,7 +240,9 @@ class OnlineTracker:
 def track_batch(trackers, points_list):
     """Advance every tracker by one scan with a single network call; returns their boxes.
 
-    All trackers must share one network (and runner settings) and processor.
+    All trackers must share one network (and runner settings) and processor. A scan that
+    :data:`INDEX_MIN_TRACKERS` or more of them share is indexed once
+    (:class:`~pcdet_sot.datasets.processor.crop.ScanIndex`): the crops are the same rows.
     """
     if len(trackers) != len(points_list):
         raise ValueError(f'{len(trackers)} trackers but {len(points_list)} scans')
@@ -252,6 +258,10 @@ def track_batch(trackers, points_list):
     for t, p in zip(trackers, points_list):
         if id(p) not in by_scan:
             by_scan[id(p)] = t._clean(p)
+    for key, sharing in Counter(id(p) for p in points_list).items():
+        if sharing >= INDEX_MIN_TRACKERS:   # the crops of a shared scan test only the points near each window
+            points, dropped = by_scan[key]
+            by_scan[key] = ScanIndex(points), dropped
     cleaned = [by_scan[id(p)] for p in points_list]
     samples = [t.prepare(p, dropped) for t, (p, dropped) in zip(trackers, cleaned)]
     active = [i for i, s in enumerate(samples) if s is not None]

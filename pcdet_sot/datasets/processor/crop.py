@@ -3,6 +3,15 @@
 Template: points inside the (enlarged) reference box, in the box-canonical frame.
 Search: points inside the axis-aligned ``POINT_CLOUD_RANGE`` around a centre; x, y are shifted
 by the centre, z stays absolute (the range's z bounds are LiDAR heights).
+
+:class:`ScanIndex`: one scan's points binned on an x-y grid, for many crops of the same scan
+(``track_batch``). A crop of the whole scan (:func:`crop_axis_aligned`) tests every point; ``track_batch`` crops each scan twice per tracker (the search area, then the new
+template), 256 passes over 123k points per step at 128 objects. :class:`ScanIndex` sorts the
+points into cells once (a stable counting sort: one pass to count, one to place) and a crop then
+tests only the points of the cells its window overlaps (widened by a millimetre, so float
+rounding at a cell edge cannot lose a point), in their original order: the crop equals
+the whole-scan crop row for row. Points with a non-finite x or y sit in a bucket every crop
+tests (and rejects, as the whole-scan test does).
 """
 import numba
 import numpy as np
@@ -10,13 +19,22 @@ import numpy as np
 from pcdet_sot.utils.box_utils import points_in_box, world_to_box_points
 
 
+DEFAULT_CELL = 1.0   # metres (ScanIndex); a search area of the small configs covers about 7 x 7 cells
+MAX_CELLS_PER_AXIS = 1024
+EDGE_MARGIN = 1e-3   # metres added to a crop window before its cells are chosen (float rounding at a cell edge)
+
+
 @numba.njit(cache=True)
-def _crop_axis_aligned(points, lo, hi, shift):
-    """Rows with ``lo <= p[:3] - shift < hi``, returned shifted (columns past 3 copied)."""
-    n, c = points.shape
+def _crop_rows(points, rows, lo, hi, shift):
+    """The rows of ``points`` with ``lo <= p[:3] - shift < hi``, returned shifted (columns past
+    3 copied): among ``rows`` (in that order), or every row when ``rows`` is None (one kernel,
+    compiled for each; the test stays written out in the loop: a helper function for it made the
+    loop 15x slower)."""
+    n = points.shape[0] if rows is None else rows.shape[0]
     keep = np.zeros(n, dtype=np.bool_)  # a mask, not an (n, c) buffer: no large allocation per scan
     k = 0
-    for i in range(n):
+    for r in range(n):
+        i = r if rows is None else rows[r]
         x = points[i, 0] - shift[0]
         if not (x >= lo[0] and x < hi[0]):
             continue
@@ -25,12 +43,14 @@ def _crop_axis_aligned(points, lo, hi, shift):
             continue
         z = points[i, 2] - shift[2]
         if z >= lo[2] and z < hi[2]:
-            keep[i] = True
+            keep[r] = True
             k += 1
+    c = points.shape[1]
     out = np.empty((k, c), dtype=points.dtype)
     k = 0
-    for i in range(n):
-        if keep[i]:
+    for r in range(n):
+        if keep[r]:
+            i = r if rows is None else rows[r]
             out[k, 0] = points[i, 0] - shift[0]
             out[k, 1] = points[i, 1] - shift[1]
             out[k, 2] = points[i, 2] - shift[2]
@@ -38,6 +58,110 @@ def _crop_axis_aligned(points, lo, hi, shift):
                 out[k, j] = points[i, j]
             k += 1
     return out
+
+
+@numba.njit(cache=True)
+def _xy_extent(points):
+    """``(x0, y0, x1, y1)`` of the rows with a finite x and y (zeros when there is none)."""
+    x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+    for i in range(points.shape[0]):
+        x, y = points[i, 0], points[i, 1]
+        if np.isfinite(x) and np.isfinite(y):
+            x0, x1 = min(x0, x), max(x1, x)
+            y0, y1 = min(y0, y), max(y1, y)
+    if x0 > x1:
+        return 0.0, 0.0, 0.0, 0.0
+    return x0, y0, x1, y1
+
+
+@numba.njit(cache=True)
+def _bin(points, x0, y0, cell, nx, ny):
+    """A stable counting sort of the rows by cell (row-major, ``nx`` cells per grid row; the rows
+    with a non-finite x or y last): ``(order, starts)``, cell ``c`` holding ``order[starts[c]:starts[c + 1]]``."""
+    n = points.shape[0]
+    rest = nx * ny
+    cells = np.empty(n, dtype=np.int32)
+    starts = np.zeros(rest + 2, dtype=np.int64)
+    for i in range(n):
+        x, y = points[i, 0], points[i, 1]
+        c = rest
+        if np.isfinite(x) and np.isfinite(y):
+            cx = min(max(int((x - x0) / cell), 0), nx - 1)
+            cy = min(max(int((y - y0) / cell), 0), ny - 1)
+            c = cy * nx + cx
+        cells[i] = c
+        starts[c + 1] += 1
+    for c in range(rest + 1):
+        starts[c + 1] += starts[c]
+    fill = starts[:-1].copy()
+    order = np.empty(n, dtype=np.int32)
+    for i in range(n):
+        order[fill[cells[i]]] = i
+        fill[cells[i]] += 1
+    return order, starts
+
+
+@numba.njit(cache=True)
+def _cell_range(low, high, origin, cell, count):
+    """The cells ``[first, last]`` that a world interval ``[low, high]`` widened by
+    :data:`EDGE_MARGIN` overlaps, clamped to the grid (first > last: none)."""
+    a = min(max((low - EDGE_MARGIN - origin) / cell, -1.0), count + 1.0)
+    b = min(max((high + EDGE_MARGIN - origin) / cell, -1.0), count + 1.0)
+    return max(int(np.floor(a)), 0), min(int(np.floor(b)), count - 1)
+
+
+@numba.njit(cache=True)
+def _window_rows(order, starts, x0, y0, cell, nx, ny, lo, hi, shift):
+    """The indexed rows a crop must test (unsorted): those of the cells its window overlaps
+    and those with a non-finite x or y."""
+    fx, lx = _cell_range(lo[0] + shift[0], hi[0] + shift[0], x0, cell, nx)
+    fy, ly = _cell_range(lo[1] + shift[1], hi[1] + shift[1], y0, cell, ny)
+    rest = nx * ny
+    if fx > lx:   # the window misses the grid in x
+        fy, ly = 0, -1
+    total = starts[rest + 1] - starts[rest]
+    for cy in range(fy, ly + 1):
+        total += starts[cy * nx + lx + 1] - starts[cy * nx + fx]
+    rows = np.empty(total, dtype=np.int32)
+    k = 0
+    for cy in range(fy, ly + 1):   # the cells of one grid row lie next to each other in ``order``
+        for j in range(starts[cy * nx + fx], starts[cy * nx + lx + 1]):
+            rows[k] = order[j]
+            k += 1
+    for j in range(starts[rest], starts[rest + 1]):
+        rows[k] = order[j]
+        k += 1
+    return rows
+
+
+class ScanIndex:
+    """``points`` (N, C >= 3) float32 binned into ``cell``-metre x-y cells (at most
+    :data:`MAX_CELLS_PER_AXIS` per axis: a larger extent gets larger cells). The crop functions
+    of this module take it in place of the points array."""
+
+    def __init__(self, points, cell=DEFAULT_CELL):
+        points = np.asarray(points)
+        if points.ndim != 2 or points.shape[1] < 3:
+            raise ValueError(f"points must be (N, C>=3), got shape {points.shape}")
+        if not cell > 0:
+            raise ValueError(f'ScanIndex cell must be > 0 metres, got {cell}')
+        self.points = np.ascontiguousarray(points, dtype=np.float32)
+        x0, y0, x1, y1 = _xy_extent(self.points)
+        self.origin = np.array([x0, y0], dtype=np.float64)
+        extent = np.array([x1 - x0, y1 - y0], dtype=np.float64)
+        self.cell = float(max(cell, *(extent / MAX_CELLS_PER_AXIS)))
+        self.shape = tuple(int(e / self.cell) + 1 for e in extent)
+        self.order, self.starts = _bin(self.points, x0, y0, self.cell, *self.shape)
+
+    def __len__(self):
+        return self.points.shape[0]
+
+    def crop_axis_aligned(self, lo, hi, shift):
+        """:func:`crop_axis_aligned` of the indexed points (``lo``, ``hi``, ``shift``: (3,) float64)."""
+        rows = _window_rows(self.order, self.starts, self.origin[0], self.origin[1], self.cell,
+                            self.shape[0], self.shape[1], lo, hi, shift)
+        rows.sort()   # the original point order (numpy's sort: numba's is several times slower)
+        return _crop_rows(self.points, rows, lo, hi, shift)
 
 
 def _as_points(points):
@@ -48,9 +172,12 @@ def _as_points(points):
 
 
 def crop_axis_aligned(points, lo, hi, shift=(0.0, 0.0, 0.0)):
-    """Points with ``lo <= xyz - shift < hi`` (per axis), returned with ``xyz - shift``."""
-    return _crop_axis_aligned(_as_points(points), np.asarray(lo, dtype=np.float64),
-                              np.asarray(hi, dtype=np.float64), np.asarray(shift, dtype=np.float64))
+    """Points with ``lo <= xyz - shift < hi`` (per axis), returned with ``xyz - shift``.
+    ``points``: an (N, C) array or a :class:`ScanIndex` of one (the same rows, fewer tested)."""
+    lo, hi, shift = (np.asarray(v, dtype=np.float64).reshape(3) for v in (lo, hi, shift))
+    if isinstance(points, ScanIndex):
+        return points.crop_axis_aligned(lo, hi, shift)
+    return _crop_rows(_as_points(points), None, lo, hi, shift)
 
 
 def enlarge_box(box, scale=1.0, offset=0.0):
@@ -64,13 +191,13 @@ def enlarge_box(box, scale=1.0, offset=0.0):
 
 def crop_template(points, box, scale=1.0, offset=0.0):
     """Points inside ``box`` enlarged to ``size * scale + offset``, moved to the canonical frame
-    of ``box`` (origin at its centre, x along its heading). ``(N, C)`` -> ``(K, C)`` float32."""
-    points = _as_points(points)
+    of ``box`` (origin at its centre, x along its heading). ``(N, C)`` -> ``(K, C)`` float32.
+    ``points``: an array or a :class:`ScanIndex`."""
     big = enlarge_box(box, scale, offset)
     # cheap axis-aligned pre-cut (the box's circumscribed square) before the exact rotated test
     half_xy = 0.5 * np.hypot(big[3], big[4]) + 1e-3
     half = np.array([half_xy, half_xy, 0.5 * big[5] + 1e-3])
-    near = _crop_axis_aligned(points, big[:3] - half, big[:3] + half, np.zeros(3))
+    near = crop_axis_aligned(points, big[:3] - half, big[:3] + half)
     inside = near[points_in_box(near, big)]
     return world_to_box_points(inside, box)
 
