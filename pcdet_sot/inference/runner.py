@@ -33,9 +33,9 @@ STACK_BRANCHES     True    the template and search branches (same grid) through 
                            per-call cost of the many small ops (equal up to float rounding;
                            the pair modules then get only ``multi_scale_features`` of each
                            branch, as with a cached template)
-DENSE_ENGINE       torch-  the backbone and the neck + head network as graphs, built per input
-                   script  shape (:mod:`pcdet_sot.inference.graphs`; equal up to float rounding):
-                           ``torchscript`` (traced and frozen), ``onnxruntime`` (exported and
+DENSE_ENGINE       (below) the backbone and the neck + head network as graphs, built per input
+                           shape (:mod:`pcdet_sot.inference.graphs`; equal up to float rounding):
+                           ``torchscript`` (the default: traced and frozen), ``onnxruntime`` (exported and
                            run by ONNX Runtime, CPU only, needs the ``onnx`` extra; lower
                            per-operation cost, docs/benchmarks.md) or ``eager`` (no graphs);
                            graphs only with BF16 and INT8 off, else eager
