@@ -44,3 +44,19 @@ def _package_logger_propagates():
             handler.close()
     logger.setLevel(level)
     logger.propagate = True
+
+
+@pytest.fixture(scope='module')
+def small_car_network():
+    """The small PillarTrack Car config's network (random weights, its untrained layers randomised
+    too, seeds 0 and 2) and its PairProcessor: the fast-path tests' network."""
+    import torch
+
+    from pcdet_sot.config import cfg_from_yaml_file
+    from pcdet_sot.inference.parity import randomize_untrained_layers
+    from pcdet_sot.tracking.builder import build_model, build_processor
+
+    cfg = cfg_from_yaml_file('cfgs/synthetic_models/pillartrack_small_car.yaml')
+    torch.manual_seed(0)
+    model = randomize_untrained_layers(build_model(cfg, None, torch.device('cpu')), seed=2)
+    return model, build_processor(cfg.DATA_CONFIG)

@@ -6,19 +6,16 @@ import torch
 import torch.nn as nn
 from easydict import EasyDict
 
-from pcdet_sot.config import cfg_from_yaml_file
-from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers
+from pcdet_sot.inference.parity import jittered_samples
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, sparse_vfe_forward, stack_branch_dicts
 from pcdet_sot.models.backbones_2d.pvt_v2 import patch_conv
 from pcdet_sot.models.model_utils.dummy_inputs import random_branch
 from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
-from pcdet_sot.tracking.builder import build_model, build_processor
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 
 from stand_in_net import CentroidNet, car_box, car_scan, toy_processor
 
 CENTRE = np.array([12.0, 3.0, -0.8])
-CFG = 'cfgs/synthetic_models/pillartrack_small_car.yaml'
 INFO = dict(point_cloud_range=np.array([-3.2, -3.2, -3.0, 3.2, 3.2, 1.0], np.float32),
             voxel_size=np.array([0.1, 0.1, 4.0], np.float32), grid_size=np.array([64, 64, 1]), num_point_features=4)
 
@@ -56,17 +53,9 @@ def test_stack_branch_dicts_numbers_the_samples_on():
     assert out['voxel_coords'][2, 2:].tolist() == [5, 5] and out['voxel_num_points'].tolist() == [1, 2, 3]
 
 
-@pytest.fixture(scope='module')
-def network():
-    cfg = cfg_from_yaml_file(CFG)
-    torch.manual_seed(0)
-    model = randomize_untrained_layers(build_model(cfg, None, torch.device('cpu')), seed=2)
-    return model, build_processor(cfg.DATA_CONFIG)
-
-
 @pytest.mark.parametrize('num', [1, 3])
-def test_stacked_branches_give_the_unstacked_boxes_in_one_backbone_call(network, num):
-    model, processor = network
+def test_stacked_branches_give_the_unstacked_boxes_in_one_backbone_call(small_car_network, num):
+    model, processor = small_car_network
     scan, box = car_scan(CENTRE), car_box(CENTRE)
     calls = []
     hook = model.backbone_2d.register_forward_hook(lambda m, i, o: calls.append(o['spatial_features'].shape[0]))
@@ -86,8 +75,8 @@ def test_stacked_branches_give_the_unstacked_boxes_in_one_backbone_call(network,
     np.testing.assert_allclose(results[True], results[False], atol=1e-4)
 
 
-def test_stacked_and_per_branch_network_outputs_agree(network):
-    model, processor = network
+def test_stacked_and_per_branch_network_outputs_agree(small_car_network):
+    model, processor = small_car_network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 4)
     stacked = TorchRunner(model, FastPathOptions()).predict(samples)
     plain = TorchRunner(model, FastPathOptions(stack_branches=False)).predict(samples)
@@ -95,8 +84,8 @@ def test_stacked_and_per_branch_network_outputs_agree(network):
     np.testing.assert_allclose(stacked[2], plain[2], atol=1e-5)
 
 
-def test_a_cpu_runner_flushes_denormals_unless_told_not_to(network):
-    model, _ = network
+def test_a_cpu_runner_flushes_denormals_unless_told_not_to(small_car_network):
+    model, _ = small_car_network
     try:
         torch.set_flush_denormal(False)
         tiny = torch.tensor([1e-39], dtype=torch.float32)   # below float32's smallest normal (1.2e-38)
@@ -108,11 +97,11 @@ def test_a_cpu_runner_flushes_denormals_unless_told_not_to(network):
         torch.set_flush_denormal(False)
 
 
-def test_the_before_path_of_bench_speed_runs_the_old_forms_and_agrees(network):
+def test_the_before_path_of_bench_speed_runs_the_old_forms_and_agrees(small_car_network):
     from tool_utils import load_tool
 
     bench = load_tool('bench_speed')
-    model, processor = network
+    model, processor = small_car_network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 3)
     calls = []
     hook = model.backbone_2d.register_forward_hook(lambda m, i, o: calls.append(o['spatial_features'].shape[0]))
@@ -131,10 +120,10 @@ def test_the_before_path_of_bench_speed_runs_the_old_forms_and_agrees(network):
     np.testing.assert_allclose(before[0], today[0], atol=1e-4)
 
 
-def test_torchscript_graphs_agree_with_the_eager_modules_and_are_traced_once_per_shape(network, monkeypatch):
+def test_torchscript_graphs_agree_with_the_eager_modules_and_are_traced_once_per_shape(small_car_network, monkeypatch):
     from pcdet_sot.inference import graphs
 
-    model, processor = network
+    model, processor = small_car_network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 3)
     runner = TorchRunner(model, FastPathOptions())
     eager = TorchRunner(model, FastPathOptions(dense_engine='eager'))
@@ -150,14 +139,14 @@ def test_torchscript_graphs_agree_with_the_eager_modules_and_are_traced_once_per
     assert runner.graphs.traces == 6 and len(runner.graphs.graphs) == 3
 
 
-def test_torchscript_is_off_under_bf16_and_int8(network):
-    model, _ = network
+def test_torchscript_is_off_under_bf16_and_int8(small_car_network):
+    model, _ = small_car_network
     assert TorchRunner(model, FastPathOptions(bf16=True)).graphs is None
     assert TorchRunner(model, FastPathOptions(int8=True)).graphs is None
 
 
-def test_prepare_builds_the_batch_1_graphs_so_tracking_builds_none(network):
-    model, processor = network
+def test_prepare_builds_the_batch_1_graphs_so_tracking_builds_none(small_car_network):
+    model, processor = small_car_network
     runner = TorchRunner(model, FastPathOptions())
     runner.graphs.prepare((1,))
     built = runner.graphs.traces
@@ -169,8 +158,8 @@ def test_prepare_builds_the_batch_1_graphs_so_tracking_builds_none(network):
     assert runner.graphs.traces == built
 
 
-def test_predict_walks_the_modules_only_to_leave_training_mode(network, monkeypatch):
-    model, processor = network
+def test_predict_walks_the_modules_only_to_leave_training_mode(small_car_network, monkeypatch):
+    model, processor = small_car_network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 2)
     runner = TorchRunner(model, FastPathOptions(dense_engine='eager'))
     walks = []
@@ -263,10 +252,10 @@ def test_the_numba_pillar_max_is_the_scatter_max():
     assert (out[8] != 0).all()
 
 
-def test_the_runner_uses_the_numba_point_features_on_the_cpu(network, monkeypatch):
+def test_the_runner_uses_the_numba_point_features_on_the_cpu(small_car_network, monkeypatch):
     from pcdet_sot.inference import point_features
 
-    model, processor = network
+    model, processor = small_car_network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 2)
     calls = []
     real = point_features._raw_features

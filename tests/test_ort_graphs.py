@@ -6,9 +6,8 @@ import torch
 from pcdet_sot.config import cfg_from_yaml_file
 from pcdet_sot.config_schema import check_config
 from pcdet_sot.inference.graphs import dense_graphs
-from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers
+from pcdet_sot.inference.parity import jittered_samples
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
-from pcdet_sot.tracking.builder import build_model, build_processor
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 
 from stand_in_net import car_box, car_scan
@@ -20,16 +19,8 @@ CFG = 'cfgs/synthetic_models/pillartrack_small_car.yaml'
 ORT = FastPathOptions(dense_engine='onnxruntime')
 
 
-@pytest.fixture(scope='module')
-def network():
-    cfg = cfg_from_yaml_file(CFG)
-    torch.manual_seed(0)
-    model = randomize_untrained_layers(build_model(cfg, None, torch.device('cpu')), seed=2)
-    return model, build_processor(cfg.DATA_CONFIG)
-
-
-def test_ort_graphs_agree_with_the_eager_modules_at_every_batch_size(network):
-    model, processor = network
+def test_ort_graphs_agree_with_the_eager_modules_at_every_batch_size(small_car_network):
+    model, processor = small_car_network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 5)
     runner = TorchRunner(model, ORT)
     eager = TorchRunner(model, FastPathOptions(dense_engine='eager'))
@@ -48,8 +39,8 @@ def test_ort_graphs_agree_with_the_eager_modules_at_every_batch_size(network):
     assert {key[1] for key in runner.graphs.graphs} == {1, 2, 'dynamic'}
 
 
-def test_ort_engine_tracks_as_torchscript_in_closed_loop(network):
-    model, processor = network
+def test_ort_engine_tracks_as_torchscript_in_closed_loop(small_car_network):
+    model, processor = small_car_network
     boxes = {}
     for engine in ('torchscript', 'onnxruntime'):
         runner = TorchRunner(model, FastPathOptions(dense_engine=engine))
@@ -64,8 +55,8 @@ def test_ort_engine_tracks_as_torchscript_in_closed_loop(network):
     np.testing.assert_allclose(boxes['onnxruntime'], boxes['torchscript'], atol=1e-4)
 
 
-def test_ort_graph_threads_follow_torch_at_build_time(network):
-    model, processor = network
+def test_ort_graph_threads_follow_torch_at_build_time(small_car_network):
+    model, processor = small_car_network
     sample = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 1)
     before = torch.get_num_threads()
     try:
@@ -79,8 +70,8 @@ def test_ort_graph_threads_follow_torch_at_build_time(network):
         torch.set_num_threads(before)
 
 
-def test_dense_engine_values_and_the_renamed_key_are_named(network):
-    model, _ = network
+def test_dense_engine_values_and_the_renamed_key_are_named(small_car_network):
+    model, _ = small_car_network
     with pytest.raises(ValueError, match="DENSE_ENGINE 'ort' is not an engine; valid: torchscript, onnxruntime, eager"):
         FastPathOptions(dense_engine='ort')
     with pytest.raises(KeyError, match='TORCHSCRIPT is now DENSE_ENGINE'):
