@@ -1,4 +1,4 @@
-"""TorchScript graphs of the dense part of a tracker network (``TEST.FAST_PATH.TORCHSCRIPT``).
+"""TorchScript graphs of the dense part of a tracker network (``TEST.FAST_PATH.DENSE_ENGINE: torchscript``).
 
 After the scatter, every shape of PillarTrack / SMAT is fixed by the grid and the batch size,
 and the small models' time is mostly the per-operation cost of eager PyTorch (hundreds of
@@ -20,7 +20,7 @@ Only the built-in classes are traced (:class:`PVTv2Siamese`, :class:`CrossFPN` f
 :data:`MAX_GRAPHS` graphs are kept (least recently used first out): ``track_batch`` with many
 different batch sizes traces again rather than holding a copy of the weights per size.
 The graphs do not run inside a ``TorchDispatchMode`` such as ``FlopCounterMode``: count the
-operations with ``TORCHSCRIPT`` off (tools/bench_tracker.py ``eager_modules``).
+operations with ``DENSE_ENGINE: eager`` (tools/bench_tracker.py ``eager_modules``).
 """
 import warnings
 from collections import OrderedDict
