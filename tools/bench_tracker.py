@@ -14,10 +14,11 @@ head with decode; "other" = collate, tensor conversion, tracker bookkeeping).
 Variants (cumulative fast-path steps, see pcdet_sot/inference/runner.py): ``reference`` (no
 fast path), ``+inference_mode``, ``+sparse_vfe``, ``+template_cache``, ``fast`` (the default:
 + template and search stacked in one batch, + TorchScript graphs of the dense modules),
-``fast+ort_graphs`` (those graphs run by ONNX Runtime, ``DENSE_ENGINE: onnxruntime``), ``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the Linear layers of backbone, neck
+``fast+ort_graphs`` (those graphs run by ONNX Runtime, ``DENSE_ENGINE: onnxruntime``),
+``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the Linear layers of backbone, neck
 and head), ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first``
-``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` / ``first:fast+ort_graphs`` (the template branch is then computed
-once per tracklet); not by default: ``fast+bf16_all`` (bf16 autocast of every module, the
+``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` / ``first:fast+ort_graphs`` (the
+template branch is then computed once per tracklet); not by default: ``fast+bf16_all`` (bf16 autocast of every module, the
 backbone included).
 
 Also measured: GEMM throughput (torch.matmul fp32 / bf16, and an int8 dynamic-quantized

@@ -14,6 +14,8 @@ inference forms of the same layers:
 import torch
 import torch.nn.functional as F
 
+from .point_features import pillar_max
+
 
 def _check_eval(layer):
     if layer.training:
@@ -44,7 +46,6 @@ def _pillar_max(values, pillar_index, num_pillars):
     """Per pillar the max of its rows of ``values`` (N, C); 0 for a pillar with no row (float32
     CPU tensors: the numba loop of :mod:`pcdet_sot.inference.point_features`, the same values)."""
     if values.device.type == 'cpu' and values.dtype == torch.float32 and not values.requires_grad:
-        from .point_features import pillar_max
         return pillar_max(values, pillar_index, num_pillars)
     out = values.new_full((num_pillars, values.shape[1]), float('-inf'))
     out.scatter_reduce_(0, pillar_index[:, None].expand_as(values), values, 'amax')

@@ -79,8 +79,7 @@ def valid_point_features(vfe, batch_dict):
     if not kernel_applies(vfe):
         raise TypeError(f'{type(vfe).__name__} has its own point features: use its valid_point_features')
     voxels = batch_dict['voxels']
-    if voxels.dim() != 3 or voxels.shape[2] != vfe.num_raw_features:
-        raise ValueError(f"voxels must be (M, P, {vfe.num_raw_features}), got {tuple(voxels.shape)}")
+    vfe.check_voxels(voxels)
     rows, pillar_index = _raw_features(
         np.ascontiguousarray(voxels.detach().cpu().numpy(), dtype=np.float32),
         np.ascontiguousarray(batch_dict['voxel_num_points'].cpu().numpy()),

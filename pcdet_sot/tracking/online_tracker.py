@@ -254,14 +254,13 @@ def track_batch(trackers, points_list):
         raise ValueError('track_batch needs trackers that share one model and processor (and runner settings)')
     if any(t.prev_box is None for t in trackers):
         raise RuntimeError('call tracker.init(points, box) before tracker.track(points)')
+    sharing = Counter(id(p) for p in points_list)
     by_scan = {}   # every scan checked (once, however many trackers share it) before any tracker moves
     for t, p in zip(trackers, points_list):
         if id(p) not in by_scan:
-            by_scan[id(p)] = t._clean(p)
-    for key, sharing in Counter(id(p) for p in points_list).items():
-        if sharing >= INDEX_MIN_TRACKERS:   # the crops of a shared scan test only the points near each window
-            points, dropped = by_scan[key]
-            by_scan[key] = ScanIndex(points), dropped
+            points, dropped = t._clean(p)
+            # the crops of a shared scan test only the points near each window
+            by_scan[id(p)] = (ScanIndex(points) if sharing[id(p)] >= INDEX_MIN_TRACKERS else points), dropped
     cleaned = [by_scan[id(p)] for p in points_list]
     samples = [t.prepare(p, dropped) for t, (p, dropped) in zip(trackers, cleaned)]
     active = [i for i, s in enumerate(samples) if s is not None]

@@ -140,21 +140,15 @@ class ScanIndex:
     of this module take it in place of the points array."""
 
     def __init__(self, points, cell=DEFAULT_CELL):
-        points = np.asarray(points)
-        if points.ndim != 2 or points.shape[1] < 3:
-            raise ValueError(f"points must be (N, C>=3), got shape {points.shape}")
         if not cell > 0:
             raise ValueError(f'ScanIndex cell must be > 0 metres, got {cell}')
-        self.points = np.ascontiguousarray(points, dtype=np.float32)
+        self.points = _as_points(points)
         x0, y0, x1, y1 = _xy_extent(self.points)
         self.origin = np.array([x0, y0], dtype=np.float64)
         extent = np.array([x1 - x0, y1 - y0], dtype=np.float64)
         self.cell = float(max(cell, *(extent / MAX_CELLS_PER_AXIS)))
         self.shape = tuple(int(e / self.cell) + 1 for e in extent)
         self.order, self.starts = _bin(self.points, x0, y0, self.cell, *self.shape)
-
-    def __len__(self):
-        return self.points.shape[0]
 
     def crop_axis_aligned(self, lo, hi, shift):
         """:func:`crop_axis_aligned` of the indexed points (``lo``, ``hi``, ``shift``: (3,) float64)."""

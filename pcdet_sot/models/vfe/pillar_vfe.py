@@ -140,12 +140,16 @@ class PillarVFE(VFETemplate):
     def get_output_feature_dim(self):
         return self.num_out_features
 
+    def check_voxels(self, voxels):
+        """Raise unless ``voxels`` is (M, P, the config's point feature count)."""
+        if voxels.dim() != 3 or voxels.shape[2] != self.num_raw_features:
+            raise ValueError(f"voxels must be (M, P, {self.num_raw_features}), got {tuple(voxels.shape)}")
+
     def _branch_inputs(self, batch_dict):
         voxels = batch_dict['voxels']
         num_points = batch_dict['voxel_num_points'].to(voxels.device)
         coords = batch_dict['voxel_coords'].to(voxels.device)
-        if voxels.dim() != 3 or voxels.shape[2] != self.num_raw_features:
-            raise ValueError(f"voxels must be (M, P, {self.num_raw_features}), got {tuple(voxels.shape)}")
+        self.check_voxels(voxels)
         mask = torch.arange(voxels.shape[1], device=voxels.device)[None] < num_points[:, None]
         centre = coords[:, [3, 2, 1]].to(voxels.dtype) * self.voxel_size + self.voxel_size / 2 + self.range_min
         return voxels, num_points.clamp(min=1).to(voxels.dtype), mask, centre
