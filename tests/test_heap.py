@@ -54,3 +54,33 @@ def test_a_cpu_runner_keeps_freed_memory_unless_told_not_to():
     env = dict(os.environ, PYTHONPATH=str(REPO))
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env, check=True)
     assert out.stdout.split() == ['False', str(GLIBC)]
+
+
+# minor page faults of a thread started after keep_freed_memory, per round of writing and
+# freeing three 40 MiB blocks (together more than one 64 MiB heap of a thread's own arena)
+THREAD_PROBE = """
+import resource, threading
+import numpy as np
+from pcdet_sot.utils.heap import keep_freed_memory
+keep_freed_memory()
+faults = []
+def work():
+    for _ in range(3):
+        start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        blocks = [np.ones(40 * 2 ** 20 // 8) for _ in range(3)]
+        del blocks
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start)
+thread = threading.Thread(target=work)
+thread.start()
+thread.join()
+print(*faults)
+"""
+
+
+@pytest.mark.skipif(not GLIBC, reason='keep_freed_memory applies to glibc malloc only')
+def test_threads_started_later_reuse_the_kept_memory():
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    out = subprocess.run([sys.executable, '-c', THREAD_PROBE], capture_output=True, text=True, env=env, check=True)
+    first, *later = (int(n) for n in out.stdout.split())
+    assert first > 100        # the first round did fault its pages in
+    assert max(later) < 50    # the later rounds reused them (a thread arena unmaps its emptied heaps: 500+)

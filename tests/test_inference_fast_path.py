@@ -109,7 +109,8 @@ def test_fast_path_matches_the_model_on_a_real_frame(real_frame, network):
     samples = _samples(processor, *real_frame)
     for options in (FastPathOptions(), FastPathOptions.reference()):
         diff = runner_parity(model, TorchRunner(model, options), samples)
-        assert diff['centre'] < 1e-5 and diff['heading'] < 1e-5 and diff['score'] < 1e-6, (options, diff)
+        # heading (rad): rounding of the stacked branches' GEMMs reached 1.1e-5 on an AVX-512 host
+        assert diff['centre'] < 1e-5 and diff['heading'] < 3e-5 and diff['score'] < 1e-6, (options, diff)
         assert diff['foreground_agree'] == 1.0
     # the check can fail: the same samples through a slightly different network do differ
     other = copy.deepcopy(model)

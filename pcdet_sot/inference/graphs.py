@@ -22,6 +22,7 @@ different batch sizes traces again rather than holding a copy of the weights per
 The graphs do not run inside a ``TorchDispatchMode`` such as ``FlopCounterMode``: count the
 operations with ``DENSE_ENGINE: eager`` (tools/bench_tracker.py ``eager_modules``).
 """
+import threading
 import warnings
 from collections import OrderedDict
 
@@ -87,6 +88,7 @@ class DenseGraphs:
         self.graphs = OrderedDict()
         self.grid_hw = {}
         self.traces = 0   # how many graphs were built (tests, benchmarks)
+        self._lock = threading.RLock()   # the chunk threads of BATCH_THREADS share the graphs
         self.backbone_applies = isinstance(getattr(model, 'backbone_2d', None), PVTv2Siamese)
         self.pair_applies = (isinstance(getattr(model, 'neck', None), CrossFPN)
                              and isinstance(getattr(model, 'head', None), SetPredictionHead)
@@ -109,15 +111,16 @@ class DenseGraphs:
 
     def _graph(self, name, wrapper, example):
         key = self.graph_key(name, example)
-        if key in self.graphs:
-            self.graphs.move_to_end(key)
-            return self.graphs[key]
-        graph = self.build(key, wrapper, example)
-        self.traces += 1
-        self.graphs[key] = graph
-        while len(self.graphs) > MAX_GRAPHS:
-            self.graphs.popitem(last=False)
-        return graph
+        with self._lock:
+            if key in self.graphs:
+                self.graphs.move_to_end(key)
+                return self.graphs[key]
+            graph = self.build(key, wrapper, example)
+            self.traces += 1
+            self.graphs[key] = graph
+            while len(self.graphs) > MAX_GRAPHS:
+                self.graphs.popitem(last=False)
+            return graph
 
     def prepare(self, batch_sizes=(1,)):
         """Build the graphs a ``track_batch`` of each size needs (the backbone on 2B and on B maps,
@@ -148,8 +151,9 @@ class DenseGraphs:
         t_feats = tuple(batch_dict['template']['multi_scale_features'])
         s_feats = tuple(batch_dict['search']['multi_scale_features'])
         key = ('grid_hw', _shapes((t_feats, s_feats), batch=False))
-        if key not in self.grid_hw:   # a python tuple of the head's output, not part of a traced graph
-            self.grid_hw[key] = self._neck_head.network(t_feats, s_feats)['grid_hw']
+        with self._lock:
+            if key not in self.grid_hw:   # a python tuple of the head's output, not part of a traced graph
+                self.grid_hw[key] = self._neck_head.network(t_feats, s_feats)['grid_hw']
         out = dict(zip(HEAD_KEYS, self._graph('neck_head', self._neck_head, (t_feats, s_feats))(t_feats, s_feats)))
         out['grid_hw'] = self.grid_hw[key]
         batch_dict['head_outputs'] = out

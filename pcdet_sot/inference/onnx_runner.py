@@ -39,6 +39,7 @@ class OnnxRunner:
         self.metadata = dict(meta)
         self.device = torch.device('cpu')
         self.timer = None
+        self.batch_threads = None   # track_batch: one chunk (the sessions have their own threads)
 
     def signature(self):
         return type(self), id(self.session)

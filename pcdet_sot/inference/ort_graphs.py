@@ -63,10 +63,12 @@ class OrtDenseGraphs(DenseGraphs):
         super().__init__(model, device)
 
     def graph_key(self, name, example):
-        """Batches of :data:`STATIC_BATCHES` by shape; other batch sizes share the dynamic graph."""
+        """Batches of :data:`STATIC_BATCHES` by shape; other batch sizes share the dynamic graph;
+        per torch thread count (a session keeps the count it was built with: BATCH_THREADS'
+        chunk threads run one)."""
         batch = flat_tensors(example)[0].shape[0]
         static = batch in STATIC_BATCHES
-        return name, batch if static else 'dynamic', _shapes(example, batch=static)
+        return name, batch if static else 'dynamic', _shapes(example, batch=static), torch.get_num_threads()
 
     def build(self, key, wrapper, example):
         dynamic = key[1] == 'dynamic'

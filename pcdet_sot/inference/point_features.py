@@ -34,7 +34,7 @@ def kernel_applies(vfe):
     return isinstance(vfe, PillarVFE) and all(getattr(type(vfe), m) is getattr(PillarVFE, m) for m in _FEATURE_METHODS)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, with_distance):
     m_count, slots, channels = voxels.shape
     half = voxel_size / np.float32(2)
@@ -89,7 +89,7 @@ def valid_point_features(vfe, batch_dict):
     return vfe.encode(torch.from_numpy(rows)), torch.from_numpy(pillar_index)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _pillar_max(values, pillar_index, num_pillars):
     rows, channels = values.shape
     out = np.full((num_pillars, channels), -np.inf, dtype=values.dtype)

@@ -1,125 +1,31 @@
 """How the online tracker runs its network on a batch of samples: the PyTorch runner and its
 inference fast path.
 
-``TEST.FAST_PATH`` of a model config (all keys optional; ``FAST_PATH: False`` turns every
-step off: the model's modules run one by one as in its ``forward``, under ``torch.no_grad``):
-
-================== ======= =================================================================
-key                default what it does
-================== ======= =================================================================
-INFERENCE_MODE     True    ``torch.inference_mode`` instead of ``no_grad`` (exact)
-SPARSE_VFE         True    the PFN on the valid points only, not on every padded slot
-                           (:func:`pcdet_sot.inference.pfn.pfn_valid_points`; equal up to
-                           float rounding, the tolerance tests/test_inference_fast_path.py holds);
-                           on the CPU its input rows come from one numba pass
-                           (:mod:`pcdet_sot.inference.point_features`, bit-equal but for the
-                           distance column) for the VFEs that module names
-CACHE_TEMPLATE     True    keep a tracker's template features while its template is unchanged
-                           (template mode ``first``: computed once per tracklet; see
-                           :meth:`pcdet_sot.tracking.online_tracker.OnlineTracker.template_key`)
-                           (exact)
-BF16               False   ``torch.autocast`` to bfloat16 of the modules in BF16_MODULES
-                           (approximate)
-BF16_MODULES       neck,   which modules BF16 applies to (the backbone's convolutions are left
-                   head    out by default)
-INT8               False   int8 dynamic quantization of the ``nn.Linear`` layers of the
-                           modules in INT8_MODULES, on a copy of the model made once per
-                           runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate)
-INT8_MODULES       all 3   which modules INT8 applies to; default ``backbone_2d, neck, head``
-                           With INT8 and BF16 both on,
-                           no module may be in both lists
-STACK_BRANCHES     True    the template and search branches (same grid) through the branch
-                           modules as one batch of 2B maps, not two calls of B: half the
-                           per-call cost of the many small ops (equal up to float rounding;
-                           the pair modules then get only ``multi_scale_features`` of each
-                           branch, as with a cached template)
-DENSE_ENGINE       (below) the backbone and the neck + head network as graphs, built per input
-                           shape (:mod:`pcdet_sot.inference.graphs`; equal up to float rounding):
-                           ``torchscript`` (the default: traced and frozen), ``onnxruntime`` (exported and
-                           run by ONNX Runtime, CPU only, needs the ``onnx`` extra; lower
-                           per-operation cost, docs/benchmarks.md) or ``eager`` (no graphs);
-                           graphs only with BF16 and INT8 off, else eager
-FLUSH_DENORMAL     True    ``torch.set_flush_denormal(True)`` when a CPU runner is built
-                           (process-wide): denormal floats, which weights and activations of
-                           some checkpoints produce, make each CPU operation on them many
-                           times slower (docs/benchmarks.md, slow spells)
-KEEP_HEAP          True    :func:`pcdet_sot.utils.heap.keep_freed_memory` when a CPU runner is
-                           built (process-wide, glibc only): large tensors come from malloc's
-                           heap, not from fresh pages that fault on first write
-================== ======= =================================================================
-
-Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and the decode,
-:meth:`pcdet_sot.models.heads.SetPredictionHead.fp32_output_layers`).
+The fast-path steps and their ``TEST.FAST_PATH`` keys are listed in :mod:`pcdet_sot.inference.fast_path`.
 
 A runner's :meth:`TorchRunner.predict` takes ``prepare_sample`` dicts and returns numpy boxes,
 so the ONNX Runtime runner (:mod:`pcdet_sot.inference.onnx_runner`) can stand in for it.
 """
 import contextlib
 import functools
-from dataclasses import dataclass, fields
+import gc
+import threading
 
+import numpy as np
 import torch
 
 from ..datasets.processor.pair import PairProcessor, load_data_to_device
 from ..models.vfe.pillar_vfe import PillarVFE
 from ..utils.heap import keep_freed_memory
-from .graphs import DENSE_ENGINES, dense_graphs
+from .batch_threads import BatchThreads
+from .fast_path import FastPathOptions
+from .graphs import dense_graphs
 from .pfn import pfn_points
 from .point_features import kernel_applies
 from .point_features import valid_point_features as kernel_point_features
 from .quantize import quantize_linear_int8
 
 TEMPLATE_FEATURES = 'multi_scale_features'  # the last branch module's output (docs/architecture.md)
-
-
-@dataclass(frozen=True)
-class FastPathOptions:
-    inference_mode: bool = True
-    sparse_vfe: bool = True
-    cache_template: bool = True
-    bf16: bool = False
-    bf16_modules: tuple = ('neck', 'head')
-    int8: bool = False
-    int8_modules: tuple = ('backbone_2d', 'neck', 'head')
-    stack_branches: bool = True
-    dense_engine: str = 'torchscript'
-    flush_denormal: bool = True
-    keep_heap: bool = True
-
-    def __post_init__(self):
-        if self.dense_engine not in DENSE_ENGINES:
-            raise ValueError(f"TEST.FAST_PATH.DENSE_ENGINE {self.dense_engine!r} is not an engine; valid: "
-                             f"{', '.join(DENSE_ENGINES)}")
-        both = [m for m in self.int8_modules if m in self.bf16_modules] if self.int8 and self.bf16 else []
-        if both:
-            raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to {both} (INT8_MODULES and '
-                             f'BF16_MODULES): a module runs in int8 or in bf16, not both; remove it from one list')
-
-    @classmethod
-    def from_config(cls, test_cfg=None):
-        """From a config's ``TEST`` section (``TEST.FAST_PATH``: a dict, ``True`` or ``False``)."""
-        value = (test_cfg or {}).get('FAST_PATH', True)
-        if isinstance(value, bool):
-            return cls() if value else cls.reference()
-        keys = {f.name.upper(): f.name for f in fields(cls)}
-        unknown = sorted(set(value) - set(keys))
-        if unknown:
-            renamed = ' (TORCHSCRIPT is now DENSE_ENGINE: torchscript, onnxruntime or eager)' \
-                if 'TORCHSCRIPT' in unknown else ''
-            raise KeyError(f"unknown TEST.FAST_PATH keys {unknown}{renamed}; valid: {', '.join(keys)}")
-        kwargs = {keys[k]: (tuple(v) if k.endswith('_MODULES') else v if k == 'DENSE_ENGINE' else bool(v))
-                  for k, v in value.items()}
-        return cls(**kwargs)
-
-    @classmethod
-    def reference(cls):
-        """Every step off: the model's own modules under ``torch.no_grad``."""
-        return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False,
-                   stack_branches=False, dense_engine='eager', flush_denormal=False, keep_heap=False)
-
-
-FAST_PATH_KEYS = (bool, {f.name.upper(): [str] if f.name.endswith('_modules') else str if f.name == 'dense_engine' else bool
-                         for f in fields(FastPathOptions)})  # TEST.FAST_PATH (pcdet_sot.config_schema)
 
 
 def pillar_vfe_family(vfe):
@@ -233,7 +139,22 @@ class TorchRunner:
             torch.set_flush_denormal(True)
         if self.options.keep_heap and self.device.type == 'cpu':
             keep_freed_memory()
-        self.timer = None
+        if self.options.freeze_gc:
+            gc.collect()
+            gc.freeze()
+        threads = self.options.batch_threads or (torch.get_num_threads() if self.device.type == 'cpu' else 1)
+        self.batch_threads = BatchThreads(threads, self.options.flush_denormal) if threads > 1 else None
+        self._local = threading.local()
+
+    @property
+    def timer(self):
+        """The stage timer of the calling thread (None: untimed); the chunk threads of
+        BATCH_THREADS run untimed, the caller's timer sees them as one ``batch_threads`` stage."""
+        return getattr(self._local, 'timer', None)
+
+    @timer.setter
+    def timer(self, value):
+        self._local.timer = value
 
     def _check_modules(self):
         """BF16_MODULES / INT8_MODULES name modules of the model (stepwise models only)."""
@@ -336,10 +257,22 @@ class TorchRunner:
         keys = list(template_keys) if template_keys is not None else [None] * num
         caches = list(template_caches) if template_caches is not None else [None] * num
         collate = collate or PairProcessor.collate_batch
-        batch_dict = load_data_to_device(collate(samples), self.device)
-        entries = [None] * num
         if self.model.training:   # put back in eval mode after a model.train(); no module walk per call
             self.model.eval()
+        if self.batch_threads is None:
+            return self._predict_chunk(0, num, samples, keys, caches, collate)
+        with stage(self._around, 'batch_threads'):
+            parts = self.batch_threads.map(self._predict_chunk, num, samples, keys, caches, collate)
+        if len(parts) == 1:
+            return parts[0]
+        return (*(np.concatenate([part[i] for part in parts]) for i in range(3)),
+                [entry for part in parts for entry in part[3]])
+
+    def _predict_chunk(self, start, stop, samples, keys, caches, collate):
+        """:meth:`predict` of ``samples[start:stop]``."""
+        samples, keys, caches = samples[start:stop], keys[start:stop], caches[start:stop]
+        batch_dict = load_data_to_device(collate(samples), self.device)
+        entries = [None] * len(samples)
         with torch.inference_mode() if self.options.inference_mode else torch.no_grad():
             if not self.stepwise:
                 with self._around('network'):

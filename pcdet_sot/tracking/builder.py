@@ -13,7 +13,7 @@ from ..config import cfg_from_list, cfg_from_yaml_file, set_experiment_names
 from ..datasets.processor import data_info_from_config
 from ..datasets.processor.pair import PairProcessor
 from ..inference import build_runner
-from ..inference.runner import FAST_PATH_KEYS
+from ..inference.fast_path import FAST_PATH_KEYS
 from ..utils.checkpoint import model_identity
 from .baselines import build_baseline
 from .motion import build_motion_model

@@ -238,11 +238,15 @@ class OnlineTracker:
 
 
 def track_batch(trackers, points_list):
-    """Advance every tracker by one scan with a single network call; returns their boxes.
+    """Advance every tracker by one scan, all in one network call; returns their boxes.
 
     All trackers must share one network (and runner settings) and processor. A scan that
     :data:`INDEX_MIN_TRACKERS` or more of them share is indexed once
     (:class:`~pcdet_sot.datasets.processor.crop.ScanIndex`): the crops are the same rows.
+    With the runner's ``TEST.FAST_PATH.BATCH_THREADS``, the trackers are split into that many
+    chunks that crop, run their network call and update at once, each on its own thread (the
+    same boxes); the scans are checked before any chunk starts, and an error in one chunk is
+    raised once every chunk has ended, the others' trackers having moved.
     """
     if len(trackers) != len(points_list):
         raise ValueError(f'{len(trackers)} trackers but {len(points_list)} scans')
@@ -262,6 +266,16 @@ def track_batch(trackers, points_list):
             # the crops of a shared scan test only the points near each window
             by_scan[id(p)] = (ScanIndex(points) if sharing[id(p)] >= INDEX_MIN_TRACKERS else points), dropped
     cleaned = [by_scan[id(p)] for p in points_list]
+    if runner.batch_threads is None:
+        return _step_trackers(0, len(trackers), trackers, cleaned)
+    # each chunk of trackers crops, runs the network and updates on its own thread (BATCH_THREADS)
+    return [box for part in runner.batch_threads.map(_step_trackers, len(trackers), trackers, cleaned) for box in part]
+
+
+def _step_trackers(start, stop, trackers, cleaned):
+    """track_batch's step of ``trackers[start:stop]`` on their cleaned scans: one network call."""
+    trackers, cleaned = trackers[start:stop], cleaned[start:stop]
+    runner, processor = trackers[0].runner, trackers[0].processor
     samples = [t.prepare(p, dropped) for t, (p, dropped) in zip(trackers, cleaned)]
     active = [i for i, s in enumerate(samples) if s is not None]
     preds = {}
@@ -274,10 +288,4 @@ def track_batch(trackers, points_list):
         for row, (i, tracker) in enumerate(zip(active, stepping)):
             tracker.template_cache = caches[row]
             preds[i] = (boxes[row], bool(fg[row]), float(scores[row]))
-    out = []
-    for i, tracker in enumerate(trackers):
-        if i in preds:
-            out.append(tracker.finish(*preds[i]))
-        else:
-            out.append(tracker.finish(None))
-    return out
+    return [tracker.finish(*preds[i]) if i in preds else tracker.finish(None) for i, tracker in enumerate(trackers)]

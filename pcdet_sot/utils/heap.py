@@ -8,8 +8,13 @@ time in the kernel (docs/benchmarks.md, "track_batch"). :func:`keep_freed_memory
 to serve every block from its heap and keep freed memory for the next call: the process then
 holds its peak memory instead of returning it between calls.
 
+Threads that start later share that one heap (one malloc arena): a thread's own arena grows
+in heaps of at most 64 MiB that glibc unmaps as soon as they are empty, whatever the trim
+threshold, so the chunk threads of ``TEST.FAST_PATH.BATCH_THREADS`` faulted in about 160 MiB
+of fresh pages per 128-object step without it.
+
 The C library reads these settings at run time (``mallopt``); the environment variables
-``MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=<bytes>`` set before Python starts do the same.
+``MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=<bytes> MALLOC_ARENA_MAX=1`` set before Python starts do the same.
 """
 import ctypes
 import ctypes.util
@@ -17,6 +22,7 @@ import platform
 
 M_TRIM_THRESHOLD = -1   # glibc's malloc.h
 M_MMAP_MAX = -4
+M_ARENA_MAX = -8
 TRIM_THRESHOLD = 2 ** 31 - 1   # bytes free at the top of the heap before malloc gives any back (mallopt's int maximum)
 
 _STATE = {'kept': False}
@@ -29,7 +35,8 @@ def _glibc():
 
 
 def keep_freed_memory():
-    """Serve every allocation from malloc's heap and keep freed memory (process-wide, once).
+    """Serve every allocation from malloc's heap, keep freed memory and let threads started from
+    now on share that heap (process-wide, once).
     Returns True when the setting is in force, False where the C library is not glibc (the
     allocator is then left as it is)."""
     if _STATE['kept']:
@@ -37,7 +44,7 @@ def keep_freed_memory():
     libc = _glibc()
     if libc is None:
         return False
-    for option, value in ((M_MMAP_MAX, 0), (M_TRIM_THRESHOLD, TRIM_THRESHOLD)):
+    for option, value in ((M_MMAP_MAX, 0), (M_TRIM_THRESHOLD, TRIM_THRESHOLD), (M_ARENA_MAX, 1)):
         if libc.mallopt(ctypes.c_int(option), ctypes.c_int(value)) != 1:
             raise OSError(f'mallopt({option}, {value}) failed: glibc refused the malloc setting')
     _STATE['kept'] = True

@@ -24,7 +24,7 @@ MAX_CELLS_PER_AXIS = 1024
 EDGE_MARGIN = 1e-3   # metres added to a crop window before its cells are chosen (float rounding at a cell edge)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _crop_rows(points, rows, lo, hi, shift):
     """The rows of ``points`` with ``lo <= p[:3] - shift < hi``, returned shifted (columns past
     3 copied): among ``rows`` (in that order), or every row when ``rows`` is None (one kernel,
@@ -60,7 +60,7 @@ def _crop_rows(points, rows, lo, hi, shift):
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _xy_extent(points):
     """``(x0, y0, x1, y1)`` of the rows with a finite x and y (zeros when there is none)."""
     x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
@@ -74,7 +74,7 @@ def _xy_extent(points):
     return x0, y0, x1, y1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _bin(points, x0, y0, cell, nx, ny):
     """A stable counting sort of the rows by cell (row-major, ``nx`` cells per grid row; the rows
     with a non-finite x or y last): ``(order, starts)``, cell ``c`` holding ``order[starts[c]:starts[c + 1]]``."""
@@ -101,7 +101,7 @@ def _bin(points, x0, y0, cell, nx, ny):
     return order, starts
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _cell_range(low, high, origin, cell, count):
     """The cells ``[first, last]`` that a world interval ``[low, high]`` widened by
     :data:`EDGE_MARGIN` overlaps, clamped to the grid (first > last: none)."""
@@ -110,7 +110,7 @@ def _cell_range(low, high, origin, cell, count):
     return max(int(np.floor(a)), 0), min(int(np.floor(b)), count - 1)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _window_rows(order, starts, x0, y0, cell, nx, ny, lo, hi, shift):
     """The indexed rows a crop must test (unsorted): those of the cells its window overlaps
     and those with a non-finite x or y."""

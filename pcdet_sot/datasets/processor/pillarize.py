@@ -3,7 +3,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _pillarize(points, range_min, voxel_size, grid, max_points, max_voxels):
     n, c = points.shape
     nx, ny, nz = grid[0], grid[1], grid[2]

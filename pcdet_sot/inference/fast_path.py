@@ -1,0 +1,121 @@
+"""The inference fast path's settings (:class:`FastPathOptions`), ``TEST.FAST_PATH`` of a model
+config (all keys optional; ``FAST_PATH: False`` turns every step off: the model's modules run
+one by one as in its ``forward``, under ``torch.no_grad``); :mod:`pcdet_sot.inference.runner`
+carries them out:
+
+================== ======= =================================================================
+key                default what it does
+================== ======= =================================================================
+INFERENCE_MODE     True    ``torch.inference_mode`` instead of ``no_grad`` (exact)
+SPARSE_VFE         True    the PFN on the valid points only, not on every padded slot
+                           (:func:`pcdet_sot.inference.pfn.pfn_valid_points`; equal up to
+                           float rounding, the tolerance tests/test_inference_fast_path.py holds);
+                           on the CPU its input rows come from one numba pass
+                           (:mod:`pcdet_sot.inference.point_features`, bit-equal but for the
+                           distance column) for the VFEs that module names
+CACHE_TEMPLATE     True    keep a tracker's template features while its template is unchanged
+                           (template mode ``first``: computed once per tracklet; see
+                           :meth:`pcdet_sot.tracking.online_tracker.OnlineTracker.template_key`)
+                           (exact)
+BF16               False   ``torch.autocast`` to bfloat16 of the modules in BF16_MODULES
+                           (approximate)
+BF16_MODULES       neck,   which modules BF16 applies to (the backbone's convolutions are left
+                   head    out by default)
+INT8               False   int8 dynamic quantization of the ``nn.Linear`` layers of the
+                           modules in INT8_MODULES, on a copy of the model made once per
+                           runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate)
+INT8_MODULES       all 3   which modules INT8 applies to; default ``backbone_2d, neck, head``
+                           With INT8 and BF16 both on,
+                           no module may be in both lists
+STACK_BRANCHES     True    the template and search branches (same grid) through the branch
+                           modules as one batch of 2B maps, not two calls of B: half the
+                           per-call cost of the many small ops (equal up to float rounding;
+                           the pair modules then get only ``multi_scale_features`` of each
+                           branch, as with a cached template)
+DENSE_ENGINE       (below) the backbone and the neck + head network as graphs, built per input
+                           shape (:mod:`pcdet_sot.inference.graphs`; equal up to float rounding):
+                           ``torchscript`` (the default: traced and frozen), ``onnxruntime`` (exported and
+                           run by ONNX Runtime, CPU only, needs the ``onnx`` extra; lower
+                           per-operation cost, docs/benchmarks.md) or ``eager`` (no graphs);
+                           graphs only with BF16 and INT8 off, else eager
+FLUSH_DENORMAL     True    ``torch.set_flush_denormal(True)`` when a CPU runner is built
+                           (process-wide): denormal floats, which weights and activations of
+                           some checkpoints produce, make each CPU operation on them many
+                           times slower (docs/benchmarks.md, slow spells)
+KEEP_HEAP          True    :func:`pcdet_sot.utils.heap.keep_freed_memory` when a CPU runner is
+                           built (process-wide, glibc only): large tensors come from malloc's
+                           heap, not from fresh pages that fault on first write
+FREEZE_GC          True    ``gc.collect()`` then ``gc.freeze()`` when a runner is built
+                           (process-wide): the objects alive then (torch's modules, the model)
+                           leave the cyclic collector's generations, whose full passes over them
+                           took about 200 ms at unforeseen frames (docs/benchmarks.md)
+BATCH_THREADS      0       a ``predict`` of many samples as that many chunks at once, each on
+                           its own thread with one torch intra-op thread
+                           (:mod:`pcdet_sot.inference.batch_threads`; the same results);
+                           0: torch's thread count when the runner is built, on the CPU
+                           (1 elsewhere); 1: off
+================== ======= =================================================================
+
+Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and the decode,
+:meth:`pcdet_sot.models.heads.SetPredictionHead.fp32_output_layers`).
+"""
+from dataclasses import dataclass, fields
+
+from .graphs import DENSE_ENGINES
+
+
+@dataclass(frozen=True)
+class FastPathOptions:
+    inference_mode: bool = True
+    sparse_vfe: bool = True
+    cache_template: bool = True
+    bf16: bool = False
+    bf16_modules: tuple = ('neck', 'head')
+    int8: bool = False
+    int8_modules: tuple = ('backbone_2d', 'neck', 'head')
+    stack_branches: bool = True
+    dense_engine: str = 'torchscript'
+    flush_denormal: bool = True
+    keep_heap: bool = True
+    freeze_gc: bool = True
+    batch_threads: int = 0
+
+    def __post_init__(self):
+        if isinstance(self.batch_threads, bool) or not isinstance(self.batch_threads, int) or self.batch_threads < 0:
+            raise ValueError(f'TEST.FAST_PATH.BATCH_THREADS must be an integer >= 0 (0: as many as torch uses), '
+                             f'got {self.batch_threads!r}')
+        if self.dense_engine not in DENSE_ENGINES:
+            raise ValueError(f"TEST.FAST_PATH.DENSE_ENGINE {self.dense_engine!r} is not an engine; valid: "
+                             f"{', '.join(DENSE_ENGINES)}")
+        both = [m for m in self.int8_modules if m in self.bf16_modules] if self.int8 and self.bf16 else []
+        if both:
+            raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to {both} (INT8_MODULES and '
+                             f'BF16_MODULES): a module runs in int8 or in bf16, not both; remove it from one list')
+
+    @classmethod
+    def from_config(cls, test_cfg=None):
+        """From a config's ``TEST`` section (``TEST.FAST_PATH``: a dict, ``True`` or ``False``)."""
+        value = (test_cfg or {}).get('FAST_PATH', True)
+        if isinstance(value, bool):
+            return cls() if value else cls.reference()
+        keys = {f.name.upper(): f.name for f in fields(cls)}
+        unknown = sorted(set(value) - set(keys))
+        if unknown:
+            renamed = ' (TORCHSCRIPT is now DENSE_ENGINE: torchscript, onnxruntime or eager)' \
+                if 'TORCHSCRIPT' in unknown else ''
+            raise KeyError(f"unknown TEST.FAST_PATH keys {unknown}{renamed}; valid: {', '.join(keys)}")
+        kwargs = {keys[k]: (tuple(v) if k.endswith('_MODULES') else v if k in RAW_KEYS else bool(v))
+                  for k, v in value.items()}
+        return cls(**kwargs)
+
+    @classmethod
+    def reference(cls):
+        """Every step off: the model's own modules under ``torch.no_grad``."""
+        return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False,
+                   stack_branches=False, dense_engine='eager', flush_denormal=False, keep_heap=False,
+                   freeze_gc=False, batch_threads=1)
+
+
+RAW_KEYS = {'DENSE_ENGINE': str, 'BATCH_THREADS': int}   # TEST.FAST_PATH keys neither bool nor module lists
+FAST_PATH_KEYS = (bool, {f.name.upper(): [str] if f.name.endswith('_modules') else RAW_KEYS.get(f.name.upper(), bool)
+                         for f in fields(FastPathOptions)})  # TEST.FAST_PATH (pcdet_sot.config_schema)
