@@ -13,7 +13,8 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
   in a random order), median ms per frame end to end, and the largest box difference.
 * **batch**: ``track_batch`` over 1, 8, 32 and 128 objects of the real scan (its labelled
   objects, replicated), 2 threads: object-frames per second and the executed GFLOP/s as a
-  share of this machine's fp32 GEMM rate (tools/gemm_peak.py) at the same thread count.
+  share of this machine's fp32 GEMM rate (tools/gemm_peak.py) at the same thread count;
+  today's default (``BATCH_THREADS``: chunks on 2 threads) beside one chunk on 2 intra-op threads.
 * **spells**: time of every frame of synthetic test tracklets for several checkpoints (shipped,
   random, after one short epoch of training, a float16 export), with and without
   ``TEST.FAST_PATH.FLUSH_DENORMAL``: the slow spells of denormal floats.
@@ -173,15 +174,19 @@ b.batch_child(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]))
 '''
 
 
+BATCH_PATHS = {'today': {}, 'one_chunk': {'batch_threads': 1}, 'ort': {'dense_engine': 'onnxruntime'}}
+
+
 def batch_child(path, num, rounds):
-    """One ``track_batch`` timing in this (fresh) process: prints ``STEP_MS`` and, for today's
-    path, ``GFLOP`` per step. *before*: :class:`BeforeRunner`, each tracker given its own view of
-    the scan (1bece5e checked the scan once per tracker), malloc's default settings."""
+    """One ``track_batch`` timing in this (fresh) process: prints ``STEP_MS``, for today's paths
+    ``GFLOP`` per step and, for ``one_chunk`` (``BATCH_THREADS`` 1: the stages run on this
+    thread, so the timer sees them), ``DENSE_MS``. *before*: :class:`BeforeRunner`, each
+    tracker given its own view of the scan (1bece5e checked the scan once per tracker),
+    malloc's default settings."""
     torch.set_num_threads(2)
     cfg = cfg_from_yaml_file(CAR_CFG)
     model = build_model(cfg, ROOT_DIR / CAR_CKPT, torch.device('cpu'))
-    runner = BeforeRunner(model) if path == 'before' else \
-        TorchRunner(model, FastPathOptions(dense_engine='onnxruntime' if path == 'ort' else 'torchscript'))
+    runner = BeforeRunner(model) if path == 'before' else TorchRunner(model, FastPathOptions(**BATCH_PATHS[path]))
     points, boxes, _ = real_scan(cfg)
     processor = build_processor(cfg.DATA_CONFIG)
     trackers = [OnlineTracker(model, processor, runner=runner) for _ in range(num)]
@@ -205,7 +210,8 @@ def batch_child(path, num, rounds):
         steps.append(time.perf_counter() - start)
         dense_times.append(runner.timer.frame['backbone_2d'] + runner.timer.frame['neck_head'])
     print('STEP_MS', 1000 * float(np.median(steps)))
-    print('DENSE_MS', 1000 * float(np.median(dense_times)))
+    if path == 'one_chunk':
+        print('DENSE_MS', 1000 * float(np.median(dense_times)))
 
 
 def batch_part(args):
@@ -214,34 +220,39 @@ def batch_part(args):
     _, boxes, _ = real_scan(cfg)
     peak = gemm_throughput([2])[('float32', 2)]
     rows = []
+    paths = ('before', 'one_chunk', 'today', 'ort')
     for num in args.objects:
         results = {}
-        for path in (('before', 'today', 'ort') if num % 2 else ('ort', 'today', 'before')):
+        for path in (paths if num % 2 else paths[::-1]):
             results[path] = run_child(BATCH_CHILD, [path, str(num), str(args.batch_rounds)], f'batch {path} {num}')
-        before, today = results['before']['STEP_MS'] / 1000, results['today']['STEP_MS'] / 1000
-        gflops = results['today']['GFLOP'] / today
-        dense_s = results['today']['DENSE_MS'] / 1000
-        dense = results['today']['DENSE_GFLOP'] / dense_s
-        ort = results['ort']['STEP_MS'] / 1000
-        ort_share = results['ort']['GFLOP'] / ort / peak
-        rows.append(f'| {num} | {1000 * before:.1f} | {1000 * today:.1f} | {num / before:.0f} | {num / today:.0f} | '
-                    f'{before / today:.2f}x | {gflops:.1f} | {100 * gflops / peak:.0f} % | {1000 * dense_s:.1f} | '
-                    f'{100 * dense / peak:.0f} % | {1000 * ort:.1f} | {num / ort:.0f} | {100 * ort_share:.0f} % |')
+        step = {path: results[path]['STEP_MS'] / 1000 for path in paths}
+        share = {path: results[path]['GFLOP'] / step[path] / peak for path in paths[1:]}
+        dense_s = results['one_chunk']['DENSE_MS'] / 1000
+        dense = results['one_chunk']['DENSE_GFLOP'] / dense_s
+        rows.append(f"| {num} | {1000 * step['before']:.1f} | {num / step['before']:.0f} | {1000 * step['one_chunk']:.1f} | "
+                    f"{num / step['one_chunk']:.0f} | {100 * share['one_chunk']:.0f} % | {1000 * dense_s:.1f} | "
+                    f"{100 * dense / peak:.0f} % | {1000 * step['today']:.1f} | {num / step['today']:.0f} | "
+                    f"{step['before'] / step['today']:.2f}x | {step['one_chunk'] / step['today']:.2f}x | "
+                    f"{results['today']['GFLOP'] / step['today']:.1f} | {100 * share['today']:.0f} % | "
+                    f"{1000 * step['ort']:.1f} | {num / step['ort']:.0f} | {100 * share['ort']:.0f} % |")
     body = (f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
-            f'replicated to N) on that scan, one network call per step, 2 torch threads, shipped small Car '
-            f'weights; median of {args.batch_rounds} steps after 2, one fresh process per path and N (the order '
-            f'alternates). *Before*: the path of commit 1bece5e (`BeforeRunner`; the scan checked once per '
-            f'tracker; malloc\'s default settings); *today*: the default `TEST.FAST_PATH` (`KEEP_HEAP` among '
-            f'them). Executed GFLOP/s: `torch.utils.flop_counter` of one step of today\'s path over its time; '
-            f'fp32 GEMM rate at 2 threads: {peak:.1f} GFLOP/s. *Dense network*: the backbone and neck + head '
-            f'graphs alone (their time within the step, their flops over it): the share of the GEMM rate that '
-            f'the rest of the step (crops, pillarization, VFE) cannot raise. *ORT graphs*: today with '
-            f'`TEST.FAST_PATH.DENSE_ENGINE onnxruntime` (its own fresh process). Goal: 40 % of the GEMM rate at '
-            f'{max(args.objects)} objects. {load_stamp()}.')
-    return section(body, ['>objects', '>before ms per step', '>today ms per step', '>before object-frames / s',
-                          '>today object-frames / s', '>speed-up', '>today executed GFLOP/s', '>of the GEMM rate',
-                          '>dense network ms', '>dense network, of the GEMM rate', '>ORT graphs ms per step',
-                          '>ORT graphs object-frames / s', '>ORT graphs, of the GEMM rate'],
+            f'replicated to N) on that scan, 2 torch threads, shipped small Car weights; median of '
+            f'{args.batch_rounds} steps after 2, one fresh process per path and N (the order alternates). '
+            f'*Before*: the path of commit 1bece5e (`BeforeRunner`; the scan checked once per tracker; '
+            f'malloc\'s default settings). *One chunk*: today\'s fast path with `BATCH_THREADS 1` (one network '
+            f'call on 2 intra-op threads). *Today*: the default `TEST.FAST_PATH` (`BATCH_THREADS` 0: the trackers '
+            f'in 2 chunks that crop, run the network and update at once, one thread and one intra-op thread '
+            f'each, from 8 objects). Share of the GEMM rate: `torch.utils.flop_counter` flops of one step of '
+            f'that path over its time, against the fp32 GEMM rate at 2 threads, {peak:.1f} GFLOP/s. *Dense '
+            f'network*: the backbone and neck + head graphs alone within the one-chunk step (their time, '
+            f'their flops over it). *ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime`. '
+            f'Goal: 40 % of the GEMM rate at {max(args.objects)} objects. {load_stamp()}.')
+    return section(body, ['>objects', '>before ms per step', '>before object-frames / s', '>one chunk ms per step',
+                          '>one chunk object-frames / s', '>one chunk, of the GEMM rate', '>dense network ms',
+                          '>dense network, of the GEMM rate', '>today ms per step', '>today object-frames / s',
+                          '>today vs before', '>today vs one chunk', '>today executed GFLOP/s',
+                          '>today, of the GEMM rate', '>ORT graphs ms per step', '>ORT graphs object-frames / s',
+                          '>ORT graphs, of the GEMM rate'],
                    rows, SCAN, f', 2 torch threads, {os.environ.get("OMP_WAIT_POLICY", "unset")} wait policy')
 
 

@@ -77,16 +77,19 @@ def executed_gflop(entry, points):
 
 @contextlib.contextmanager
 def eager_modules(runner):
-    """The runner's modules run eagerly inside: TorchScript graphs do not run under FlopCounterMode,
-    and the eager modules execute the same matrix products."""
-    graphs = getattr(runner, 'graphs', None)
-    if graphs is not None:
-        runner.graphs = None
+    """The runner's modules run eagerly and on this thread inside: TorchScript graphs do not run
+    under FlopCounterMode, nor do the chunk threads of BATCH_THREADS (a dispatch mode is per
+    thread); the eager modules in one chunk execute the same matrix products."""
+    saved = {name: getattr(runner, name, None) for name in ('graphs', 'batch_threads')}
+    for name, value in saved.items():
+        if value is not None:
+            setattr(runner, name, None)
     try:
         yield
     finally:
-        if graphs is not None:
-            runner.graphs = graphs
+        for name, value in saved.items():
+            if value is not None:
+                setattr(runner, name, value)
 
 
 def warm_up(entries, points_of, frames):
