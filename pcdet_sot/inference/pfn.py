@@ -5,13 +5,14 @@ pillar, most of them padding in a sparse search area,
 then gathers the valid rows for the BatchNorm and scatters them back for the max. Two
 inference forms of the same layers:
 
-- :func:`pfn_valid_points`: Linear, BatchNorm and LeakyReLU on the valid points only, then a
-  per-pillar max: the same arithmetic on the same rows as the layer's forward. Only the GEMM's
-  blocking can differ with the row count, so the values agree to float rounding;
+- :func:`pfn_valid_points`: Linear and BatchNorm folded into one affine map, then the activation
+  (in place) on the valid points only, and a per-pillar max: the layer's forward on the same
+  rows, but for the rounding of the folded product (the values agree to float rounding);
 - :func:`pfn_dense`: all slots with a mask and fixed shapes, the BatchNorm folded into the
   Linear (one affine map): the form the ONNX export uses (equal up to float rounding).
 """
 import torch
+import torch.nn as nn
 import torch.nn.functional as F
 
 from .point_features import pillar_max
@@ -64,15 +65,25 @@ def pfn_valid_points(layers, features, mask):
     return pfn_points(layers, features[mask], mask.nonzero()[:, 0], features.shape[0])
 
 
-def pfn_points(layers, x, pillar_index, num_pillars):
+def _activate_(act, y):
+    """``act(y)``, in place for the built-in activations (``y`` is the layer's own output)."""
+    if isinstance(act, nn.LeakyReLU):
+        return F.leaky_relu_(y, act.negative_slope)
+    if isinstance(act, nn.ReLU):
+        return y.relu_()
+    return act(y)
+
+
+def pfn_points(layers, x, pillar_index, num_pillars, columns=None):
     """:func:`pfn_valid_points` on the valid points' rows ``x`` (N, Cin) with their pillar
-    index (N,), as :meth:`PillarVFE.valid_point_features` returns them; (num_pillars, C)."""
-    for layer in layers:
-        _check_eval(layer)
-        y = layer.linear(x)
-        if layer.norm is not None and y.shape[0] > 0:
-            y = layer.norm(y)
-        y = layer.act(y)
+    index (N,), as :meth:`PillarVFE.valid_point_features` returns them; (num_pillars, C).
+    ``columns``: (Cin,) the column of those rows that each column of ``x`` holds, when ``x``
+    has them in another order (:func:`pcdet_sot.inference.point_features.pfn_inputs`)."""
+    for depth, layer in enumerate(layers):
+        weight, bias = folded_affine(layer)
+        if depth == 0 and columns is not None:
+            weight = weight[:, columns]
+        y = _activate_(layer.act, torch.addmm(bias, x, weight.t()))
         pillar_max = _pillar_max(y, pillar_index, num_pillars)
         if layer.last_vfe:
             return pillar_max

@@ -16,6 +16,13 @@ operations per value that a per-point loop runs several times slower than torch'
 point inputs (a subclass with its own ``_branch_inputs``, ``_encoded`` or
 ``valid_point_features`` runs its own tensor code).
 
+:func:`pfn_inputs` is what the sparse VFE feeds the PFN: the same rows, but for the pyramid
+encoding of :class:`~pcdet_sot.models.vfe.pyramid_pillar_vfe.PyramidPillarVFE` laid out level by
+level (:func:`level_major_pyramid`: the same values bit for bit; the layout of
+``pyramid_encode``, each channel's levels adjacent, costs a gathering copy of the widest tensor
+of the VFE, the slowest step of the VFE at 128 objects), with the column order that the PFN's
+first Linear then takes its weight in.
+
 :func:`pillar_max` is :func:`pcdet_sot.inference.pfn.pfn_points`' max over each pillar's rows
 on CPU tensors (bit-equal to the ``scatter_reduce`` form, which costs several passes).
 """
@@ -24,6 +31,7 @@ import numpy as np
 import torch
 
 from ..models.vfe.pillar_vfe import PillarVFE
+from ..models.vfe.pyramid_pillar_vfe import PyramidPillarVFE
 
 _FEATURE_METHODS = ('_branch_inputs', '_encoded', 'valid_point_features')
 
@@ -73,9 +81,8 @@ def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, wi
     return out, pillar_index
 
 
-def valid_point_features(vfe, batch_dict):
-    """``vfe.valid_point_features(batch_dict)`` (CPU tensors) in one pass: ``(N, C_in)`` rows,
-    ``(N,)`` pillar index. Raises for a VFE that :func:`kernel_applies` rejects."""
+def _raw_rows(vfe, batch_dict):
+    """The unencoded rows and their pillar index (tensors) of :func:`valid_point_features`."""
     if not kernel_applies(vfe):
         raise TypeError(f'{type(vfe).__name__} has its own point features: use its valid_point_features')
     voxels = batch_dict['voxels']
@@ -86,7 +93,50 @@ def valid_point_features(vfe, batch_dict):
         np.ascontiguousarray(batch_dict['voxel_coords'].cpu().numpy()),
         vfe.voxel_size.cpu().numpy(), vfe.range_min.cpu().numpy(), bool(vfe.use_absolute_xyz),
         bool(vfe.with_distance))
-    return vfe.encode(torch.from_numpy(rows)), torch.from_numpy(pillar_index)
+    return torch.from_numpy(rows), torch.from_numpy(pillar_index)
+
+
+def valid_point_features(vfe, batch_dict):
+    """``vfe.valid_point_features(batch_dict)`` (CPU tensors) in one pass: ``(N, C_in)`` rows,
+    ``(N,)`` pillar index. Raises for a VFE that :func:`kernel_applies` rejects."""
+    rows, pillar_index = _raw_rows(vfe, batch_dict)
+    return vfe.encode(rows), pillar_index
+
+
+def level_major_pyramid(rows, bits):
+    """``pyramid_encode(rows, bits)`` (N, C) -> (N, (bits + 1) * C) with the levels one after the
+    other: column ``l * C + c`` holds its column ``c * (bits + 1) + l``, bit for bit (the same
+    operations on the same values). Each level is computed on contiguous (N, C) tensors and then
+    copied into place: elementwise operations, ``round`` above all, run many times slower on a
+    strided view of the (N, bits + 1, C) buffer."""
+    num, channels = rows.shape
+    out = rows.new_empty((num, bits + 1, channels))
+    residual, level = rows.clone(), torch.empty_like(rows)
+    for i in range(bits):
+        scale = 2.0 ** (bits - i)
+        torch.div(residual, scale, out=level)
+        level.round_()
+        residual.sub_(level, alpha=scale)
+        out[:, i].copy_(level)
+    out[:, bits].copy_(residual)
+    return out.view(num, -1)
+
+
+def level_major_columns(bits, channels):
+    """(channels * (bits + 1),) long: for each column of :func:`level_major_pyramid` the column of
+    ``pyramid_encode`` it holds."""
+    return torch.arange(channels * (bits + 1)).view(channels, bits + 1).t().reshape(-1)
+
+
+def pfn_inputs(vfe, batch_dict):
+    """The PFN's input rows (N, C_in), their pillar index (N,) and the order of their columns as
+    a (C_in,) index into ``vfe.encode``'s columns, or None for that order itself: level by level
+    for PyramidPillarVFE's own encoding (:func:`level_major_pyramid`), else ``vfe.encode``'s."""
+    rows, pillar_index = _raw_rows(vfe, batch_dict)
+    if isinstance(vfe, PyramidPillarVFE) and type(vfe).encode is PyramidPillarVFE.encode:
+        return (level_major_pyramid(rows, vfe.bits), pillar_index,
+                level_major_columns(vfe.bits, rows.shape[1]))
+    return vfe.encode(rows), pillar_index, None
 
 
 @numba.njit(cache=True, nogil=True)

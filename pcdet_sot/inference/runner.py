@@ -22,7 +22,7 @@ from .fast_path import FastPathOptions
 from .graphs import dense_graphs
 from .pfn import pfn_points
 from .point_features import kernel_applies
-from .point_features import valid_point_features as kernel_point_features
+from .point_features import pfn_inputs
 from .quantize import quantize_linear_int8
 
 TEMPLATE_FEATURES = 'multi_scale_features'  # the last branch module's output (docs/architecture.md)
@@ -44,9 +44,9 @@ def sparse_vfe_forward(vfe, branch, point_kernel=False):
     """``vfe(branch)`` in eval mode with the PFN on the valid points only: writes ``pillar_features``
     (M, C). ``point_kernel``: the PFN's input rows from the numba pass of
     :mod:`pcdet_sot.inference.point_features` (CPU; the VFEs of its ``kernel_applies``)."""
-    features, pillar_index = (kernel_point_features(vfe, branch) if point_kernel
-                              else vfe.valid_point_features(branch))
-    branch['pillar_features'] = pfn_points(vfe.pfn_layers, features, pillar_index, branch['voxels'].shape[0])
+    features, pillar_index, columns = (pfn_inputs(vfe, branch) if point_kernel
+                                       else (*vfe.valid_point_features(branch), None))
+    branch['pillar_features'] = pfn_points(vfe.pfn_layers, features, pillar_index, branch['voxels'].shape[0], columns)
     return branch
 
 

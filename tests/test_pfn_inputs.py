@@ -1,0 +1,66 @@
+"""The PFN's inputs as the sparse VFE feeds them (pcdet_sot.inference.point_features.pfn_inputs):
+the pyramid levels laid out level by level, and the Linear's weight columns in that order."""
+import numpy as np
+import pytest
+import torch
+from easydict import EasyDict
+
+from pcdet_sot.inference.parity import randomize_untrained_layers
+from pcdet_sot.inference.point_features import level_major_columns, level_major_pyramid, pfn_inputs
+from pcdet_sot.inference.runner import sparse_vfe_forward
+from pcdet_sot.models.model_utils.dummy_inputs import random_branch
+from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
+from pcdet_sot.models.vfe.pyramid_pillar_vfe import pyramid_encode
+
+INFO = dict(point_cloud_range=np.array([-3.2, -3.2, -3.0, 3.2, 3.2, 1.0], np.float32),
+            voxel_size=np.array([0.1, 0.1, 4.0], np.float32), grid_size=np.array([64, 64, 1]), num_point_features=4)
+ARGS = (4, INFO['voxel_size'], INFO['point_cloud_range'])
+
+
+@pytest.mark.parametrize('bits', [1, 2, 3, 4])
+def test_level_major_pyramid_is_the_encoding_bit_for_bit_in_level_order(bits):
+    rng = np.random.default_rng(bits)
+    rows = torch.from_numpy(rng.normal(0, 20, (500, 7)).astype(np.float32))
+    rows[:40] = torch.from_numpy(rng.integers(-64, 64, (40, 7)).astype(np.float32))   # ties at every scale
+    encoded = pyramid_encode(rows, bits)
+    level_major = level_major_pyramid(rows, bits)
+    columns = level_major_columns(bits, rows.shape[1])
+    assert sorted(columns.tolist()) == list(range(encoded.shape[1]))
+    assert torch.equal(level_major, encoded[:, columns])
+    assert not torch.equal(level_major, encoded)   # the layouts do differ
+
+
+class OwnEncoding(PyramidPillarVFE):
+    def encode(self, features):
+        return super().encode(features) * 2
+
+
+def test_pfn_inputs_reorder_only_the_pyramid_encoding_they_know():
+    branch = random_branch(INFO, [60], 16, np.random.default_rng(0))
+    for vfe, reordered in ((PyramidPillarVFE(EasyDict(NUM_FILTERS=[32], BITS=2), *ARGS), True),
+                           (OwnEncoding(EasyDict(NUM_FILTERS=[32]), *ARGS), False),
+                           (PillarVFE(EasyDict(NUM_FILTERS=[32]), *ARGS), False)):
+        expected, expected_index = vfe.valid_point_features(branch)
+        rows, pillar_index, columns = pfn_inputs(vfe, branch)
+        assert torch.equal(pillar_index, expected_index)
+        assert (columns is not None) == reordered, type(vfe).__name__
+        assert torch.equal(rows, expected[:, columns] if reordered else expected)
+
+
+@pytest.mark.parametrize('cls, filters, activation', [(PyramidPillarVFE, [32], 'LeakyReLU'),
+                                                      (PyramidPillarVFE, [16, 32], 'LeakyReLU'),
+                                                      (PillarVFE, [32], 'ReLU'), (PillarVFE, [16, 32], 'LeakyReLU')])
+def test_the_sparse_vfe_on_reordered_rows_and_folded_norms_is_the_vfe(cls, filters, activation):
+    torch.manual_seed(0)
+    vfe = cls(EasyDict(NUM_FILTERS=filters, ACTIVATION=activation), *ARGS)
+    randomize_untrained_layers(vfe, seed=1)   # BatchNorm statistics far from the identity
+    vfe.eval()
+    branch = random_branch(INFO, [200], 32, np.random.default_rng(0))
+    branch['voxel_num_points'][:7] = 0
+    with torch.inference_mode():
+        expected = vfe(dict(branch))['pillar_features']
+        kernel = sparse_vfe_forward(vfe, dict(branch), point_kernel=True)['pillar_features']
+        tensors = sparse_vfe_forward(vfe, dict(branch), point_kernel=False)['pillar_features']
+    assert expected.abs().max() > 0.1
+    torch.testing.assert_close(kernel, expected, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(tensors, expected, atol=1e-5, rtol=1e-5)
