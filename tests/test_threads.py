@@ -32,8 +32,8 @@ def test_torch_loaded_first_is_left_alone(first):
     assert probe(first) == ['None', 'None']
 
 
-@pytest.mark.parametrize('cores, workers', [(1, 0), (2, 0), (3, 1), (5, 3), (6, 4), (64, 4)])
-def test_default_workers_leave_two_cores_to_the_network(monkeypatch, cores, workers):
+@pytest.mark.parametrize('cores, workers', [(1, 0), (2, 1), (3, 1), (4, 2), (5, 3), (6, 4), (64, 4)])
+def test_default_workers_leave_two_cores_to_the_network_but_keep_one(monkeypatch, cores, workers):
     from pcdet_sot.utils import threads
 
     monkeypatch.setattr(threads, 'available_cores', lambda: cores)

@@ -14,8 +14,8 @@ docs/benchmarks.md with ``--write`` (printed in any case):
   (*today*, ``pvt_v2.patch_conv``), interleaved in one process, each path training its own copy
   of one initialisation on the same batches;
 * **loop**: seconds per iteration of the whole loop (DataLoader + step) with the documented
-  worker count (:func:`pcdet_sot.utils.threads.default_workers`, what ``tools/train.py`` uses)
-  and with one worker more; the pipeline is the bottleneck where the loop takes much longer
+  worker count (:func:`pcdet_sot.utils.threads.default_workers`, what ``tools/train.py`` uses),
+  with no worker and with one worker more; the pipeline is the bottleneck where the loop takes much longer
   than the step.
 
 The pairs are drawn in training mode from the synthetic test sequences (made when absent, as
@@ -129,7 +129,7 @@ def measure(args):
     it = iter(loader(cfg, 0, batch_size))
     steps = step_times(cfg, [next(it) for _ in range(args.batches + 2)])
     documented = default_workers()
-    loops = {w: loop_time(cfg, w, args.batches, batch_size) for w in (documented, documented + 1)}
+    loops = {w: loop_time(cfg, w, args.batches, batch_size) for w in sorted({0, documented, documented + 1})}
     return batch_size, rates, steps, documented, loops
 
 
@@ -147,8 +147,8 @@ def render(args, batch_size, rates, steps, documented, loops):
             f'*Pipeline*: the DataLoader alone, {args.batches} batches after the first. *Step*: forward, loss, '
             f'backward and optimizer step on {args.batches} batches drawn beforehand (after 2 warm-up steps), '
             f'the two forms interleaved in one process. *Loop*: DataLoader and step together, median of '
-            f'{args.batches} iterations after 2, with `tools/train.py`\'s default `--workers` on this machine '
-            f'({documented}) and one more. {load_stamp()}.')
+            f'{args.batches} iterations after 2, with no worker, `tools/train.py`\'s default `--workers` on '
+            f'this machine ({documented}) and one more. {load_stamp()}.')
     return section(body, ['measurement', '>rate or time', '>per batch / speed-up', '>loop / step'], rows,
                    'synthetic KITTI-format test split (data/synthetic_kitti)')
 

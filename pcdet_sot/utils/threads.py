@@ -34,9 +34,11 @@ def available_cores():
 
 def default_workers():
     """Dataloader workers per training process (``tools/train.py --workers``): the cores left
-    after two for the network, at most 4; 0 on a 2-core machine (docs/benchmarks.md, "Training
-    speed", times this default against one worker more)."""
-    return min(4, max(available_cores() - 2, 0))
+    after two for the network, at least 1 and at most 4; 0 on a 1-core machine. On 2 cores the
+    worker shares them with the step and still keeps it fed (docs/benchmarks.md, "Training
+    speed", times this default against no worker and one worker more)."""
+    cores = available_cores()
+    return min(4, max(cores - 2, 1)) if cores >= 2 else 0
 
 
 def thread_settings():
