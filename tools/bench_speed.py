@@ -24,6 +24,7 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
 import argparse
 import contextlib
 import copy
+import functools
 import gc
 import os
 import random
@@ -83,13 +84,13 @@ def padded_sparse_vfe(vfe, branch):
 
 
 class BeforeRunner(TorchRunner):
-    """The inference path of commit 1bece5e, for the side-by-side figures (malloc's setting is
-    process-wide: this runner leaves it as it is, so in a process with a default runner both
-    paths run with freed memory kept)."""
+    """The inference path of commit 1bece5e, for the side-by-side figures (malloc's setting and
+    the collector's freeze are process-wide: this runner leaves them as they are, so in a process
+    with a default runner both paths run with freed memory kept and the old objects frozen)."""
 
     def __init__(self, model):
         super().__init__(model, FastPathOptions(stack_branches=False, dense_engine='eager', flush_denormal=False,
-                                                keep_heap=False))
+                                                keep_heap=False, freeze_gc=False, batch_threads=1))
 
     def encode_branch(self, branch):
         with conv_spatial_reduction():
@@ -175,6 +176,15 @@ b.batch_child(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]))
 '''
 
 
+def time_full_passes(pauses, start, phase, info):
+    """A ``gc.callbacks`` entry appending the seconds of each full (generation 2) collection."""
+    if info['generation'] == 2:
+        if phase == 'start':
+            start[0] = time.perf_counter()
+        else:
+            pauses.append(time.perf_counter() - start[0])
+
+
 BATCH_PATHS = {'today': {}, 'one_chunk': {'batch_threads': 1}, 'gc_off': {'freeze_gc': False},
                'ort': {'dense_engine': 'onnxruntime'}}
 
@@ -203,8 +213,9 @@ def batch_child(path, num, rounds):
         dense = sum(sum(v.values()) for k, v in counter.get_flop_counts().items() if k in DENSE_MODULES)
         print('GFLOP', counter.get_total_flops() / 1e9)
         print('DENSE_GFLOP', dense / 1e9)
-    steps, dense_times = [], []
+    steps, dense_times, full_passes = [], [], []
     runner.timer = StageTimer()
+    gc.callbacks.append(functools.partial(time_full_passes, full_passes, [0.0]))
     for _ in range(rounds):
         runner.timer.frame.clear()
         start = time.perf_counter()
@@ -213,6 +224,8 @@ def batch_child(path, num, rounds):
         dense_times.append(runner.timer.frame['backbone_2d'] + runner.timer.frame['neck_head'])
     print('STEP_MS', 1000 * float(np.median(steps)))
     print('MEAN_MS', 1000 * float(np.mean(steps)))   # the collector's full passes fall in a few steps only
+    print('FULL_PASSES', len(full_passes))
+    print('FULL_PASS_MS', 1000 * sum(full_passes))
     if path == 'one_chunk':
         print('DENSE_MS', 1000 * float(np.median(dense_times)))
 
@@ -229,6 +242,9 @@ def batch_part(args):
         for path in (paths if num % 2 else paths[::-1]):
             results[path] = run_child(BATCH_CHILD, [path, str(num), str(args.batch_rounds)], f'batch {path} {num}')
         step = {path: results[path]['STEP_MS'] / 1000 for path in paths}
+
+        def passes(path):
+            return f"{results[path]['FULL_PASSES']:.0f} ({results[path]['FULL_PASS_MS']:.0f} ms)"
         share = {path: results[path]['GFLOP'] / step[path] / peak for path in paths[1:]}
         dense_s = results['one_chunk']['DENSE_MS'] / 1000
         dense = results['one_chunk']['DENSE_GFLOP'] / dense_s
@@ -238,7 +254,7 @@ def batch_part(args):
                     f"{step['before'] / step['today']:.2f}x | {step['one_chunk'] / step['today']:.2f}x | "
                     f"{results['today']['GFLOP'] / step['today']:.1f} | {100 * share['today']:.0f} % | "
                     f"{results['today']['MEAN_MS']:.1f} | {results['gc_off']['MEAN_MS']:.1f} | "
-                    f"{results['gc_off']['MEAN_MS'] / results['today']['MEAN_MS']:.2f}x | "
+                    f"{passes('today')} | {passes('gc_off')} | "
                     f"{1000 * step['ort']:.1f} | {num / step['ort']:.0f} | {100 * share['ort']:.0f} % |")
     body = (f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
             f'replicated to N) on that scan, 2 torch threads, shipped small Car weights; median of '
@@ -251,8 +267,9 @@ def batch_part(args):
             f'that path over its time, against the fp32 GEMM rate at 2 threads, {peak:.1f} GFLOP/s. *Dense '
             f'network*: the backbone and neck + head graphs alone within the one-chunk step (their time, '
             f'their flops over it). *GC not frozen*: today with `FREEZE_GC False` (the cyclic collector\'s '
-            f'full passes over every object of the process), the mean step beside today\'s (a full pass '
-            f'falls in a few steps only, which the median leaves out). *ORT graphs*: today with '
+            f'full passes over every object of the process): the mean step beside today\'s (a full pass '
+            f'falls in a few steps only, which the median leaves out), and the full collections within the '
+            f'{args.batch_rounds} timed steps of each, with their total time (`gc.callbacks`). *ORT graphs*: today with '
             f'`TEST.FAST_PATH.DENSE_ENGINE onnxruntime`. '
             f'Goal: 40 % of the GEMM rate at {max(args.objects)} objects. {load_stamp()}.')
     return section(body, ['>objects', '>before ms per step', '>before object-frames / s', '>one chunk ms per step',
@@ -260,7 +277,7 @@ def batch_part(args):
                           '>dense network, of the GEMM rate', '>today ms per step', '>today object-frames / s',
                           '>today vs before', '>today vs one chunk', '>today executed GFLOP/s',
                           '>today, of the GEMM rate', '>today mean ms per step', '>GC not frozen, mean ms per step',
-                          '>GC not frozen / today (means)',
+                          '>full collections, today', '>full collections, GC not frozen',
                           '>ORT graphs ms per step', '>ORT graphs object-frames / s',
                           '>ORT graphs, of the GEMM rate'],
                    rows, SCAN, f', 2 torch threads, {os.environ.get("OMP_WAIT_POLICY", "unset")} wait policy')

@@ -1,11 +1,11 @@
 """A batch of many samples run as a few chunks at once, one Python thread and one torch
 intra-op thread per chunk (``TEST.FAST_PATH.BATCH_THREADS``).
 
-The small models' operations are too small for two intra-op threads to share well: at 32
-objects per scan the dense network runs about 1.7x faster as two half batches on one thread
-each than as one batch on two threads (docs/benchmarks.md, many objects per scan). PyTorch
-releases the GIL inside its operations, and the numba kernels of a chunk (point features,
-pillar max) are compiled ``nogil``, so the chunks overlap but for their Python glue.
+The small models' operations are too small for two intra-op threads to share well: two half
+batches on one thread each run faster than one batch on two threads (docs/benchmarks.md, many
+objects per scan: *today* against *one chunk*). PyTorch releases the GIL inside its
+operations, and the numba kernels of a chunk (crops, pillarization, point features, pillar
+max) are compiled ``nogil``, so the chunks overlap but for their Python glue.
 
 Thread state that PyTorch keeps per thread is set in each worker: one intra-op thread and,
 when the runner flushes denormals, the flush mode (a CPU register of the thread). Setting a

@@ -47,8 +47,9 @@ KEEP_HEAP          True    :func:`pcdet_sot.utils.heap.keep_freed_memory` when a
                            heap, not from fresh pages that fault on first write
 FREEZE_GC          True    ``gc.collect()`` then ``gc.freeze()`` when a runner is built
                            (process-wide): the objects alive then (torch's modules, the model)
-                           leave the cyclic collector's generations, whose full passes over them
-                           took about 200 ms at unforeseen frames (docs/benchmarks.md)
+                           leave the cyclic collector's generations: its full passes over
+                           them, which a step of many objects triggers every few steps, cost
+                           a large part of that step (docs/benchmarks.md, many objects per scan)
 BATCH_THREADS      0       a ``predict`` of many samples as that many chunks at once, each on
                            its own thread with one torch intra-op thread
                            (:mod:`pcdet_sot.inference.batch_threads`; the same results);

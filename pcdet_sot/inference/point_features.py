@@ -20,8 +20,7 @@ point inputs (a subclass with its own ``_branch_inputs``, ``_encoded`` or
 encoding of :class:`~pcdet_sot.models.vfe.pyramid_pillar_vfe.PyramidPillarVFE` laid out level by
 level (:func:`level_major_pyramid`: the same values bit for bit; the layout of
 ``pyramid_encode``, each channel's levels adjacent, costs a gathering copy of the widest tensor
-of the VFE, the slowest step of the VFE at 128 objects), with the column order that the PFN's
-first Linear then takes its weight in.
+of the VFE), with the column order that the PFN's first Linear then takes its weight in.
 
 :func:`pillar_max` is :func:`pcdet_sot.inference.pfn.pfn_points`' max over each pillar's rows
 on CPU tensors (bit-equal to the ``scatter_reduce`` form, which costs several passes).

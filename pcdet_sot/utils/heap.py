@@ -10,8 +10,8 @@ holds its peak memory instead of returning it between calls.
 
 Threads that start later share that one heap (one malloc arena): a thread's own arena grows
 in heaps of at most 64 MiB that glibc unmaps as soon as they are empty, whatever the trim
-threshold, so the chunk threads of ``TEST.FAST_PATH.BATCH_THREADS`` faulted in about 160 MiB
-of fresh pages per 128-object step without it.
+threshold, so without it the chunk threads of ``TEST.FAST_PATH.BATCH_THREADS`` fault in fresh
+pages for their large tensors on every step (tests/test_heap.py shows the unmapping).
 
 The C library reads these settings at run time (``mallopt``); the environment variables
 ``MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=<bytes> MALLOC_ARENA_MAX=1`` set before Python starts do the same.
