@@ -1,4 +1,4 @@
-"""TEST.FAST_PATH.BATCH_THREADS (pcdet_sot.inference.batch_threads) and FREEZE_GC."""
+"""TEST.FAST_PATH.BATCH_THREADS (pcdet_sot.inference.batch_threads)."""
 import os
 import subprocess
 import sys
@@ -139,18 +139,3 @@ def test_predict_in_chunk_threads_keeps_the_order_of_samples_and_cache_entries(s
     for a, b in zip(serial[3], chunked[3]):
         for level_a, level_b in zip(a[1], b[1]):
             torch.testing.assert_close(level_b, level_a, atol=1e-4, rtol=1e-4)
-
-
-FREEZE_PROBE = """
-import gc, sys, torch
-from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
-TorchRunner(torch.nn.Linear(2, 2), FastPathOptions(freeze_gc=sys.argv[1] == 'on'))
-print(gc.get_freeze_count())
-"""
-
-
-def test_a_runner_freezes_the_objects_alive_unless_told_not_to():
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    counts = {mode: int(subprocess.run([sys.executable, '-c', FREEZE_PROBE, mode], capture_output=True, text=True,
-                                       env=env, check=True).stdout) for mode in ('on', 'off')}
-    assert counts['off'] == 0 and counts['on'] > 10000   # torch's modules among them

@@ -24,8 +24,6 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
 import argparse
 import contextlib
 import copy
-import functools
-import gc
 import os
 import random
 import subprocess
@@ -84,13 +82,13 @@ def padded_sparse_vfe(vfe, branch):
 
 
 class BeforeRunner(TorchRunner):
-    """The inference path of commit 1bece5e, for the side-by-side figures (malloc's setting and
-    the collector's freeze are process-wide: this runner leaves them as they are, so in a process
-    with a default runner both paths run with freed memory kept and the old objects frozen)."""
+    """The inference path of commit 1bece5e, for the side-by-side figures (malloc's setting is
+    process-wide: this runner leaves it as it is, so in a process with a default runner both
+    paths run with freed memory kept)."""
 
     def __init__(self, model):
         super().__init__(model, FastPathOptions(stack_branches=False, dense_engine='eager', flush_denormal=False,
-                                                keep_heap=False, freeze_gc=False, batch_threads=1))
+                                                keep_heap=False, batch_threads=1))
 
     def encode_branch(self, branch):
         with conv_spatial_reduction():
@@ -176,17 +174,7 @@ b.batch_child(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]))
 '''
 
 
-def time_full_passes(pauses, start, phase, info):
-    """A ``gc.callbacks`` entry appending the seconds of each full (generation 2) collection."""
-    if info['generation'] == 2:
-        if phase == 'start':
-            start[0] = time.perf_counter()
-        else:
-            pauses.append(time.perf_counter() - start[0])
-
-
-BATCH_PATHS = {'today': {}, 'one_chunk': {'batch_threads': 1}, 'gc_off': {'freeze_gc': False},
-               'ort': {'dense_engine': 'onnxruntime'}}
+BATCH_PATHS = {'today': {}, 'one_chunk': {'batch_threads': 1}, 'ort': {'dense_engine': 'onnxruntime'}}
 
 
 def batch_child(path, num, rounds):
@@ -213,9 +201,8 @@ def batch_child(path, num, rounds):
         dense = sum(sum(v.values()) for k, v in counter.get_flop_counts().items() if k in DENSE_MODULES)
         print('GFLOP', counter.get_total_flops() / 1e9)
         print('DENSE_GFLOP', dense / 1e9)
-    steps, dense_times, full_passes = [], [], []
+    steps, dense_times = [], []
     runner.timer = StageTimer()
-    gc.callbacks.append(functools.partial(time_full_passes, full_passes, [0.0]))
     for _ in range(rounds):
         runner.timer.frame.clear()
         start = time.perf_counter()
@@ -223,9 +210,6 @@ def batch_child(path, num, rounds):
         steps.append(time.perf_counter() - start)
         dense_times.append(runner.timer.frame['backbone_2d'] + runner.timer.frame['neck_head'])
     print('STEP_MS', 1000 * float(np.median(steps)))
-    print('MEAN_MS', 1000 * float(np.mean(steps)))   # the collector's full passes fall in a few steps only
-    print('FULL_PASSES', len(full_passes))
-    print('FULL_PASS_MS', 1000 * sum(full_passes))
     if path == 'one_chunk':
         print('DENSE_MS', 1000 * float(np.median(dense_times)))
 
@@ -236,15 +220,12 @@ def batch_part(args):
     _, boxes, _ = real_scan(cfg)
     peak = gemm_throughput([2])[('float32', 2)]
     rows = []
-    paths = ('before', 'one_chunk', 'today', 'gc_off', 'ort')
+    paths = ('before', 'one_chunk', 'today', 'ort')
     for num in args.objects:
         results = {}
         for path in (paths if num % 2 else paths[::-1]):
             results[path] = run_child(BATCH_CHILD, [path, str(num), str(args.batch_rounds)], f'batch {path} {num}')
         step = {path: results[path]['STEP_MS'] / 1000 for path in paths}
-
-        def passes(path):
-            return f"{results[path]['FULL_PASSES']:.0f} ({results[path]['FULL_PASS_MS']:.0f} ms)"
         share = {path: results[path]['GFLOP'] / step[path] / peak for path in paths[1:]}
         dense_s = results['one_chunk']['DENSE_MS'] / 1000
         dense = results['one_chunk']['DENSE_GFLOP'] / dense_s
@@ -253,8 +234,6 @@ def batch_part(args):
                     f"{100 * dense / peak:.0f} % | {1000 * step['today']:.1f} | {num / step['today']:.0f} | "
                     f"{step['before'] / step['today']:.2f}x | {step['one_chunk'] / step['today']:.2f}x | "
                     f"{results['today']['GFLOP'] / step['today']:.1f} | {100 * share['today']:.0f} % | "
-                    f"{results['today']['MEAN_MS']:.1f} | {results['gc_off']['MEAN_MS']:.1f} | "
-                    f"{passes('today')} | {passes('gc_off')} | "
                     f"{1000 * step['ort']:.1f} | {num / step['ort']:.0f} | {100 * share['ort']:.0f} % |")
     body = (f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
             f'replicated to N) on that scan, 2 torch threads, shipped small Car weights; median of '
@@ -266,19 +245,13 @@ def batch_part(args):
             f'each, from 8 objects). Share of the GEMM rate: `torch.utils.flop_counter` flops of one step of '
             f'that path over its time, against the fp32 GEMM rate at 2 threads, {peak:.1f} GFLOP/s. *Dense '
             f'network*: the backbone and neck + head graphs alone within the one-chunk step (their time, '
-            f'their flops over it). *GC not frozen*: today with `FREEZE_GC False` (the cyclic collector\'s '
-            f'full passes over every object of the process): the mean step beside today\'s (a full pass '
-            f'falls in a few steps only, which the median leaves out), and the full collections within the '
-            f'{args.batch_rounds} timed steps of each, with their total time (`gc.callbacks`). *ORT graphs*: today with '
-            f'`TEST.FAST_PATH.DENSE_ENGINE onnxruntime`. '
+            f'their flops over it). *ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime`. '
             f'Goal: 40 % of the GEMM rate at {max(args.objects)} objects. {load_stamp()}.')
     return section(body, ['>objects', '>before ms per step', '>before object-frames / s', '>one chunk ms per step',
                           '>one chunk object-frames / s', '>one chunk, of the GEMM rate', '>dense network ms',
                           '>dense network, of the GEMM rate', '>today ms per step', '>today object-frames / s',
                           '>today vs before', '>today vs one chunk', '>today executed GFLOP/s',
-                          '>today, of the GEMM rate', '>today mean ms per step', '>GC not frozen, mean ms per step',
-                          '>full collections, today', '>full collections, GC not frozen',
-                          '>ORT graphs ms per step', '>ORT graphs object-frames / s',
+                          '>today, of the GEMM rate', '>ORT graphs ms per step', '>ORT graphs object-frames / s',
                           '>ORT graphs, of the GEMM rate'],
                    rows, SCAN, f', 2 torch threads, {os.environ.get("OMP_WAIT_POLICY", "unset")} wait policy')
 
@@ -314,17 +287,13 @@ def spells_part(args):
     torch.set_num_threads(1)
     tracklets = synthetic_tracklets(args.tracklets, ROOT_DIR / 'data' / 'synthetic_kitti')
     results = {}
-    for position, (label, cfg_file, ckpt) in enumerate(spell_checkpoints(args.short_epoch)):
+    for label, cfg_file, ckpt in spell_checkpoints(args.short_epoch):
         cfg = cfg_from_yaml_file(cfg_file)
         torch.manual_seed(0)
         model = bench_train.short_trained_model(cfg, args.short_epoch) if ckpt == SHORT_TRAINING else \
             build_model(cfg, ckpt, torch.device('cpu'))
-        # (flush denormals, freeze the collector's objects); the shipped checkpoint also with the
-        # collector as it was before FREEZE_GC, first, while nothing is frozen yet
-        for flush, freeze in ([(True, False)] if position == 0 else []) + [(False, True), (True, True)]:
-            if not freeze:
-                gc.unfreeze()
-            runner = AfterRunner(model, FastPathOptions(flush_denormal=flush, freeze_gc=freeze))
+        for flush in (False, True):
+            runner = AfterRunner(model, FastPathOptions(flush_denormal=flush))
             runner.graphs.prepare((1,))   # as build_tracker does: no graph is built while tracking
             times = []
             for scans, box in tracklets:
@@ -334,20 +303,18 @@ def spells_part(args):
                     start = time.perf_counter()
                     tracker.track(scan)
                     times.append(time.perf_counter() - start)
-            results[label, flush, freeze] = 1000 * np.asarray(times)
-    base = np.median(results[spell_checkpoints()[0][0], True, True])
+            results[label, flush] = 1000 * np.asarray(times)
+    base = np.median(results[spell_checkpoints()[0][0], True])
     rows = []
-    for (label, flush, freeze), ms in results.items():
+    for (label, flush), ms in results.items():
         slow = int((ms > 1.5 * base).sum())
-        rows.append(f"| {label} | {'on' if flush else 'off'} | {'on' if freeze else 'off'} | {np.median(ms):.1f} | "
-                    f"{np.percentile(ms, 99):.1f} | {ms.max():.1f} | {np.median(ms) / base:.2f}x | {slow} of {len(ms)} |")
+        rows.append(f"| {label} | {'on' if flush else 'off'} | {np.median(ms):.1f} | {np.percentile(ms, 99):.1f} | "
+                    f"{ms.max():.1f} | {np.median(ms) / base:.2f}x | {slow} of {len(ms)} |")
     body = (f'Every frame of the {len(tracklets)} longest Car tracklets of the synthetic test split (generator '
             f'data made by the tool when absent), 1 torch thread, each checkpoint with '
-            f'`TEST.FAST_PATH.FLUSH_DENORMAL` off and on (`FREEZE_GC` on), the shipped one also with '
-            f'`FREEZE_GC` off (the cyclic collector over every object of the process, as before). *Slow '
-            f'frames*: over 1.5x the median of the shipped checkpoint with both on ({base:.1f} ms). '
-            f'{load_stamp()}.')
-    return section(body, ['checkpoint', 'flush denormals', 'freeze gc', '>median ms', '>p99 ms', '>max ms',
+            f'`TEST.FAST_PATH.FLUSH_DENORMAL` off and on. *Slow frames*: over 1.5x the median of the shipped '
+            f'checkpoint with flushing on ({base:.1f} ms). {load_stamp()}.')
+    return section(body, ['checkpoint', 'flush denormals', '>median ms', '>p99 ms', '>max ms',
                                    '>median / shipped', '>slow frames'], rows,
                    'synthetic KITTI-format test split (data/synthetic_kitti)', f', {thread_settings()}')
 

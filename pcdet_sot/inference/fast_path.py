@@ -45,11 +45,6 @@ FLUSH_DENORMAL     True    ``torch.set_flush_denormal(True)`` when a CPU runner 
 KEEP_HEAP          True    :func:`pcdet_sot.utils.heap.keep_freed_memory` when a CPU runner is
                            built (process-wide, glibc only): large tensors come from malloc's
                            heap, not from fresh pages that fault on first write
-FREEZE_GC          True    ``gc.collect()`` then ``gc.freeze()`` when a runner is built
-                           (process-wide): the objects alive then (torch's modules, the model)
-                           leave the cyclic collector's generations: its full passes over
-                           them, which a step of many objects triggers every few steps, cost
-                           a large part of that step (docs/benchmarks.md, many objects per scan)
 BATCH_THREADS      0       a ``predict`` of many samples as that many chunks at once, each on
                            its own thread with one torch intra-op thread
                            (:mod:`pcdet_sot.inference.batch_threads`; the same results);
@@ -78,7 +73,6 @@ class FastPathOptions:
     dense_engine: str = 'torchscript'
     flush_denormal: bool = True
     keep_heap: bool = True
-    freeze_gc: bool = True
     batch_threads: int = 0
 
     def __post_init__(self):
@@ -114,7 +108,7 @@ class FastPathOptions:
         """Every step off: the model's own modules under ``torch.no_grad``."""
         return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False,
                    stack_branches=False, dense_engine='eager', flush_denormal=False, keep_heap=False,
-                   freeze_gc=False, batch_threads=1)
+                   batch_threads=1)
 
 
 RAW_KEYS = {'DENSE_ENGINE': str, 'BATCH_THREADS': int}   # TEST.FAST_PATH keys neither bool nor module lists

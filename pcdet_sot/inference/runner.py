@@ -8,7 +8,6 @@ so the ONNX Runtime runner (:mod:`pcdet_sot.inference.onnx_runner`) can stand in
 """
 import contextlib
 import functools
-import gc
 import threading
 
 import numpy as np
@@ -139,9 +138,6 @@ class TorchRunner:
             torch.set_flush_denormal(True)
         if self.options.keep_heap and self.device.type == 'cpu':
             keep_freed_memory()
-        if self.options.freeze_gc:
-            gc.collect()
-            gc.freeze()
         threads = self.options.batch_threads or (torch.get_num_threads() if self.device.type == 'cpu' else 1)
         self.batch_threads = BatchThreads(threads, self.options.flush_denormal) if threads > 1 else None
         self._local = threading.local()
