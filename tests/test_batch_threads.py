@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parent.parent
 def test_chunks_cover_the_batch_in_order_and_are_never_too_small():
     assert chunk_bounds(128, 2) == [(0, 64), (64, 128)]
     assert chunk_bounds(2 * MIN_CHUNK - 1, 2) == [(0, 2 * MIN_CHUNK - 1)]   # two chunks would be too small
-    assert chunk_bounds(3, 4) == [(0, 3)]
+    assert chunk_bounds(1, 4) == [(0, 1)]
     for num in (8, 9, 13, 31, 100):
         for threads in (2, 3, 8):
             bounds = chunk_bounds(num, threads)

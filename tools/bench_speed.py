@@ -11,7 +11,7 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
   TorchScript graphs), the VFE's point features on every padded slot, the spatial reduction
   as a convolution, denormals not flushed) against today's default, interleaved in one process (one frame each per round,
   in a random order), median ms per frame end to end, and the largest box difference.
-* **batch**: ``track_batch`` over 1, 8, 32 and 128 objects of the real scan (its labelled
+* **batch**: ``track_batch`` over 1, 2, 8, 32 and 128 objects of the real scan (its labelled
   objects, replicated), 2 threads: object-frames per second and the executed GFLOP/s as a
   share of this machine's fp32 GEMM rate (tools/gemm_peak.py) at the same thread count;
   today's default (``BATCH_THREADS``: chunks on 2 threads) beside one chunk on 2 intra-op threads.
@@ -242,7 +242,7 @@ def batch_part(args):
             f'malloc\'s default settings). *One chunk*: today\'s fast path with `BATCH_THREADS 1` (one network '
             f'call on 2 intra-op threads). *Today*: the default `TEST.FAST_PATH` (`BATCH_THREADS` 0: the trackers '
             f'in 2 chunks that crop, run the network and update at once, one thread and one intra-op thread '
-            f'each, from 8 objects). Share of the GEMM rate: `torch.utils.flop_counter` flops of one step of '
+            f'each, from 2 objects). Share of the GEMM rate: `torch.utils.flop_counter` flops of one step of '
             f'that path over its time, against the fp32 GEMM rate at 2 threads, {peak:.1f} GFLOP/s. *Dense '
             f'network*: the backbone and neck + head graphs alone within the one-chunk step (their time, '
             f'their flops over it). *ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime`. '
@@ -416,7 +416,7 @@ def main(argv=None):
     parser.add_argument('--parts', nargs='+', choices=PARTS, default=list(PARTS))
     parser.add_argument('--frames', type=int, default=40, help='timed rounds of the frame part')
     parser.add_argument('--warmup', type=int, default=5)
-    parser.add_argument('--objects', type=int, nargs='+', default=[1, 8, 32, 128])
+    parser.add_argument('--objects', type=int, nargs='+', default=[1, 2, 8, 32, 128])
     parser.add_argument('--batch_rounds', type=int, default=10)
     parser.add_argument('--tracklets', type=int, default=6, help='synthetic Car tracklets of the spells part')
     parser.add_argument('--short_epoch', type=int, default=200,

@@ -18,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor, wait
 import numpy as np
 import torch
 
-MIN_CHUNK = 4   # samples per chunk at least: below it one call on the caller's threads is faster
+MIN_CHUNK = 1   # samples per chunk at least: two objects already gain (docs/benchmarks.md, many objects)
 
 
 def chunk_bounds(num, threads):
