@@ -218,13 +218,15 @@ def batch_part(args):
     torch.set_num_threads(2)
     cfg = cfg_from_yaml_file(CAR_CFG)
     _, boxes, _ = real_scan(cfg)
-    peak = gemm_throughput([2])[('float32', 2)]
-    rows = []
+    before_rate = gemm_throughput([2])[('float32', 2)]
     paths = ('before', 'one_chunk', 'today', 'ort')
+    measured = {}
     for num in args.objects:
-        results = {}
-        for path in (paths if num % 2 else paths[::-1]):
-            results[path] = run_child(BATCH_CHILD, [path, str(num), str(args.batch_rounds)], f'batch {path} {num}')
+        measured[num] = {path: run_child(BATCH_CHILD, [path, str(num), str(args.batch_rounds)], f'batch {path} {num}')
+                         for path in (paths if num % 2 else paths[::-1])}
+    peak = max(before_rate, gemm_throughput([2])[('float32', 2)])   # the better of before and after, as bench_tracker
+    rows = []
+    for num, results in measured.items():
         step = {path: results[path]['STEP_MS'] / 1000 for path in paths}
         share = {path: results[path]['GFLOP'] / step[path] / peak for path in paths[1:]}
         dense_s = results['one_chunk']['DENSE_MS'] / 1000
@@ -243,7 +245,8 @@ def batch_part(args):
             f'call on 2 intra-op threads). *Today*: the default `TEST.FAST_PATH` (`BATCH_THREADS` 0: the trackers '
             f'in 2 chunks that crop, run the network and update at once, one thread and one intra-op thread '
             f'each, from 2 objects). Share of the GEMM rate: `torch.utils.flop_counter` flops of one step of '
-            f'that path over its time, against the fp32 GEMM rate at 2 threads, {peak:.1f} GFLOP/s. *Dense '
+            f'that path over its time, against the fp32 GEMM rate at 2 threads, {peak:.1f} GFLOP/s (the better '
+            f'of its measurements before and after the paths, as tools/bench_tracker.py). *Dense '
             f'network*: the backbone and neck + head graphs alone within the one-chunk step (their time, '
             f'their flops over it). *ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime`. '
             f'Goal: 40 % of the GEMM rate at {max(args.objects)} objects. {load_stamp()}.')
