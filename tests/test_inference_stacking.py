@@ -62,7 +62,9 @@ def test_stacked_branches_give_the_unstacked_boxes_in_one_backbone_call(small_ca
     results = {}
     try:
         for stack in (True, False):
-            runner = TorchRunner(model, FastPathOptions(stack_branches=stack, cache_template=False, dense_engine='eager'))
+            # one network call per step (BATCH_THREADS 1), whose backbone calls are counted
+            runner = TorchRunner(model, FastPathOptions(stack_branches=stack, cache_template=False, dense_engine='eager',
+                                                        batch_threads=1))
             trackers = [OnlineTracker(model, processor, runner=runner) for _ in range(num)]
             for t in trackers:
                 t.init(scan, box)
@@ -125,7 +127,7 @@ def test_torchscript_graphs_agree_with_the_eager_modules_and_are_traced_once_per
 
     model, processor = small_car_network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 3)
-    runner = TorchRunner(model, FastPathOptions())
+    runner = TorchRunner(model, FastPathOptions(batch_threads=1))   # one graph per batch size, not per chunk
     eager = TorchRunner(model, FastPathOptions(dense_engine='eager'))
     assert eager.graphs is None and runner.graphs.backbone_applies and runner.graphs.pair_applies
     for batch in ([samples[0]], [samples[1]], samples):
@@ -260,8 +262,8 @@ def test_the_runner_uses_the_numba_point_features_on_the_cpu(small_car_network, 
     calls = []
     real = point_features._raw_features
     monkeypatch.setattr(point_features, '_raw_features', lambda *a: calls.append(1) or real(*a))
-    runner = TorchRunner(model, FastPathOptions(dense_engine='eager'))
-    tensor_rows = TorchRunner(model, FastPathOptions(dense_engine='eager'))
+    runner = TorchRunner(model, FastPathOptions(dense_engine='eager', batch_threads=1))   # one call: one pass
+    tensor_rows = TorchRunner(model, FastPathOptions(dense_engine='eager', batch_threads=1))
     tensor_rows._vfe_step = sparse_vfe_forward   # the tensor rows of vfe.valid_point_features
     assert runner.uses_point_kernel
     fast = runner.predict(samples)

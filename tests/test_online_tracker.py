@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
 from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES, OnlineTracker, track_batch
 from stand_in_net import SIZE, CentroidNet, car_box, car_scan, toy_processor
 
@@ -91,7 +92,8 @@ def test_track_batch_equals_one_by_one(processor):
     starts = [np.array([0.0, 0.0, -0.8]), np.array([30.0, -4.0, -0.8]), np.array([-8.0, 12.0, -0.8])]
     nets = [CentroidNet(), CentroidNet()]
     single = [OnlineTracker(nets[0], processor) for _ in starts]
-    batched = [OnlineTracker(nets[1], processor) for _ in starts]
+    one_call = TorchRunner(nets[1], FastPathOptions(batch_threads=1))   # the calls are counted: no chunks
+    batched = [OnlineTracker(nets[1], processor, runner=one_call) for _ in starts]
     scan0 = np.concatenate([car_scan(s, seed=i) for i, s in enumerate(starts)])
     for t_single, t_batched, s in zip(single, batched, starts):
         t_single.init(scan0, car_box(s))

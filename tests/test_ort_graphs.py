@@ -1,4 +1,6 @@
 """The ONNX Runtime engine of the dense graphs (``TEST.FAST_PATH.DENSE_ENGINE: onnxruntime``, issue 18)."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -22,7 +24,7 @@ ORT = FastPathOptions(dense_engine='onnxruntime')
 def test_ort_graphs_agree_with_the_eager_modules_at_every_batch_size(small_car_network):
     model, processor = small_car_network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 5)
-    runner = TorchRunner(model, ORT)
+    runner = TorchRunner(model, replace(ORT, batch_threads=1))   # graphs counted per batch, not per chunk
     eager = TorchRunner(model, FastPathOptions(dense_engine='eager'))
     assert type(runner.graphs).__name__ == 'OrtDenseGraphs'
     built = []
