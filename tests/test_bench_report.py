@@ -136,7 +136,11 @@ def test_bench_tracker_measure_runs_end_to_end_on_small_configs(kitti_root, monk
                             '--threads', '1', '--frames', '1', '--warmup', '0', '--variants', 'reference', 'fast',
                             '--parity_pairs', '1', '--profile', '1'])
     device = torch.device('cpu')
-    measured = tool.measure(args, device, list(args.variants))
+    threads = torch.get_num_threads()
+    try:
+        measured = tool.measure(args, device, list(args.variants))
+    finally:
+        torch.set_num_threads(threads)   # the tool sets its block's count; later tests keep the default
     entries = measured['blocks'][1]['entries']
     assert [(tool.short(e.config), e.variant) for e in entries] == [
         ('pillartrack_small_car', 'reference'), ('pillartrack_small_car', 'fast'),
