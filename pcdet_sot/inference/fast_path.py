@@ -45,8 +45,9 @@ FLUSH_DENORMAL     True    ``torch.set_flush_denormal(True)`` when a CPU runner 
 KEEP_HEAP          True    :func:`pcdet_sot.utils.heap.keep_freed_memory` when a CPU runner is
                            built (process-wide, glibc only): large tensors come from malloc's
                            heap, not from fresh pages that fault on first write
-BATCH_THREADS      0       a ``predict`` of many samples as that many chunks at once, each on
-                           its own thread with one torch intra-op thread
+BATCH_THREADS      0       a ``predict`` or ``track_batch`` of 2 or more samples split into at
+                           most that many chunks run at once, each on its own thread with one
+                           torch intra-op thread
                            (:mod:`pcdet_sot.inference.batch_threads`; the same results);
                            0: torch's thread count when the runner is built, on the CPU
                            (1 elsewhere); 1: off

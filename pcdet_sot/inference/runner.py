@@ -134,18 +134,20 @@ class TorchRunner:
         self.stacks_branches = self.options.stack_branches and self.stepwise
         graphs = self.options.dense_engine != 'eager' and self.stepwise and not (self.options.bf16 or self.options.int8)
         self.graphs = dense_graphs(self.options.dense_engine, self.model, self.device) if graphs else None
-        if self.options.flush_denormal and self.device.type == 'cpu':
+        flush = self.options.flush_denormal and self.device.type == 'cpu'
+        if flush:
             torch.set_flush_denormal(True)
         if self.options.keep_heap and self.device.type == 'cpu':
             keep_freed_memory()
         threads = self.options.batch_threads or (torch.get_num_threads() if self.device.type == 'cpu' else 1)
-        self.batch_threads = BatchThreads(threads, self.options.flush_denormal) if threads > 1 else None
+        self.batch_threads = BatchThreads(threads, flush) if threads > 1 else None
         self._local = threading.local()
 
     @property
     def timer(self):
-        """The stage timer of the calling thread (None: untimed); the chunk threads of
-        BATCH_THREADS run untimed, the caller's timer sees them as one ``batch_threads`` stage."""
+        """The stage timer of the calling thread (None: untimed). The chunk threads of
+        BATCH_THREADS run untimed: a chunked :meth:`predict` is one ``batch_threads`` stage of the
+        caller's timer, and ``track_batch``'s chunks are not timed."""
         return getattr(self._local, 'timer', None)
 
     @timer.setter

@@ -238,7 +238,7 @@ class OnlineTracker:
 
 
 def track_batch(trackers, points_list):
-    """Advance every tracker by one scan, all in one network call; returns their boxes.
+    """Advance every tracker by one scan, one network call per chunk of trackers; returns their boxes.
 
     All trackers must share one network (and runner settings) and processor. A scan that
     :data:`INDEX_MIN_TRACKERS` or more of them share is indexed once
