@@ -8,7 +8,7 @@ from easydict import EasyDict
 
 from pcdet_sot.inference.parity import jittered_samples
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, sparse_vfe_forward, stack_branch_dicts
-from pcdet_sot.models.backbones_2d.pvt_v2 import patch_conv
+from pcdet_sot.models.model_utils.conv_tokens import patch_conv
 from pcdet_sot.models.model_utils.dummy_inputs import random_branch
 from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
@@ -33,13 +33,52 @@ def test_valid_point_features_are_the_valid_rows_of_point_features(cls, extra):
     torch.testing.assert_close(rows, features[mask], atol=1e-5, rtol=1e-5)
 
 
-@pytest.mark.parametrize('ch, out, k, side', [(32, 32, 8, 8), (16, 24, 2, 6), (8, 8, 4, 8)])
-def test_patch_conv_is_the_strided_conv(ch, out, k, side):
+@pytest.mark.parametrize('ch, out, k, side', [(32, 32, 8, 8), (16, 24, 2, 6), (8, 8, 4, 8), (12, 20, 1, 5)])
+@pytest.mark.parametrize('channels_last', [False, True])
+def test_patch_conv_is_the_strided_conv(ch, out, k, side, channels_last):
     torch.manual_seed(0)
     conv = nn.Conv2d(ch, out, k, k)
     fmap = torch.randn(3, ch, side, side)
+    if channels_last:   # the layout of tokens seen as a map
+        fmap = fmap.contiguous(memory_format=torch.channels_last)
     expected = conv(fmap).flatten(2).transpose(1, 2)
     torch.testing.assert_close(patch_conv(fmap, conv), expected, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize('conv', [nn.Conv2d(4, 4, 3, 1, padding=1), nn.Conv2d(4, 4, 2, 1), nn.Conv2d(4, 4, (1, 2), (1, 2)),
+                                  nn.Conv2d(4, 4, 1, groups=2)])
+def test_patch_conv_refuses_a_conv_whose_kernel_does_not_tile_the_map(conv):
+    with pytest.raises(ValueError, match='square kernel = stride'):
+        patch_conv(torch.zeros(1, 4, 4, 4), conv)
+
+
+def test_the_graphs_hold_the_conv_weights_channels_last_and_copy_none_per_call(small_car_network):
+    from pcdet_sot.inference.graphs import DenseGraphs, channels_last_convs
+
+    model, _ = small_car_network
+    backbone = model.backbone_2d
+    convs = [m for m in backbone.modules() if isinstance(m, nn.Conv2d)]
+    copy = channels_last_convs(backbone)
+    copied = [m for m in copy.modules() if isinstance(m, nn.Conv2d)]
+    assert all(c.weight.is_contiguous(memory_format=torch.channels_last) and torch.equal(c.weight, m.weight)
+               for c, m in zip(copied, convs))
+    assert all(m.weight.is_contiguous() for m in convs)   # the model's own weights as they were
+    norm, norm_copy = backbone.norms[0], copy.norms[0]
+    assert norm_copy is not norm and norm_copy.weight is norm.weight   # every other tensor shared
+    # the scatter's maps are channels-last: a graph with weights in the other layout copied each one per call
+    x = torch.randn(2, model.map_to_bev.num_bev_features, model.map_to_bev.ny, model.map_to_bev.nx)
+    x = x.contiguous(memory_format=torch.channels_last)
+    graphs = DenseGraphs(model, 'cpu')
+    with torch.inference_mode():
+        feats = graphs.backbone(backbone, {'spatial_features': x})['multi_scale_features']
+        expected = backbone({'spatial_features': x})['multi_scale_features']
+        with torch.profiler.profile(record_shapes=True) as prof:
+            graphs.backbone(backbone, {'spatial_features': x})
+    for got, want in zip(feats, expected):
+        torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+    weight_shapes = [list(m.weight.shape) for m in convs if m.groups == 1]
+    copies = [e for e in prof.events() if e.name == 'aten::copy_' and e.input_shapes and e.input_shapes[0] in weight_shapes]
+    assert not copies, copies
 
 
 def test_stack_branch_dicts_numbers_the_samples_on():

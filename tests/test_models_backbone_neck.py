@@ -26,6 +26,31 @@ def test_heads_are_merged_head_major_per_token():
     torch.testing.assert_close(out, mha(q, k, v, need_weights=False)[0], rtol=1e-5, atol=1e-5)
 
 
+
+def test_one_key_gives_its_value_to_every_query_without_the_kernel(monkeypatch):
+    from pcdet_sot.models.model_utils import transformer
+
+    calls = []
+    kernel = transformer.F.scaled_dot_product_attention
+    monkeypatch.setattr(transformer.F, 'scaled_dot_product_attention', lambda *a, **kw: calls.append(1) or kernel(*a, **kw))
+    torch.manual_seed(0)
+    q, k, v = torch.randn(2, 5, 12), torch.randn(2, 1, 12), torch.randn(2, 1, 8)
+    reference = kernel(q.reshape(2, 5, 4, 3).transpose(1, 2), k.reshape(2, 1, 4, 3).transpose(1, 2),
+                       v.reshape(2, 1, 4, 2).transpose(1, 2)).transpose(1, 2).reshape(2, 5, 8)
+    with torch.no_grad():
+        out = multi_head_attention(q, k, v, 4)
+    assert calls == [] and torch.equal(out, reference) and torch.equal(out, v.expand(2, 5, 8))
+    # where q and k need gradients the kernel runs, so they get (zero) gradients rather than none
+    q.requires_grad_(True)
+    k.requires_grad_(True)
+    out = multi_head_attention(q, k, v, 4)
+    assert calls == [1]
+    grad_q, grad_k = torch.autograd.grad(out.sum(), (q, k))
+    assert torch.count_nonzero(grad_q) == 0 and torch.count_nonzero(grad_k) == 0
+    with torch.no_grad():
+        multi_head_attention(q, k, v, 4, dropout_p=0.5)
+    assert calls == [1, 1]   # attention dropout drops the one weight at times: the kernel, not the shortcut
+
 def pvt_cfg(**kw):
     cfg = dict(NAME='PVTv2Siamese', DEPTHS=[2, 1, 1, 1], EMBED_DIMS=[16, 32, 40, 64], NUM_HEADS=[1, 2, 5, 8],
                MLP_RATIOS=[2, 2, 2, 2], SR_RATIOS=[8, 4, 2, 1], DROP_PATH_RATE=0.1)

@@ -31,6 +31,7 @@ def test_empty_first_and_last_sample():
     coords = [[1, 0, 0, 0], [1, 0, 4, 5], [1, 0, 2, 3], [2, 0, 1, 1]]
     out = scatter(feats, coords, batch_size=4)  # sample 0 and the last (3) empty
     assert out.shape == (4, 2, NY, NX)
+    assert out.is_contiguous(memory_format=torch.channels_last)   # the canvas itself, not a copy
     assert torch.count_nonzero(out[0]) == 0 and torch.count_nonzero(out[3]) == 0
     expect = torch.zeros(4, 2, NY, NX)
     for f, (b, _, y, x) in zip(feats, coords):

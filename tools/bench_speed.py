@@ -84,7 +84,9 @@ def padded_sparse_vfe(vfe, branch):
 class BeforeRunner(TorchRunner):
     """The inference path of commit 1bece5e, for the side-by-side figures (malloc's setting is
     process-wide: this runner leaves it as it is, so in a process with a default runner both
-    paths run with freed memory kept)."""
+    paths run with freed memory kept). It runs that commit's steps on today's modules, whose
+    own code has moved on since: the scatter's channels-last map, the neck's and the head's 1x1
+    convs as matrix products, attention over a single key without the kernel."""
 
     def __init__(self, model):
         super().__init__(model, FastPathOptions(stack_branches=False, dense_engine='eager', flush_denormal=False,

@@ -22,6 +22,8 @@ different batch sizes traces again rather than holding a copy of the weights per
 The graphs do not run inside a ``TorchDispatchMode`` such as ``FlopCounterMode``: count the
 operations with ``DENSE_ENGINE: eager`` (tools/bench_tracker.py ``eager_modules``).
 """
+import copy
+import itertools
 import threading
 import warnings
 from collections import OrderedDict
@@ -59,6 +61,22 @@ class _NeckHead(nn.Module):
         fused = self.neck({'template': {'multi_scale_features': list(template_feats)},
                            'search': {'multi_scale_features': list(search_feats)}})['fused_features']
         return self.head.forward_network(fused)
+
+
+def channels_last_convs(module):
+    """A copy of ``module`` that shares every parameter and buffer but the ``nn.Conv2d`` weights,
+    which it holds in channels-last memory (same values). The maps between tokens and convs are
+    channels-last views ((B, N, C) tokens as (B, C, H, W)); a conv whose weight is laid out
+    otherwise converts the weight on every call (oneDNN), and a frozen graph keeps that per-call
+    copy. ``module`` itself is left as it is."""
+    conv_weights = {id(m.weight) for m in module.modules() if isinstance(m, nn.Conv2d)}
+    shared = {id(t): t for t in itertools.chain(module.parameters(), module.buffers()) if id(t) not in conv_weights}
+    clone = copy.deepcopy(module, shared)
+    for conv in clone.modules():
+        if isinstance(conv, nn.Conv2d):
+            conv.weight = nn.Parameter(conv.weight.detach().contiguous(memory_format=torch.channels_last),
+                                       requires_grad=False)
+    return clone
 
 
 def _shapes(example, batch=True):
@@ -103,7 +121,7 @@ class DenseGraphs:
         with warnings.catch_warnings():
             warnings.simplefilter('ignore', torch.jit.TracerWarning)
             warnings.simplefilter('ignore', DeprecationWarning)   # torch 2.13 points to torch.compile: see the module docstring
-            return torch.jit.freeze(torch.jit.trace(wrapper.eval(), example, check_trace=False))
+            return torch.jit.freeze(torch.jit.trace(channels_last_convs(wrapper).eval(), example, check_trace=False))
 
     def graph_key(self, name, example):
         """Inputs with equal keys run the same graph: here, those of equal shapes."""

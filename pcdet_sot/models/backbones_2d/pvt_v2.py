@@ -10,6 +10,7 @@ import math
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..model_utils.conv_tokens import patch_conv
 from ..model_utils.transformer import DropPath, multi_head_attention
 
 _LIST_KEYS = ('DEPTHS', 'EMBED_DIMS', 'NUM_HEADS', 'MLP_RATIOS', 'SR_RATIOS', 'PATCH_SIZE', 'PATCH_STRIDE')
@@ -61,16 +62,6 @@ class SRAttention(nn.Module):
         k, v = self.kv(src).chunk(2, dim=-1)
         out = multi_head_attention(q, k, v, self.num_heads, self.attn_drop if self.training else 0.0)
         return self.proj_drop(self.proj(out))
-
-
-def patch_conv(fmap, conv):
-    """``conv`` (kernel = stride, no padding) on ``fmap`` (B, C, H, W) as one matrix product over
-    the non-overlapping patches -> tokens (B, H'W', C_out): the conv's result up to float rounding,
-    without the per-call cost of a convolution primitive on small maps (docs/benchmarks.md)."""
-    bsz, ch, height, width = fmap.shape
-    k = conv.kernel_size[0]
-    patches = fmap.reshape(bsz, ch, height // k, k, width // k, k).permute(0, 2, 4, 1, 3, 5)
-    return F.linear(patches.reshape(bsz, (height // k) * (width // k), ch * k * k), conv.weight.flatten(1), conv.bias)
 
 
 class DWConvMlp(nn.Module):

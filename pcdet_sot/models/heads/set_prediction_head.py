@@ -31,6 +31,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..model_utils.conv_tokens import patch_conv
 from ..model_utils.transformer import CrossAttentionBlock, SelfAttentionBlock, grid_sine_embedding, sine_embedding
 from .set_matching import HungarianMatcher, SetLoss, box_to_target, cells_in_footprint
 
@@ -153,10 +154,10 @@ class SetPredictionHead(nn.Module):
         size = level1.shape[-2:]
         maps = [level1] + [F.interpolate(f, size=size, mode='bilinear', align_corners=False)
                            for f in fused_features[1:]]
-        x = self.input_proj(torch.cat(maps, dim=1))
-        bsz, dim, height, width = x.shape
-        tokens = x.flatten(2).transpose(1, 2)
-        pos = grid_sine_embedding(height, width, dim, x.device, x.dtype)[None]
+        height, width = size
+        tokens = patch_conv(torch.cat(maps, dim=1), self.input_proj)   # the 1x1 conv, as (B, HW, dim) tokens
+        dim, dtype = tokens.shape[-1], tokens.dtype   # the dtype the network computes in (bf16 under autocast)
+        pos = grid_sine_embedding(height, width, dim, tokens.device, dtype)[None]
         for blk in self.encoder:
             tokens = blk(tokens, pos)
         memory = self.enc_norm(tokens)
@@ -172,8 +173,8 @@ class SetPredictionHead(nn.Module):
         proposals = torch.gather(enc_coords, 1, index[..., None].expand(-1, -1, 5)).detach()
         feats = torch.gather(memory, 1, index[..., None].expand(-1, -1, dim)).detach()
         norm = self.normalize_coords(proposals)
-        query = self.query_content(torch.cat([sine_embedding(norm, self.sine_feats).to(x.dtype), feats], dim=-1))
-        query_pos = self.query_pos(sine_embedding(norm[..., :3], self.sine_feats).to(x.dtype))
+        query = self.query_content(torch.cat([sine_embedding(norm, self.sine_feats).to(dtype), feats], dim=-1))
+        query_pos = self.query_pos(sine_embedding(norm[..., :3], self.sine_feats).to(dtype))
         for blk in self.decoder:
             query = blk(query, memory, query_pos, pos)
         query = self.dec_norm(query)

@@ -37,5 +37,5 @@ class PointPillarScatter(nn.Module):
         cells = self.ny * self.nx
         flat = features.new_zeros(batch_size * cells, self.num_bev_features)
         flat[coords[:, 0] * cells + coords[:, 2] * self.nx + coords[:, 3]] = features
-        batch_dict['spatial_features'] = flat.view(batch_size, self.ny, self.nx, -1).permute(0, 3, 1, 2).contiguous()
+        batch_dict['spatial_features'] = flat.view(batch_size, self.ny, self.nx, -1).permute(0, 3, 1, 2)
         return batch_dict

@@ -24,6 +24,11 @@ def multi_head_attention(q, k, v, num_heads, dropout_p=0.0):
     n_k, dim_v = k.shape[1], v.shape[2]
     if dim % num_heads or dim_v % num_heads:
         raise ValueError(f"channels {dim}/{dim_v} are not divisible by {num_heads} heads")
+    if n_k == 1 and dropout_p == 0.0 and not (q.requires_grad or k.requires_grad):
+        # softmax over a single key is exactly 1, so every query gets that key's value: the
+        # kernel's values without the kernel (the 1 x 1 maps of the small configs). Not where q or
+        # k need gradients: they would get none rather than zeros (DDP, weight decay)
+        return v.expand(bsz, n_q, dim_v)
     q = q.reshape(bsz, n_q, num_heads, dim // num_heads).transpose(1, 2)
     k = k.reshape(bsz, n_k, num_heads, dim // num_heads).transpose(1, 2)
     v = v.reshape(bsz, n_k, num_heads, dim_v // num_heads).transpose(1, 2)

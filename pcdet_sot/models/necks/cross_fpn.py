@@ -2,6 +2,7 @@
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..model_utils.conv_tokens import patch_conv
 from ..model_utils.transformer import CrossAttentionBlock, grid_sine_embedding
 
 
@@ -34,10 +35,10 @@ class CrossFPN(nn.Module):
         self.num_levels = len(input_channels)
         self.feature_strides = list(feature_strides) if feature_strides is not None else None
 
-    def _pos(self, fmap):
+    def _pos(self, tokens, height, width):
         if not self.use_pos_embed:
             return None
-        return grid_sine_embedding(fmap.shape[2], fmap.shape[3], fmap.shape[1], fmap.device, fmap.dtype)[None]
+        return grid_sine_embedding(height, width, self.num_channels, tokens.device, tokens.dtype)[None]
 
     def forward(self, batch_dict):
         t_feats = batch_dict['template']['multi_scale_features']
@@ -47,11 +48,10 @@ class CrossFPN(nn.Module):
                              f"{len(s_feats)} search maps")
         fused = []
         for lateral, block, t_map, s_map in zip(self.lateral_convs, self.cross_blocks, t_feats, s_feats):
-            t_map, s_map = lateral(t_map), lateral(s_map)
-            bsz, dim, height, width = s_map.shape
-            out = block(s_map.flatten(2).transpose(1, 2), t_map.flatten(2).transpose(1, 2),
-                        self._pos(s_map), self._pos(t_map))
-            fused.append(out.transpose(1, 2).reshape(bsz, dim, height, width))
+            bsz, _, height, width = s_map.shape
+            s_tokens, t_tokens = patch_conv(s_map, lateral), patch_conv(t_map, lateral)   # the 1x1 conv, as tokens
+            out = block(s_tokens, t_tokens, self._pos(s_tokens, height, width), self._pos(t_tokens, *t_map.shape[2:]))
+            fused.append(out.transpose(1, 2).reshape(bsz, self.num_channels, height, width))
         for i in range(self.num_levels - 2, -1, -1):
             fused[i] = fused[i] + F.interpolate(fused[i + 1], size=fused[i].shape[-2:], mode='nearest')
         batch_dict['fused_features'] = [conv(f) for conv, f in zip(self.output_convs, fused)]

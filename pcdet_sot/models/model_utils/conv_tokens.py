@@ -1,0 +1,16 @@
+"""Convolutions whose kernel tiles the map, run as matrix products that give tokens."""
+import torch.nn.functional as F
+
+
+def patch_conv(fmap, conv):
+    """``conv`` (kernel = stride, no padding; a 1 x 1 conv among them) on ``fmap`` (B, C, H, W) as
+    one matrix product over the non-overlapping patches -> tokens (B, H'W', C_out): the conv's
+    result up to float rounding, without the per-call cost of a convolution primitive on small
+    maps (docs/benchmarks.md), and already as the tokens the attention blocks take."""
+    k = conv.kernel_size[0]
+    if conv.kernel_size != (k, k) or conv.stride != (k, k) or any(conv.padding) or conv.groups != 1 \
+            or conv.dilation != (1, 1):
+        raise ValueError(f'patch_conv needs a square kernel = stride, no padding, groups or dilation; got {conv}')
+    bsz, ch, height, width = fmap.shape
+    patches = fmap.reshape(bsz, ch, height // k, k, width // k, k).permute(0, 2, 4, 1, 3, 5)
+    return F.linear(patches.reshape(bsz, (height // k) * (width // k), ch * k * k), conv.weight.flatten(1), conv.bias)
