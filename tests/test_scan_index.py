@@ -1,5 +1,5 @@
-"""ScanIndex: crops of one indexed scan are the whole-scan crops, row for row (issue 18, many
-objects per scan)."""
+"""ScanIndex and ScanWindow: crops of one indexed scan, or of the rows of a window of it, are the
+whole-scan crops, row for row (issue 18, many objects per scan; one pass over the scan per step)."""
 from pathlib import Path
 
 import numpy as np
@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from pcdet_sot.datasets.processor import crop as crop_module
-from pcdet_sot.datasets.processor.crop import ScanIndex, crop_axis_aligned, crop_search, crop_template
+from pcdet_sot.datasets.processor.crop import (ScanIndex, ScanWindow, crop_axis_aligned, crop_search, crop_template,
+                                              search_window)
 from pcdet_sot.tracking import online_tracker
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 
@@ -98,3 +99,55 @@ def test_track_batch_indexes_a_shared_scan_and_tracks_as_without(monkeypatch):
         boxes[threshold] = np.array(out)
     assert len(built) == 3   # one index per step with the default threshold, none with 100
     np.testing.assert_array_equal(boxes[default], boxes[100])
+
+
+@pytest.mark.parametrize('indexed', [False, True])
+def test_window_crops_are_the_whole_scan_crops_inside_the_window_and_beyond(indexed):
+    points = dirty_scan()
+    scan = ScanIndex(points) if indexed else points
+    rng = np.random.default_rng(3)
+    inside = beyond = 0
+    for _ in range(40):
+        lo = np.r_[rng.uniform(-25, 5, 2), -1.5]
+        window = ScanWindow(scan, lo, lo + np.r_[rng.uniform(1, 20, 2), 3.0])
+        assert np.isfinite(points[window.rows, :3]).all() and np.all(np.diff(window.rows) > 0)   # scan order
+        for crop_lo, crop_hi, shift in windows(rng, 20):
+            crop_lo, crop_hi = crop_lo / 4, crop_hi / 4
+            shift = np.r_[rng.uniform(window.lo[:2] - 1, window.hi[:2] + 1), 0.0]
+            contained = np.all(crop_lo + shift > window.lo) and np.all(crop_hi + shift < window.hi)
+            inside, beyond = inside + contained, beyond + (not contained)
+            np.testing.assert_array_equal(crop_axis_aligned(window, crop_lo, crop_hi, shift),
+                                          crop_axis_aligned(points, crop_lo, crop_hi, shift))
+    assert inside > 50 and beyond > 50   # both the window's rows and the whole scan were cropped
+
+
+def test_a_tracker_step_passes_over_the_whole_scan_once(monkeypatch):
+    passes = []
+    for name in ('_rows_in', '_crop_rows'):
+        kernel = getattr(crop_module, name)
+        monkeypatch.setattr(crop_module, name, lambda points, rows, *a, k=kernel: (
+            passes.append(rows is None), k(points, rows, *a))[1])
+    net, processor = CentroidNet(), toy_processor()
+    centre = np.array([12.0, 3.0, -0.8])
+    tracker = OnlineTracker(net, processor)
+    torch.manual_seed(0)
+    background = np.c_[np.random.uniform(-40, 40, (5000, 2)), np.random.uniform(-2, 1, (5000, 2))].astype(np.float32)
+    tracker.init(np.concatenate([car_scan(centre), background]), car_box(centre))
+    passes.clear()
+    for step in range(3):
+        tracker.track(np.concatenate([car_scan(centre + [0.2 * step, 0, 0]), background]))
+        assert tracker.last_status == 'ok' and len(tracker._later[-1][1]) > 0   # a new template was cropped
+    assert passes.count(True) == 3 and len(passes) == 9   # per step: the window, then the search and template crops
+
+
+@pytest.mark.skipif(not SCAN.exists(), reason=f'needs the real KITTI scan {SCAN} (../shared/data)')
+def test_search_windows_of_the_real_scan_give_its_search_and_template_crops():
+    points = np.fromfile(SCAN, dtype=np.float32).reshape(-1, 4)
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        centre = np.r_[rng.uniform(-40, 40, 2), rng.uniform(-2, 0)]
+        size = rng.uniform(0.5, 5, 3)
+        window = search_window(points, centre, PCR, crop_module.precut_half(size * 1.25 + 0.1))
+        np.testing.assert_array_equal(crop_search(window, centre, PCR), crop_search(points, centre, PCR))
+        box = np.r_[centre + np.r_[rng.uniform(-3.2, 3.2, 2), 0.0], size, rng.uniform(-np.pi, np.pi)]
+        np.testing.assert_array_equal(crop_template(window, box, 1.25, 0.1), crop_template(points, box, 1.25, 0.1))

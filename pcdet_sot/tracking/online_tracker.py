@@ -196,7 +196,8 @@ class OnlineTracker:
     def prepare(self, points, dropped=0):
         """The network sample for ``points`` (cleaned by :func:`clean_points`, ``dropped`` rows
         removed; an array or a :class:`~pcdet_sot.datasets.processor.crop.ScanIndex` of it), or
-        None when a fallback applies (status set)."""
+        None when a fallback applies (status set). The search crop and then :meth:`finish`'s
+        template crop are made from a ScanWindow of the search area (the same points)."""
         if self.prev_box is None:
             raise RuntimeError('call tracker.init(points, box) before tracker.track(points)')
         self._count_dropped(dropped)
@@ -207,7 +208,9 @@ class OnlineTracker:
             self.last_status = 'empty_template'
             return None
         center = self.search_center()
-        search = self.processor.crop_search(points, center)
+        # the new template (finish) lies in the search area: it is cropped from the area's rows
+        self._pending_points = self.processor.search_window(points, center, self.size)
+        search = self.processor.crop_search(self._pending_points, center)
         if len(search) == 0:
             self.last_status = 'empty_search'
             return None

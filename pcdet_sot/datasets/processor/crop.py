@@ -4,6 +4,10 @@ Template: points inside the (enlarged) reference box, in the box-canonical frame
 Search: points inside the axis-aligned ``POINT_CLOUD_RANGE`` around a centre; x, y are shifted
 by the centre, z stays absolute (the range's z bounds are LiDAR heights).
 
+:class:`ScanWindow`: the rows of one scan inside a world box, for the crops that follow inside
+it. A tracker step crops the search area, then the new template, which lies within it: with the
+window, only the first of them tests every point of the scan.
+
 :class:`ScanIndex`: one scan's points binned on an x-y grid, for many crops of the same scan
 (``track_batch``). A crop of the whole scan (:func:`crop_axis_aligned`) tests every point; ``track_batch`` crops each scan twice per tracker (the search area, then the new
 template), 256 passes over 123k points per step at 128 objects. :class:`ScanIndex` sorts the
@@ -59,6 +63,27 @@ def _crop_rows(points, rows, lo, hi, shift):
             k += 1
     return out
 
+
+
+@numba.njit(cache=True, nogil=True)
+def _rows_in(points, rows, lo, hi):
+    """The rows of ``points`` with ``lo <= p[:3] < hi``, in order: among ``rows``, or every row
+    when ``rows`` is None."""
+    n = points.shape[0] if rows is None else rows.shape[0]
+    keep = np.zeros(n, dtype=np.bool_)
+    k = 0
+    for r in range(n):
+        i = r if rows is None else rows[r]
+        if lo[0] <= points[i, 0] < hi[0] and lo[1] <= points[i, 1] < hi[1] and lo[2] <= points[i, 2] < hi[2]:
+            keep[r] = True
+            k += 1
+    out = np.empty(k, dtype=np.int32)
+    k = 0
+    for r in range(n):
+        if keep[r]:
+            out[k] = r if rows is None else rows[r]
+            k += 1
+    return out
 
 @numba.njit(cache=True, nogil=True)
 def _xy_extent(points):
@@ -150,12 +175,38 @@ class ScanIndex:
         self.shape = tuple(int(e / self.cell) + 1 for e in extent)
         self.order, self.starts = _bin(self.points, x0, y0, self.cell, *self.shape)
 
-    def crop_axis_aligned(self, lo, hi, shift):
-        """:func:`crop_axis_aligned` of the indexed points (``lo``, ``hi``, ``shift``: (3,) float64)."""
+    def rows_near(self, lo, hi, shift=None):
+        """The rows a crop of the window ``[lo, hi) + shift`` must test, in their original order."""
+        shift = np.zeros(3) if shift is None else shift
         rows = _window_rows(self.order, self.starts, self.origin[0], self.origin[1], self.cell,
                             self.shape[0], self.shape[1], lo, hi, shift)
-        rows.sort()   # the original point order (numpy's sort: numba's is several times slower)
-        return _crop_rows(self.points, rows, lo, hi, shift)
+        rows.sort()   # numpy's sort: numba's is several times slower
+        return rows
+
+    def crop_axis_aligned(self, lo, hi, shift):
+        """:func:`crop_axis_aligned` of the indexed points (``lo``, ``hi``, ``shift``: (3,) float64)."""
+        return _crop_rows(self.points, self.rows_near(lo, hi, shift), lo, hi, shift)
+
+
+class ScanWindow:
+    """The rows of a scan (an (N, C) array or a :class:`ScanIndex`) inside the world box
+    ``[lo, hi)``, for the crops that follow inside it. A crop whose window lies inside the box by
+    :data:`EDGE_MARGIN` tests only these rows, kept in scan order, so it returns the whole-scan
+    crop row for row; any other crop is one of the scan itself. The crop functions of this
+    module take it in place of the points array."""
+
+    def __init__(self, scan, lo, hi):
+        self.scan = scan
+        self.lo, self.hi = (np.asarray(v, dtype=np.float64).reshape(3) for v in (lo, hi))
+        indexed = isinstance(scan, ScanIndex)
+        self.points = scan.points if indexed else _as_points(scan)
+        self.rows = _rows_in(self.points, scan.rows_near(self.lo, self.hi) if indexed else None, self.lo, self.hi)
+
+    def crop_axis_aligned(self, lo, hi, shift):
+        """:func:`crop_axis_aligned` of the scan (``lo``, ``hi``, ``shift``: (3,) float64)."""
+        if np.all(lo + shift - EDGE_MARGIN >= self.lo) and np.all(hi + shift + EDGE_MARGIN <= self.hi):
+            return _crop_rows(self.points, self.rows, lo, hi, shift)
+        return crop_axis_aligned(self.scan, lo, hi, shift)
 
 
 def _as_points(points):
@@ -167,9 +218,10 @@ def _as_points(points):
 
 def crop_axis_aligned(points, lo, hi, shift=(0.0, 0.0, 0.0)):
     """Points with ``lo <= xyz - shift < hi`` (per axis), returned with ``xyz - shift``.
-    ``points``: an (N, C) array or a :class:`ScanIndex` of one (the same rows, fewer tested)."""
+    ``points``: an (N, C) array, or a :class:`ScanIndex` or :class:`ScanWindow` of one (the same
+    rows, fewer tested)."""
     lo, hi, shift = (np.asarray(v, dtype=np.float64).reshape(3) for v in (lo, hi, shift))
-    if isinstance(points, ScanIndex):
+    if isinstance(points, (ScanIndex, ScanWindow)):
         return points.crop_axis_aligned(lo, hi, shift)
     return _crop_rows(_as_points(points), None, lo, hi, shift)
 
@@ -183,14 +235,20 @@ def enlarge_box(box, scale=1.0, offset=0.0):
     return box
 
 
+def precut_half(size):
+    """Half extents (x, y, z) of the axis-aligned window around a box centre that holds a box of
+    ``size`` (l, w, h) at any heading: its circumscribed square, widened by a millimetre."""
+    size = np.asarray(size, dtype=np.float64).reshape(3)
+    half_xy = 0.5 * np.hypot(size[0], size[1]) + 1e-3
+    return np.array([half_xy, half_xy, 0.5 * size[2] + 1e-3])
+
+
 def crop_template(points, box, scale=1.0, offset=0.0):
     """Points inside ``box`` enlarged to ``size * scale + offset``, moved to the canonical frame
     of ``box`` (origin at its centre, x along its heading). ``(N, C)`` -> ``(K, C)`` float32.
-    ``points``: an array or a :class:`ScanIndex`."""
+    ``points``: an array, a :class:`ScanIndex` or a :class:`ScanWindow`."""
     big = enlarge_box(box, scale, offset)
-    # cheap axis-aligned pre-cut (the box's circumscribed square) before the exact rotated test
-    half_xy = 0.5 * np.hypot(big[3], big[4]) + 1e-3
-    half = np.array([half_xy, half_xy, 0.5 * big[5] + 1e-3])
+    half = precut_half(big[3:6])   # cheap axis-aligned pre-cut before the exact rotated test
     near = crop_axis_aligned(points, big[:3] - half, big[:3] + half)
     inside = near[points_in_box(near, big)]
     return world_to_box_points(inside, box)
@@ -202,6 +260,17 @@ def crop_search(points, center_xyz, point_cloud_range):
     pcr = np.asarray(point_cloud_range, dtype=np.float64).reshape(6)
     center = np.asarray(center_xyz, dtype=np.float64).reshape(-1)
     return crop_axis_aligned(points, pcr[:3], pcr[3:], (center[0], center[1], 0.0))
+
+
+def search_window(points, center_xyz, point_cloud_range, reach=(0.0, 0.0, 0.0)):
+    """A :class:`ScanWindow` of the search area of :func:`crop_search`, widened by ``reach``
+    (x, y, z half extents: a template crop centred anywhere in the area then lies inside too)
+    and by twice :data:`EDGE_MARGIN` (the search crop itself lies inside)."""
+    pcr = np.asarray(point_cloud_range, dtype=np.float64).reshape(6)
+    center = np.asarray(center_xyz, dtype=np.float64).reshape(-1)
+    widen = np.asarray(reach, dtype=np.float64).reshape(3) + 2 * EDGE_MARGIN
+    shift = np.array([center[0], center[1], 0.0])
+    return ScanWindow(points, pcr[:3] + shift - widen, pcr[3:] + shift + widen)
 
 
 def search_center_of(center_xyz):

@@ -15,7 +15,7 @@ One sample (:meth:`PairProcessor.prepare_sample`) is::
 import numpy as np
 import torch
 
-from pcdet_sot.datasets.processor.crop import crop_search, crop_template
+from pcdet_sot.datasets.processor.crop import crop_search, crop_template, precut_half, search_window
 from pcdet_sot.datasets.processor.pillarize import Pillarizer, data_info_from_config
 
 BRANCHES = ('template', 'search')  # the two branch dicts of a sample and of the batch_dict
@@ -45,6 +45,13 @@ class PairProcessor:
     def crop_search(self, points, center_xyz):
         """Points of the search area around ``center_xyz`` (x, y shifted, z kept absolute)."""
         return crop_search(points, center_xyz, self.point_cloud_range)
+
+    def search_window(self, points, center_xyz, template_size):
+        """The scan rows of the search area around ``center_xyz`` and of the template crop of a
+        box of ``template_size`` centred anywhere in it (a ScanWindow: the search crop and that
+        template crop then test only those rows)."""
+        reach = precut_half(np.asarray(template_size, dtype=np.float64) * self.template_scale + self.template_offset)
+        return search_window(points, center_xyz, self.point_cloud_range, reach)
 
     def prepare_sample(self, template_points, search_points, template_size, search_center, gt_box=None,
                        search_heading=0.0, rng=None):
