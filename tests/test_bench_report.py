@@ -161,3 +161,14 @@ def test_bench_tracker_small_names_the_small_configs_and_refuses_configs_beside_
     with pytest.raises(SystemExit):
         tool.parse_args(['--small', '--configs', 'a.yaml', 'b.yaml'])
     assert tool.SMALL_SECTION != tool.SECTION
+
+
+def test_bench_contention_times_a_fresh_tracker_process_and_names_its_section(kitti_root):
+    module = load_tool('bench_contention')
+    assert module.SECTION.startswith('## ') and 'tools/bench_contention.py' in module.SECTION
+    assert module.publish is publish
+    median_ms = module.contention_run('1', None, 2)   # one fresh process, the pcdet_sot default policy
+    assert 0 < median_ms < 10_000
+    commands = module.wall_commands(2, REPO / 'output' / 'unused')
+    for _, argv in commands:   # the user commands it times exist and take those flags
+        assert (REPO / argv[0]).exists() and '--max_tracklets' in argv

@@ -1,6 +1,6 @@
 """Speed of the small models where the work is small and the time is overhead (issue 18).
 
-    python tools/bench_speed.py [--parts frame batch spells contention] [--write]
+    python tools/bench_speed.py [--parts frame batch spells] [--write]
 
 Each part writes its own section of docs/benchmarks.md (with ``--write``; printed in any case):
 
@@ -18,16 +18,14 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
 * **spells**: time of every frame of synthetic test tracklets for several checkpoints (shipped,
   random, after one short epoch of training, a float16 export), with and without
   ``TEST.FAST_PATH.FLUSH_DENORMAL``: the slow spells of denormal floats.
-* **contention**: per-frame time of the small Car model with 1 or 2 torch threads and each
-  OpenMP wait policy, on an idle machine and beside a busy loop this tool starts and stops.
+
+Beside a busy core (goal 4): tools/bench_contention.py.
 """
 import argparse
 import contextlib
 import copy
 import os
 import random
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -48,9 +46,9 @@ from pcdet_sot.utils.threads import thread_settings
 from bench_report import add_write_flag, load_stamp, publish, section
 from gemm_peak import gemm_throughput
 from tool_utils import KITTI_TRAINING, run_main
-from tracker_timing import StageTimer, eager_modules, run_child, timed_command
+from tracker_timing import StageTimer, eager_modules, run_child
 
-PARTS = ('frame', 'batch', 'spells', 'contention')
+PARTS = ('frame', 'batch', 'spells')
 SMALL = {'PillarTrack small Car': ('cfgs/synthetic_models/pillartrack_small_car.yaml',
                                    'checkpoints/synthetic/pillartrack_small_car.pth'),
          'PillarTrack small Ped': ('cfgs/synthetic_models/pillartrack_small_ped.yaml',
@@ -61,7 +59,7 @@ DENSE_MODULES = ('PVTv2Siamese', 'CrossFPN', 'SetPredictionHead')   # flop-count
 SCAN = 'the real KITTI scan 0000/000000 (../shared/data)'
 SECTIONS = {part: f'## Small-model speed: {title} (tools/bench_speed.py --parts {part})' for part, title in (
     ('frame', 'one object, one thread'), ('batch', 'many objects per scan'),
-    ('spells', 'slow spells'), ('contention', 'a busy core'))}
+    ('spells', 'slow spells'))}
 
 
 @contextlib.contextmanager
@@ -324,96 +322,7 @@ def spells_part(args):
                    'synthetic KITTI-format test split (data/synthetic_kitti)', f', {thread_settings()}')
 
 
-# -------------------------------------------------------------------- contention
-CHILD = '''
-import os, sys, time
-if os.environ.get('OMP_WAIT_POLICY') is None:
-    import torch  # before pcdet_sot: the OpenMP default (spin) stays
-import numpy as np, torch
-sys.path.insert(0, {tools!r})
-import bench_speed as b
-torch.set_num_threads(int(sys.argv[1]))
-cfg = b.cfg_from_yaml_file(b.CAR_CFG)
-model = b.build_model(cfg, b.ROOT_DIR / b.CAR_CKPT, torch.device('cpu'))
-points, boxes, names = b.real_scan(cfg)
-tracker = b.tracker_of(cfg, model, b.TorchRunner(model, b.FastPathOptions()))
-tracker.init(points, boxes[names.index('Van')])
-for _ in range(3):
-    tracker.track(points)
-times = []
-for _ in range(int(sys.argv[2])):
-    start = time.perf_counter(); tracker.track(points); times.append(time.perf_counter() - start)
-print('MEDIAN_MS', 1000 * float(np.median(times)))
-'''
-CONTENTION_SETTINGS = (('1', None), ('2', 'unset'), ('2', 'PASSIVE'), ('2', 'ACTIVE'))
-
-
-def contention_run(threads, policy, frames):
-    env = {k: v for k, v in os.environ.items() if k not in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS')}
-    if policy not in (None, 'unset'):
-        env['OMP_WAIT_POLICY'] = policy
-    code = CHILD
-    if policy is None:   # the default of a pcdet_sot process
-        code = code.replace("if os.environ.get('OMP_WAIT_POLICY') is None:", 'if False:')
-    return run_child(code, [threads, str(frames)], f'contention child ({threads} threads, {policy})', env)['MEDIAN_MS']
-
-
-def contention_part(args):
-    rows = []
-    for threads, policy in CONTENTION_SETTINGS:
-        idle = contention_run(threads, policy, args.contention_frames)
-        busy_loop = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
-        try:
-            busy = contention_run(threads, policy, args.contention_frames)
-        finally:
-            busy_loop.kill()
-            busy_loop.wait()
-        shown = {None: 'PASSIVE (pcdet_sot default)', 'unset': 'unset (torch imported first)'}.get(policy, policy)
-        rows.append(f'| {threads} | {shown} | {idle:.1f} | {busy:.1f} | {busy / idle:.2f}x |')
-    body = (f'The shipped small Car model on the Van of `velodyne/0000/000000.bin`, batch 1, median ms per frame '
-            f'over {args.contention_frames} frames, one fresh process per row and setting; *busy*: beside a '
-            f'`while True: pass` process that the tool starts and stops. {load_stamp()}.')
-    per_frame = section(body, ['>torch threads', 'OMP_WAIT_POLICY', '>idle ms', '>beside a busy core ms',
-                               '>busy / idle'], rows, SCAN)
-    return per_frame + '\n\n' + wall_times(args)
-
-
-def wall_commands(tracklets, out):
-    """(name, argv) of the user commands timed whole: their defaults (threads, policy) untouched."""
-    return [('tools/test.py, small Car, shipped weights', [
-                'tools/test.py', '--cfg_file', CAR_CFG, '--ckpt', CAR_CKPT, '--max_tracklets', str(tracklets),
-                '--output_root', str(out)]),
-            ('tools/demo.py --classes Car', [
-                'tools/demo.py', '--classes', 'Car', '--max_tracklets', str(tracklets), '--num_plots', '0',
-                '--output_dir', str(out / 'demo')])]
-
-
-def wall_times(args):
-    """Wall time of whole user commands, idle and beside a busy core (goal 4 of issue 18)."""
-    import tempfile
-
-    synthetic_tracklets(0, ROOT_DIR / 'data' / 'synthetic_kitti')   # the test sequences, made when absent
-    rows = []
-    with tempfile.TemporaryDirectory(prefix='bench_speed_') as tmp:
-        for name, argv in wall_commands(args.wall_tracklets, Path(tmp)):
-            timed_command(argv)   # warm-up: page cache, numba cache
-            idle = timed_command(argv)
-            busy_loop = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
-            try:
-                busy = timed_command(argv)
-            finally:
-                busy_loop.kill()
-                busy_loop.wait()
-            rows.append(f'| {name} | {idle:.1f} | {busy:.1f} | {busy / idle:.2f}x |')
-    body = (f'Wall time of whole commands as a user runs them (default threads and wait policy, '
-            f'`--max_tracklets {args.wall_tracklets}`, the first {args.wall_tracklets} synthetic Car test '
-            f'tracklets), after one warm-up run; *busy*: beside a `while True: pass` process that the tool starts '
-            f'and stops. {load_stamp()}.')
-    return section(body, ['command', '>idle s', '>beside a busy core s', '>busy / idle'], rows,
-                   'synthetic KITTI-format test split (data/synthetic_kitti)')
-
-
-PART_FUNCS = {'frame': frame_part, 'batch': batch_part, 'spells': spells_part, 'contention': contention_part}
+PART_FUNCS = {'frame': frame_part, 'batch': batch_part, 'spells': spells_part}
 
 
 def main(argv=None):
@@ -427,8 +336,6 @@ def main(argv=None):
     parser.add_argument('--short_epoch', type=int, default=200,
                         help='training iterations of the spells part\'s "one short epoch" checkpoint '
                              '(tools/demo.py trains epochs of 200)')
-    parser.add_argument('--contention_frames', type=int, default=30)
-    parser.add_argument('--wall_tracklets', type=int, default=6, help='tracklets of the timed whole commands')
     add_write_flag(parser)
     args = parser.parse_args(argv)
     if not (KITTI_TRAINING / 'velodyne' / '0000' / '000000.bin').exists():
