@@ -193,3 +193,20 @@ def test_cross_fpn_defaults():
     assert neck.num_channels == 256 and neck.lateral_convs[0].out_channels == 256
     assert block.attn.num_heads == 8 and block.ffn.net[0].out_features == 256
     assert block.drop.p == 0.0 and neck.use_pos_embed is True
+
+
+def test_grid_embedding_is_made_once_per_shape_and_serves_training_after_inference():
+    from pcdet_sot.models.model_utils import transformer
+
+    with torch.inference_mode():   # first made while tracking
+        first = grid_sine_embedding(3, 5, 16)
+    assert grid_sine_embedding(3, 5, 16) is first and grid_sine_embedding(5, 3, 16) is not first
+    torch.testing.assert_close(first, transformer._grid_embedding(3, 5, 16, torch.device('cpu'), torch.float32),
+                               rtol=0, atol=0)
+    assert first.shape == (15, 16) and not first.is_inference() and not first.requires_grad
+    # then in training: an op that saves it for backward (an inference tensor could not be saved)
+    x = torch.randn(15, 16, requires_grad=True)
+    (x * first).sum().backward()
+    torch.testing.assert_close(x.grad, first)
+    with pytest.raises(ValueError, match='divisible by 4'):
+        grid_sine_embedding(3, 5, 18)

@@ -5,6 +5,7 @@ split into heads and merged back:
 ``(B, N, C) -> (B, heads, N, C / heads) -> scaled_dot_product_attention -> transpose(1, 2)
 -> (B, N, C)``, so heads and tokens are never mixed up.
 """
+import functools
 import math
 
 import torch
@@ -28,12 +29,14 @@ def multi_head_attention(q, k, v, num_heads, dropout_p=0.0):
         # softmax over a single key is exactly 1, so every query gets that key's value: the
         # kernel's values without the kernel (the 1 x 1 maps of the small configs). Not where q or
         # k need gradients: they would get none rather than zeros (DDP, weight decay)
-        return v.expand(bsz, n_q, dim_v)
-    q = q.reshape(bsz, n_q, num_heads, dim // num_heads).transpose(1, 2)
-    k = k.reshape(bsz, n_k, num_heads, dim // num_heads).transpose(1, 2)
-    v = v.reshape(bsz, n_k, num_heads, dim_v // num_heads).transpose(1, 2)
+        return v.expand(-1, n_q, -1)
+    # unflatten / flatten rather than reshapes to computed sizes: a traced graph then does no
+    # size arithmetic for them (hundreds of small operations per frame of the small models)
+    q = q.unflatten(-1, (num_heads, -1)).transpose(1, 2)
+    k = k.unflatten(-1, (num_heads, -1)).transpose(1, 2)
+    v = v.unflatten(-1, (num_heads, -1)).transpose(1, 2)
     out = F.scaled_dot_product_attention(q, k, v, dropout_p=dropout_p)
-    return out.transpose(1, 2).reshape(bsz, n_q, dim_v)
+    return out.transpose(1, 2).flatten(2)
 
 
 class MultiHeadAttention(nn.Module):
@@ -154,9 +157,23 @@ def sine_embedding(coords, num_feats, temperature=10000.0):
 
 
 def grid_sine_embedding(height, width, dim, device=None, dtype=torch.float32):
-    """(H*W, dim) position embedding of a map's cells, row-major (token = row * W + col)."""
+    """(H*W, dim) position embedding of a map's cells, row-major (token = row * W + col).
+
+    One tensor per argument tuple, made once and shared (do not modify it in place): it is a
+    constant of the traced graphs (pcdet_sot/inference/graphs.py) rather than work per call.
+    """
     if dim % 4:
         raise ValueError(f"grid embedding width must be divisible by 4, got {dim}")
+    return _grid_sine_embedding(int(height), int(width), int(dim), torch.device(device or 'cpu'), dtype)
+
+
+@functools.lru_cache(maxsize=64)
+def _grid_sine_embedding(height, width, dim, device, dtype):
+    with torch.inference_mode(False), torch.no_grad():   # a plain tensor, usable in training too
+        return _grid_embedding(height, width, dim, device, dtype)
+
+
+def _grid_embedding(height, width, dim, device, dtype):
     ys = (torch.arange(height, device=device, dtype=dtype) + 0.5) / height
     xs = (torch.arange(width, device=device, dtype=dtype) + 0.5) / width
     grid_y, grid_x = torch.meshgrid(ys, xs, indexing='ij')
