@@ -25,7 +25,9 @@ class OverlapPatchEmbed(nn.Module):
     def forward(self, x):
         """(B, Cin, H, W) -> tokens (B, H'W', C), H', W'."""
         x = self.proj(x)
-        height, width = x.shape[-2:]
+        # the sides as Python ints, for every block of the stage: a traced graph (one map size) then
+        # does no size arithmetic for them (the batch stays a size of the input: dynamic in ONNX)
+        height, width = (int(n) for n in x.shape[-2:])
         return self.norm(x.flatten(2).transpose(1, 2)), height, width
 
 
@@ -53,8 +55,7 @@ class SRAttention(nn.Module):
         q = self.q(x)
         src = x
         if self.sr_ratio > 1:
-            bsz, _, dim = x.shape
-            fmap = x.transpose(1, 2).reshape(bsz, dim, height, width)
+            fmap = x.transpose(1, 2).reshape(x.shape[0], int(x.shape[2]), height, width)
             pad_h, pad_w = (-height) % self.sr_ratio, (-width) % self.sr_ratio
             if pad_h or pad_w:
                 fmap = F.pad(fmap, (0, pad_w, 0, pad_h))
@@ -75,8 +76,7 @@ class DWConvMlp(nn.Module):
 
     def forward(self, x, height, width):
         x = self.fc1(x)
-        bsz, n, ch = x.shape
-        x = self.dwconv(x.transpose(1, 2).reshape(bsz, ch, height, width)).flatten(2).transpose(1, 2)
+        x = self.dwconv(x.transpose(1, 2).reshape(x.shape[0], int(x.shape[2]), height, width)).flatten(2).transpose(1, 2)
         x = self.drop(self.act(x))
         return self.drop(self.fc2(x))
 
@@ -165,7 +165,7 @@ class PVTv2Siamese(nn.Module):
             for blk in blocks:
                 tokens = blk(tokens, height, width)
             tokens = norm(tokens)
-            x = tokens.transpose(1, 2).reshape(tokens.shape[0], -1, height, width)
+            x = tokens.transpose(1, 2).reshape(tokens.shape[0], int(tokens.shape[2]), height, width)
             outs.append(x)
         batch_dict['multi_scale_features'] = outs
         batch_dict['spatial_features_2d'] = outs[self.output_level]

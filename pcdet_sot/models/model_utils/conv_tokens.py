@@ -11,6 +11,11 @@ def patch_conv(fmap, conv):
     if conv.kernel_size != (k, k) or conv.stride != (k, k) or any(conv.padding) or conv.groups != 1 \
             or conv.dilation != (1, 1):
         raise ValueError(f'patch_conv needs a square kernel = stride, no padding, groups or dilation; got {conv}')
-    bsz, ch, height, width = fmap.shape
+    if k == 1:   # the map's cells are the patches
+        return F.linear(fmap.flatten(2).transpose(1, 2), conv.weight.flatten(1), conv.bias)
+    bsz = fmap.shape[0]
+    # the map's sides as Python ints: a traced graph (one map size) then does no size arithmetic
+    # for them, while the batch stays a size of the input (dynamic in the ONNX graphs)
+    ch, height, width = (int(n) for n in fmap.shape[1:])
     patches = fmap.reshape(bsz, ch, height // k, k, width // k, k).permute(0, 2, 4, 1, 3, 5)
     return F.linear(patches.reshape(bsz, (height // k) * (width // k), ch * k * k), conv.weight.flatten(1), conv.bias)
