@@ -172,3 +172,17 @@ def test_bench_contention_times_a_fresh_tracker_process_and_names_its_section(ki
     commands = module.wall_commands(2, REPO / 'output' / 'unused')
     for _, argv in commands:   # the user commands it times exist and take those flags
         assert (REPO / argv[0]).exists() and '--max_tracklets' in argv
+
+
+def test_bench_gemm_times_both_engines_on_the_same_layer(monkeypatch):
+    pytest.importorskip('onnxruntime', reason='bench_gemm needs the onnx extra (pip install -e ".[onnx]")')
+    module = load_tool('bench_gemm')
+    assert module.SECTION.startswith('## ') and 'tools/bench_gemm.py' in module.SECTION and module.publish is publish
+    monkeypatch.setattr(module, 'SHAPES', ((3, 8, 16, 'small'), (40, 16, 8, 'tall')))
+    threads = torch.get_num_threads()
+    try:
+        rows = module.measure(5)   # each row checks the ONNX Runtime output against torch's first
+    finally:
+        torch.set_num_threads(threads)   # measure runs on one thread: the later tests keep the default
+    assert [r.split(' | ')[0] for r in rows] == ['| 3 x 8 -> 16', '| 40 x 16 -> 8']
+    assert all(float(r.rstrip(' |').split(' | ')[-1].rstrip('x')) > 0 for r in rows)
