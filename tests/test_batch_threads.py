@@ -139,3 +139,68 @@ def test_predict_in_chunk_threads_keeps_the_order_of_samples_and_cache_entries(s
     for a, b in zip(serial[3], chunked[3]):
         for level_a, level_b in zip(a[1], b[1]):
             torch.testing.assert_close(level_b, level_a, atol=1e-4, rtol=1e-4)
+
+
+def _record_network_threads(runner, monkeypatch):
+    """Per network call: (the thread it ran on, its torch intra-op thread count)."""
+    seen = []
+    chunk = runner._predict_chunk
+    monkeypatch.setattr(runner, '_predict_chunk', lambda *a: seen.append(
+        (threading.current_thread(), torch.get_num_threads())) or chunk(*a))
+    return seen
+
+
+def test_one_object_runs_on_one_worker_thread_with_one_intra_op_thread(small_car_network, monkeypatch):
+    from tracker_timing import StageTimer
+
+    model, processor = small_car_network
+    scan, boxes = _scene(3)
+    results = {}
+    for flag in (False, True):
+        runner = TorchRunner(model, FastPathOptions(batch_threads=2, one_object_one_thread=flag))
+        assert runner.one_object_one_thread is flag
+        seen = _record_network_threads(runner, monkeypatch)
+        tracker = OnlineTracker(model, processor, runner=runner)
+        tracker.init(scan, boxes[0])
+        timer = StageTimer()
+        runner.timer = timer
+        results[flag] = np.stack([tracker.track(scan) for _ in range(3)])
+        on_caller = [thread is threading.current_thread() for thread, _ in seen]
+        assert on_caller == [not flag] * 3
+        if flag:
+            assert {count for _, count in seen} == {1} and timer.frame['backbone_2d'] > 0   # the caller's timer
+            others = [OnlineTracker(model, processor, runner=runner) for _ in boxes]   # many objects: chunks
+            for t, box in zip(others, boxes):
+                t.init(scan, box)
+            seen.clear()
+            track_batch(others, [scan] * len(others))
+            assert len(seen) == 2 and all(thread is not threading.current_thread() for thread, _ in seen)
+    np.testing.assert_allclose(results[True], results[False], atol=1e-4)
+
+
+def test_one_object_one_thread_is_inert_without_chunk_threads_and_set_by_the_small_configs(small_car_network):
+    from pcdet_sot.config import cfg_from_yaml_file
+
+    model, _ = small_car_network
+    assert TorchRunner(model, FastPathOptions(batch_threads=1, one_object_one_thread=True)).one_object_one_thread is False
+    assert FastPathOptions.from_config({'FAST_PATH': {'ONE_OBJECT_ONE_THREAD': True}}).one_object_one_thread
+    for cfg_file, small in (('cfgs/synthetic_models/pillartrack_small_car.yaml', True),
+                            ('cfgs/kitti_replay_models/smat_small_ped.yaml', True),
+                            ('cfgs/kitti_models/pillartrack_car.yaml', False)):
+        options = FastPathOptions.from_config(cfg_from_yaml_file(cfg_file).TEST)
+        assert options.one_object_one_thread is small, cfg_file
+
+
+def test_prepare_builds_the_one_thread_graphs_that_one_object_then_runs(small_car_network, monkeypatch):
+    pytest.importorskip('onnxruntime', reason='the ONNX Runtime engine needs the onnx extra')
+    model, processor = small_car_network
+    runner = TorchRunner(model, FastPathOptions(batch_threads=2, one_object_one_thread=True,
+                                                dense_engine='onnxruntime'))
+    runner.prepare((1,))
+    built = runner.graphs.traces
+    assert built == 3 and all(key[-1] == 1 for key in runner.graphs.graphs)   # sessions of one thread
+    scan, boxes = _scene(1)
+    tracker = OnlineTracker(model, processor, runner=runner)
+    tracker.init(scan, boxes[0])
+    tracker.track(scan)
+    assert runner.graphs.traces == built   # tracking built none

@@ -7,3 +7,6 @@ MODEL:
   _BASE_CONFIG_: cfgs/synthetic_models/small_model_base.yaml
 OPTIMIZATION:
   _BASE_CONFIG_: cfgs/synthetic_models/small_optimization_base.yaml
+TEST:
+  FAST_PATH:
+    ONE_OBJECT_ONE_THREAD: True   # the small network: cfgs/synthetic_models/small_test_base.yaml says why

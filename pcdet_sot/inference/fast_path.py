@@ -3,55 +3,62 @@ config (all keys optional; ``FAST_PATH: False`` turns every step off: the model'
 one by one as in its ``forward``, under ``torch.no_grad``); :mod:`pcdet_sot.inference.runner`
 carries them out:
 
-================== ======= =================================================================
-key                default what it does
-================== ======= =================================================================
-INFERENCE_MODE     True    ``torch.inference_mode`` instead of ``no_grad`` (exact)
-SPARSE_VFE         True    the PFN on the valid points only, not on every padded slot
-                           (:func:`pcdet_sot.inference.pfn.pfn_valid_points`; equal up to
-                           float rounding, the tolerance tests/test_inference_fast_path.py holds);
-                           on the CPU its input rows come from one numba pass
-                           (:mod:`pcdet_sot.inference.point_features`, bit-equal but for the
-                           distance column) for the VFEs that module names
-CACHE_TEMPLATE     True    keep a tracker's template features while its template is unchanged
-                           (template mode ``first``: computed once per tracklet; see
-                           :meth:`pcdet_sot.tracking.online_tracker.OnlineTracker.template_key`)
-                           (exact)
-BF16               False   ``torch.autocast`` to bfloat16 of the modules in BF16_MODULES
-                           (approximate)
-BF16_MODULES       neck,   which modules BF16 applies to (the backbone's convolutions are left
-                   head    out by default)
-INT8               False   int8 dynamic quantization of the ``nn.Linear`` layers of the
-                           modules in INT8_MODULES, on a copy of the model made once per
-                           runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate)
-INT8_MODULES       all 3   which modules INT8 applies to; default ``backbone_2d, neck, head``
-                           With INT8 and BF16 both on,
-                           no module may be in both lists
-STACK_BRANCHES     True    the template and search branches (same grid) through the branch
-                           modules as one batch of 2B maps, not two calls of B: half the
-                           per-call cost of the many small ops (equal up to float rounding;
-                           the pair modules then get only ``multi_scale_features`` of each
-                           branch, as with a cached template)
-DENSE_ENGINE       (below) the backbone and the neck + head network as graphs, built per input
-                           shape (:mod:`pcdet_sot.inference.graphs`; equal up to float rounding):
-                           ``torchscript`` (the default: traced and frozen), ``onnxruntime`` (exported and
-                           run by ONNX Runtime, CPU only, needs the ``onnx`` extra; lower
-                           per-operation cost, docs/benchmarks.md) or ``eager`` (no graphs);
-                           graphs only with BF16 and INT8 off, else eager
-FLUSH_DENORMAL     True    ``torch.set_flush_denormal(True)`` when a CPU runner is built
-                           (process-wide): denormal floats, which weights and activations of
-                           some checkpoints produce, make each CPU operation on them many
-                           times slower (docs/benchmarks.md, slow spells)
-KEEP_HEAP          True    :func:`pcdet_sot.utils.heap.keep_freed_memory` when a CPU runner is
-                           built (process-wide, glibc only): large tensors come from malloc's
-                           heap, not from fresh pages that fault on first write
-BATCH_THREADS      0       a ``predict`` or ``track_batch`` of 2 or more samples split into at
-                           most that many chunks run at once, each on its own thread with one
-                           torch intra-op thread
-                           (:mod:`pcdet_sot.inference.batch_threads`; the same results);
-                           0: torch's thread count when the runner is built, on the CPU
-                           (1 elsewhere); 1: off
-================== ======= =================================================================
+===================== ======= =================================================================
+key                   default what it does
+===================== ======= =================================================================
+INFERENCE_MODE        True    ``torch.inference_mode`` instead of ``no_grad`` (exact)
+SPARSE_VFE            True    the PFN on the valid points only, not on every padded slot
+                              (:func:`pcdet_sot.inference.pfn.pfn_valid_points`; equal up to
+                              float rounding, the tolerance tests/test_inference_fast_path.py holds);
+                              on the CPU its input rows come from one numba pass
+                              (:mod:`pcdet_sot.inference.point_features`, bit-equal but for the
+                              distance column) for the VFEs that module names
+CACHE_TEMPLATE        True    keep a tracker's template features while its template is unchanged
+                              (template mode ``first``: computed once per tracklet; see
+                              :meth:`pcdet_sot.tracking.online_tracker.OnlineTracker.template_key`)
+                              (exact)
+BF16                  False   ``torch.autocast`` to bfloat16 of the modules in BF16_MODULES
+                              (approximate)
+BF16_MODULES          neck,   which modules BF16 applies to (the backbone's convolutions are left
+                      head    out by default)
+INT8                  False   int8 dynamic quantization of the ``nn.Linear`` layers of the
+                              modules in INT8_MODULES, on a copy of the model made once per
+                              runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate)
+INT8_MODULES          all 3   which modules INT8 applies to; default ``backbone_2d, neck, head``
+                              With INT8 and BF16 both on,
+                              no module may be in both lists
+STACK_BRANCHES        True    the template and search branches (same grid) through the branch
+                              modules as one batch of 2B maps, not two calls of B: half the
+                              per-call cost of the many small ops (equal up to float rounding;
+                              the pair modules then get only ``multi_scale_features`` of each
+                              branch, as with a cached template)
+DENSE_ENGINE          (below) the backbone and the neck + head network as graphs, built per input
+                              shape (:mod:`pcdet_sot.inference.graphs`; equal up to float rounding):
+                              ``torchscript`` (the default: traced and frozen), ``onnxruntime`` (exported and
+                              run by ONNX Runtime, CPU only, needs the ``onnx`` extra; lower
+                              per-operation cost, docs/benchmarks.md) or ``eager`` (no graphs);
+                              graphs only with BF16 and INT8 off, else eager
+FLUSH_DENORMAL        True    ``torch.set_flush_denormal(True)`` when a CPU runner is built
+                              (process-wide): denormal floats, which weights and activations of
+                              some checkpoints produce, make each CPU operation on them many
+                              times slower (docs/benchmarks.md, slow spells)
+KEEP_HEAP             True    :func:`pcdet_sot.utils.heap.keep_freed_memory` when a CPU runner is
+                              built (process-wide, glibc only): large tensors come from malloc's
+                              heap, not from fresh pages that fault on first write
+BATCH_THREADS         0       a ``predict`` or ``track_batch`` of 2 or more samples split into at
+                              most that many chunks run at once, each on its own thread with one
+                              torch intra-op thread
+                              (:mod:`pcdet_sot.inference.batch_threads`; the same results);
+                              0: torch's thread count when the runner is built, on the CPU
+                              (1 elsewhere); 1: off
+ONE_OBJECT_ONE_THREAD False   a call of a single object also runs on one of those threads, with
+                              one intra-op thread, instead of on the caller's threads: for
+                              networks whose operations are too small to share between threads
+                              (the small configs set it: their frame took about three times
+                              as long on two threads as on one, docs/benchmarks.md, a busy
+                              core); needs
+                              BATCH_THREADS (not 1) and 2 or more torch threads, else inert
+===================== ======= =================================================================
 
 Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and the decode,
 :meth:`pcdet_sot.models.heads.SetPredictionHead.fp32_output_layers`).
@@ -75,6 +82,7 @@ class FastPathOptions:
     flush_denormal: bool = True
     keep_heap: bool = True
     batch_threads: int = 0
+    one_object_one_thread: bool = False
 
     def __post_init__(self):
         if isinstance(self.batch_threads, bool) or not isinstance(self.batch_threads, int) or self.batch_threads < 0:

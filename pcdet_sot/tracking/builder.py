@@ -89,6 +89,6 @@ def build_tracker(cfg_file, ckpt, device=None, template_mode=None, set_cfgs=None
     model = build_model(cfg, ckpt, device)
     tracker = tracker_factory(cfg, model, build_processor(cfg.DATA_CONFIG), template_mode, backend=backend)()
     if getattr(tracker.runner, 'graphs', None) is not None:
-        tracker.runner.graphs.prepare((1,))
+        tracker.runner.prepare((1,))
     return tracker
 
