@@ -167,8 +167,8 @@ def test_bench_contention_times_a_fresh_tracker_process_and_names_its_section(ki
     module = load_tool('bench_contention')
     assert module.SECTION.startswith('## ') and 'tools/bench_contention.py' in module.SECTION
     assert module.publish is publish
-    median_ms = module.contention_run('1', None, 2)   # one fresh process, the pcdet_sot default policy
-    assert 0 < median_ms < 10_000
+    for one_thread in (False, True):   # one fresh process each, the pcdet_sot default policy
+        assert 0 < module.contention_run('2', None, 2, one_thread) < 10_000
     commands = module.wall_commands(2, REPO / 'output' / 'unused')
     for _, argv in commands:   # the user commands it times exist and take those flags
         assert (REPO / argv[0]).exists() and '--max_tracklets' in argv

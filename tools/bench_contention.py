@@ -37,7 +37,8 @@ torch.set_num_threads(int(sys.argv[1]))
 cfg = b.cfg_from_yaml_file(b.CAR_CFG)
 model = b.build_model(cfg, b.ROOT_DIR / b.CAR_CKPT, torch.device('cpu'))
 points, boxes, names = b.real_scan(cfg)
-tracker = b.tracker_of(cfg, model, b.TorchRunner(model, b.FastPathOptions()))
+options = b.FastPathOptions(one_object_one_thread=sys.argv[3] == 'on')
+tracker = b.tracker_of(cfg, model, b.TorchRunner(model, options))
 tracker.init(points, boxes[names.index('Van')])
 for _ in range(3):
     tracker.track(points)
@@ -46,35 +47,42 @@ for _ in range(int(sys.argv[2])):
     start = time.perf_counter(); tracker.track(points); times.append(time.perf_counter() - start)
 print('MEDIAN_MS', 1000 * float(np.median(times)))
 '''
-CONTENTION_SETTINGS = (('1', None), ('2', 'unset'), ('2', 'PASSIVE'), ('2', 'ACTIVE'))
+# (torch threads, OMP_WAIT_POLICY (None: pcdet_sot's default), TEST.FAST_PATH.ONE_OBJECT_ONE_THREAD)
+CONTENTION_SETTINGS = (('1', None, False), ('2', None, True), ('2', 'unset', False), ('2', 'PASSIVE', False),
+                       ('2', 'ACTIVE', False))
 
 
-def contention_run(threads, policy, frames):
+def contention_run(threads, policy, frames, one_thread=False):
     env = {k: v for k, v in os.environ.items() if k not in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS')}
     if policy not in (None, 'unset'):
         env['OMP_WAIT_POLICY'] = policy
     code = CHILD
     if policy is None:   # the default of a pcdet_sot process
         code = code.replace("if os.environ.get('OMP_WAIT_POLICY') is None:", 'if False:')
-    return run_child(code, [threads, str(frames)], f'contention child ({threads} threads, {policy})', env)['MEDIAN_MS']
+    return run_child(code, [threads, str(frames), 'on' if one_thread else 'off'],
+                     f'contention child ({threads} threads, {policy}, one object one thread {one_thread})', env)['MEDIAN_MS']
 
 
 def contention_part(args):
     rows = []
-    for threads, policy in CONTENTION_SETTINGS:
-        idle = contention_run(threads, policy, args.contention_frames)
+    for threads, policy, one_thread in CONTENTION_SETTINGS:
+        idle = contention_run(threads, policy, args.contention_frames, one_thread)
         busy_loop = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
         try:
-            busy = contention_run(threads, policy, args.contention_frames)
+            busy = contention_run(threads, policy, args.contention_frames, one_thread)
         finally:
             busy_loop.kill()
             busy_loop.wait()
         shown = {None: 'PASSIVE (pcdet_sot default)', 'unset': 'unset (torch imported first)'}.get(policy, policy)
-        rows.append(f'| {threads} | {shown} | {idle:.1f} | {busy:.1f} | {busy / idle:.2f}x |')
+        rows.append(f"| {threads} | {shown} | {'on' if one_thread else 'off'} | {idle:.1f} | {busy:.1f} | "
+                    f"{busy / idle:.2f}x |")
     body = (f'The shipped small Car model on the Van of `velodyne/0000/000000.bin`, batch 1, median ms per frame '
             f'over {args.contention_frames} frames, one fresh process per row and setting; *busy*: beside a '
-            f'`while True: pass` process that the tool starts and stops. {load_stamp()}.')
-    per_frame = section(body, ['>torch threads', 'OMP_WAIT_POLICY', '>idle ms', '>beside a busy core ms',
+            f'`while True: pass` process that the tool starts and stops. *One object, one thread*: '
+            f'`TEST.FAST_PATH.ONE_OBJECT_ONE_THREAD` (the small configs set it: the frame runs on one worker '
+            f'thread with one intra-op thread). {load_stamp()}.')
+    per_frame = section(body, ['>torch threads', 'OMP_WAIT_POLICY', 'one object, one thread', '>idle ms',
+                               '>beside a busy core ms',
                                '>busy / idle'], rows, SCAN)
     return per_frame + '\n\n' + wall_times(args)
 
