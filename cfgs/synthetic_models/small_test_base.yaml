@@ -4,7 +4,7 @@
 # ego's own motion: search at the constant-velocity guess (docs/benchmarks.md has both models).
 MOTION_MODEL: constant_velocity
 # One object per call runs on one torch intra-op thread: the small networks' operations are too
-# small to share between threads (their frame took about three times as long on two threads as
+# small to share between threads (their frame took several times as long on two threads as
 # on one; docs/benchmarks.md, a busy core). track_batch of many objects still uses every thread.
 FAST_PATH:
   ONE_OBJECT_ONE_THREAD: True

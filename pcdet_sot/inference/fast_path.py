@@ -54,7 +54,7 @@ BATCH_THREADS         0       a ``predict`` or ``track_batch`` of 2 or more samp
 ONE_OBJECT_ONE_THREAD False   a call of a single object also runs on one of those threads, with
                               one intra-op thread, instead of on the caller's threads: for
                               networks whose operations are too small to share between threads
-                              (the small configs set it: their frame took about three times
+                              (the small configs set it: their frame took several times
                               as long on two threads as on one, docs/benchmarks.md, a busy
                               core); needs
                               BATCH_THREADS (not 1) and 2 or more torch threads, else inert
