@@ -9,6 +9,7 @@
   threads, idle and beside that busy process.
 """
 import argparse
+import contextlib
 import os
 import subprocess
 import sys
@@ -52,6 +53,17 @@ CONTENTION_SETTINGS = (('1', None, False), ('2', None, True), ('2', 'unset', Fal
                        ('2', 'ACTIVE', False))
 
 
+@contextlib.contextmanager
+def busy_core():
+    """A ``while True: pass`` process for the block's duration (it keeps one core busy)."""
+    loop = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+    try:
+        yield
+    finally:
+        loop.kill()
+        loop.wait()
+
+
 def contention_run(threads, policy, frames, one_thread=False):
     env = {k: v for k, v in os.environ.items() if k not in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS')}
     if policy not in (None, 'unset'):
@@ -67,12 +79,8 @@ def contention_part(args):
     rows = []
     for threads, policy, one_thread in CONTENTION_SETTINGS:
         idle = contention_run(threads, policy, args.contention_frames, one_thread)
-        busy_loop = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
-        try:
+        with busy_core():
             busy = contention_run(threads, policy, args.contention_frames, one_thread)
-        finally:
-            busy_loop.kill()
-            busy_loop.wait()
         shown = {None: 'PASSIVE (pcdet_sot default)', 'unset': 'unset (torch imported first)'}.get(policy, policy)
         rows.append(f"| {threads} | {shown} | {'on' if one_thread else 'off'} | {idle:.1f} | {busy:.1f} | "
                     f"{busy / idle:.2f}x |")
@@ -105,12 +113,8 @@ def wall_times(args):
         for name, argv in wall_commands(args.wall_tracklets, Path(tmp)):
             timed_command(argv)   # warm-up: page cache, numba cache
             idle = timed_command(argv)
-            busy_loop = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
-            try:
+            with busy_core():
                 busy = timed_command(argv)
-            finally:
-                busy_loop.kill()
-                busy_loop.wait()
             rows.append(f'| {name} | {idle:.1f} | {busy:.1f} | {busy / idle:.2f}x |')
     body = (f'Wall time of whole commands as a user runs them (default threads and wait policy, '
             f'`--max_tracklets {args.wall_tracklets}`, the first {args.wall_tracklets} synthetic Car test '
