@@ -56,8 +56,8 @@ ONE_OBJECT_ONE_THREAD False   a call of a single object also runs on one of thos
                               networks whose operations are too small to share between threads
                               (the small configs set it: their frame took several times
                               as long on two threads as on one, docs/benchmarks.md, a busy
-                              core); needs
-                              BATCH_THREADS (not 1) and 2 or more torch threads, else inert
+                              core); needs BATCH_THREADS (not 1) and 2 or more torch threads,
+                              else inert
 ===================== ======= =================================================================
 
 Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and the decode,

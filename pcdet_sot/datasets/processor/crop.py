@@ -64,7 +64,6 @@ def _crop_rows(points, rows, lo, hi, shift):
     return out
 
 
-
 @numba.njit(cache=True, nogil=True)
 def _rows_in(points, rows, lo, hi):
     """The rows of ``points`` with ``lo <= p[:3] < hi``, in order: among ``rows``, or every row
@@ -84,6 +83,7 @@ def _rows_in(points, rows, lo, hi):
             out[k] = r if rows is None else rows[r]
             k += 1
     return out
+
 
 @numba.njit(cache=True, nogil=True)
 def _xy_extent(points):
@@ -180,7 +180,7 @@ class ScanIndex:
         shift = np.zeros(3) if shift is None else shift
         rows = _window_rows(self.order, self.starts, self.origin[0], self.origin[1], self.cell,
                             self.shape[0], self.shape[1], lo, hi, shift)
-        rows.sort()   # numpy's sort: numba's is several times slower
+        rows.sort()   # the original point order (numpy's sort: numba's is several times slower)
         return rows
 
     def crop_axis_aligned(self, lo, hi, shift):
