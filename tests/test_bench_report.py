@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from bench_report import BENCH_FILE, command, environment, footer, publish, replace_section, write_section
+from bench_report import (BENCH_FILE, command, display_path, environment, footer, publish, replace_section,
+                          write_section)
 from tool_utils import load_tool
 
 REPO = Path(__file__).resolve().parent.parent
@@ -186,3 +187,11 @@ def test_bench_gemm_times_both_engines_on_the_same_layer(monkeypatch):
         torch.set_num_threads(threads)   # measure runs on one thread: the later tests keep the default
     assert [r.split(' | ')[0] for r in rows] == ['| 3 x 8 -> 16', '| 40 x 16 -> 8']
     assert all(float(r.rstrip(' |').split(' | ')[-1].rstrip('x')) > 0 for r in rows)
+
+
+def test_sections_show_paths_relative_to_the_repository_and_its_neighbours(tmp_path):
+    assert display_path(REPO / 'data' / 'kitti_replay') == 'data/kitti_replay'
+    assert display_path(REPO.parent / 'shared' / 'data' / 'kitti_tracking') == '../shared/data/kitti_tracking'
+    assert display_path(REPO / 'cfgs' / '..' / 'docs') == 'docs'
+    outside = Path('/') / 'opt' / 'elsewhere'
+    assert display_path(outside) == str(outside) or REPO.parent == Path('/')

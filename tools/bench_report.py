@@ -108,6 +108,17 @@ def add_write_flag(parser):
                                                             '(default: print it only)')
 
 
+def display_path(path):
+    """``path`` as a section shows it: relative to the repository (``data/...``) or, for the folders
+    beside it, with ``../`` (``../shared/data/...``), so that sections do not hold one machine's
+    absolute paths; any other path as it is."""
+    path = Path(path).resolve()
+    for base, prefix in ((ROOT_DIR, ''), (ROOT_DIR.parent, '../')):
+        if path.is_relative_to(base):
+            return prefix + str(path.relative_to(base))
+    return str(path)
+
+
 def publish(heading, body, write=False, bench_file=BENCH_FILE):
     """Print a benchmark's section and, with ``write``, put it in ``bench_file``."""
     print(body)

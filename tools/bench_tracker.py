@@ -50,7 +50,7 @@ from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
 from pcdet_sot.tracking.builder import build_model, build_processor
 from pcdet_sot.tracking.online_tracker import OnlineTracker
 
-from bench_report import add_write_flag, cpu_flags, footer, publish
+from bench_report import add_write_flag, cpu_flags, display_path, footer, publish
 from gemm_peak import gemm_dtype, gemm_throughput
 from tool_utils import KITTI_TRAINING, run_main
 from tracker_timing import Entry, StageTimer, executed_gflop, load_frame, run_block, sample_of, warm_up
@@ -275,7 +275,7 @@ def render(args, device, measured, tables):
     """The docs/benchmarks.md section: what was run, the tables, machine, environment, command."""
     a = args.configs[0]
     load_start, load_end = measured['load']
-    scan = f'`velodyne/{args.seq}/{args.frame:06d}.bin` of `{args.root}` ({measured["num_points"]} points)'
+    scan = f'`velodyne/{args.seq}/{args.frame:06d}.bin` of `{display_path(args.root)}` ({measured["num_points"]} points)'
     load = (f'1-min load average {load_start:.1f} before the start and {load_end:.1f} at the end (this benchmark '
             f'included), {os.cpu_count()} cores.')
     if load_start > 0.5 * os.cpu_count():
