@@ -35,7 +35,7 @@ from pcdet_sot.tracking import evaluator
 from pcdet_sot.tracking.builder import build_model, tracker_factory
 from pcdet_sot.utils.common_utils import create_logger
 
-from bench_report import add_write_flag, footer, publish
+from bench_report import add_write_flag, display_path, footer, publish
 from demo import CLASS_CFGS, shipped_checkpoint
 from make_synthetic import ensure_sequences, split_sequences
 from tool_utils import run_main
@@ -85,7 +85,7 @@ def data_stamp(data_path, sequences):
     stamps = [json.loads(stamp_path(data_path, s).read_text()) for s in sequences]
     keys = ('generator_version', 'seed', 'num_frames')
     values = {k: sorted({st[k] for st in stamps}) for k in keys}
-    return (f"synthetic test sequences {sequences} of `{data_path}`, generator version "
+    return (f"synthetic test sequences {sequences} of `{display_path(data_path)}`, generator version "
             f"{'/'.join(map(str, values['generator_version']))}, seed {'/'.join(map(str, values['seed']))}, "
             f"{'/'.join(map(str, values['num_frames']))} frames each (stamps in `training/synthetic/`)")
 
@@ -131,7 +131,7 @@ def main(argv=None):
     ensure_sequences(data_path, sequences, args.frames, create_logger())
     per_class = {c: evaluate_rows(c, f, k, data_path, args.batch_size)
                  for c, f, k in zip(args.classes, cfg_files, ckpts)}
-    checkpoints = ', '.join(f'{c}: `{Path(k)}`' for c, k in zip(args.classes, ckpts))
+    checkpoints = ', '.join(f'{c}: `{display_path(k)}`' for c, k in zip(args.classes, ckpts))
     body = f"""One-pass tracking of the synthetic test split, Success / Precision (x100, mean by frame), per
 class: the network under the paper's protocol first (`TEST.MOTION_MODEL none`, every test tracklet),
 then with the constant-velocity search (`TEST.MOTION_MODEL constant_velocity`) and with the

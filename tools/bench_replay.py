@@ -36,7 +36,7 @@ from pcdet_sot.tracking.bev_plot import plot_tracklet_bev  # noqa: E402
 from pcdet_sot.tracking.bootstrap import bootstrap_interval, paired_difference  # noqa: E402
 from pcdet_sot.tracking.evaluator import fallback_counts  # noqa: E402
 from pcdet_sot.tracking.metrics import precision_auc, success_auc  # noqa: E402
-from bench_report import add_write_flag, footer, publish  # noqa: E402
+from bench_report import add_write_flag, display_path, footer, publish  # noqa: E402
 from tool_utils import run_main  # noqa: E402
 from pcdet_sot.utils.box_utils import points_in_box  # noqa: E402
 
@@ -224,7 +224,7 @@ def main(argv=None):
               f"{stamp['generator_version']}, seed {stamp['seed']}; the real labels of all 21 sequences, calibration "
               f"0000 for every sequence, no oxts: scenery fixed relative to the sensor). Every number above: the "
               f"paper's numbers are on real scans, ours on replayed scans of the same labels.",
-              '', footer(f"`{root}`, replay version {stamp['replay_version']}")]
+              '', footer(f"`{display_path(root)}`, replay version {stamp['replay_version']}")]
     publish(SECTION, '\n'.join(lines), write=args.write)
 
 
