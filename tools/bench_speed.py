@@ -9,8 +9,9 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
   template changes every step as in mode ``first_and_previous``): the inference path of
   commit 1bece5e (:class:`BeforeRunner`: template and search as two calls, eager modules (no
   TorchScript graphs), the VFE's point features on every padded slot, the spatial reduction
-  as a convolution, denormals not flushed) against today's default, interleaved in one process (one frame each per round,
-  in a random order), median ms per frame end to end, and the largest box difference.
+  as a convolution, denormals not flushed) against today's default, interleaved in one process in
+  blocks of frames per path (``--block``), median ms per frame end to end, and the largest box
+  difference.
 * **batch**: ``track_batch`` over 1, 2, 8, 32 and 128 objects of the real scan (its labelled
   objects, replicated), 2 threads: object-frames per second and the executed GFLOP/s as a
   share of this machine's fp32 GEMM rate (tools/gemm_peak.py) at the same thread count;
@@ -137,22 +138,27 @@ def frame_part(args):
         times, outs = {k: [] for k in trackers}, {k: [] for k in trackers}
         for t in trackers.values():
             t.init(points, box)
-        for rnd in range(args.warmup + args.frames):
+        for key, tracker in trackers.items():   # warm-up, untimed
+            outs[key] += [tracker.track(points) for _ in range(args.warmup)]
+        for _ in range(max(1, args.frames // args.block)):
             order = list(trackers)
             rng.shuffle(order)
-            for key in order:
-                start = time.perf_counter()
-                outs[key].append(trackers[key].track(points))
-                if rnd >= args.warmup:
+            for key in order:   # a block of frames per path: its own working set in cache, as one tracker has
+                for _ in range(args.block):
+                    start = time.perf_counter()
+                    outs[key].append(trackers[key].track(points))
                     times[key].append(time.perf_counter() - start)
         diff = {k: np.abs(np.stack(outs['before']) - np.stack(outs[k])).max() for k in ('today', 'ort')}
         before, today, ort = (1000 * np.median(times[k]) for k in ('before', 'today', 'ort'))
         rows.append(f"| {name} | {'shipped' if ckpt else 'random'} | {before:.1f} | {today:.1f} | "
                     f"{before / today:.2f}x | {1000 / today:.0f} | {ort:.1f} | {before / ort:.2f}x | {1000 / ort:.0f} | "
                     f"{diff['today']:.1e} | {diff['ort']:.1e} |")
-    body = (f'Batch 1, 1 torch thread, the Van of `velodyne/0000/000000.bin` fed every frame; {args.frames} '
-            f'rounds after {args.warmup} warm-up frames, the three paths interleaved (one frame each per round, '
-            f'random order); median ms per frame end to end (crop, pillarize, network, decode). *Before*: the '
+    body = (f'Batch 1, 1 torch thread, the Van of `velodyne/0000/000000.bin` fed every frame; per path '
+            f'{args.warmup} warm-up frames, then {max(1, args.frames // args.block) * args.block} timed frames in '
+            f'blocks of {args.block}, the three paths\' blocks interleaved (random order per round: a path runs '
+            f'with its own weights and scan in cache, as a single tracker does, while drift of the machine\'s '
+            f'speed falls on every path alike); median ms per frame end to end (crop, pillarize, network, '
+            f'decode). *Before*: the '
             f'path of commit 1bece5e (`BeforeRunner` in the tool); *today*: the default `TEST.FAST_PATH`; '
             f'*ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime` (backbone and neck + head run '
             f'by ONNX Runtime). Goal: 5 ms (200 FPS). '
@@ -328,8 +334,10 @@ PART_FUNCS = {'frame': frame_part, 'batch': batch_part, 'spells': spells_part}
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--parts', nargs='+', choices=PARTS, default=list(PARTS))
-    parser.add_argument('--frames', type=int, default=40, help='timed rounds of the frame part')
-    parser.add_argument('--warmup', type=int, default=5)
+    parser.add_argument('--frames', type=int, default=200, help='timed frames per path of the frame part')
+    parser.add_argument('--block', type=int, default=20,
+                        help='frames per path per turn of the frame part (1: one frame each per round)')
+    parser.add_argument('--warmup', type=int, default=20, help='untimed frames per path of the frame part')
     parser.add_argument('--objects', type=int, nargs='+', default=[1, 2, 8, 32, 128])
     parser.add_argument('--batch_rounds', type=int, default=10)
     parser.add_argument('--tracklets', type=int, default=6, help='synthetic Car tracklets of the spells part')
