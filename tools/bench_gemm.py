@@ -19,7 +19,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from pcdet_sot.inference.ort_graphs import _ort
+from pcdet_sot.inference.ort_graphs import ort_session
 
 from bench_report import add_write_flag, load_stamp, publish, section
 from tool_utils import run_main
@@ -34,17 +34,13 @@ SHAPES = ((2, 256, 2048, 'stage 4 MLP in, batch 1'), (2, 2048, 256, 'stage 4 MLP
 
 
 def ort_linear(layer, x):
-    """A one-node ONNX Runtime session of ``layer`` (1 intra-op thread): ``fn(numpy x) -> y``."""
-    ort = _ort()
+    """A one-node ONNX Runtime session of ``layer`` (1 intra-op thread, the session settings of
+    the ORT graphs): ``fn(numpy x) -> y``."""
     buffer = io.BytesIO()
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', DeprecationWarning)
         torch.onnx.export(layer, (x,), buffer, input_names=['x'], output_names=['y'], dynamo=False)
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = 1
-    options.inter_op_num_threads = 1
-    options.add_session_config_entry('session.intra_op.allow_spinning', '0')
-    session = ort.InferenceSession(buffer.getvalue(), options, providers=['CPUExecutionProvider'])
+    session = ort_session(buffer.getvalue(), 1)
     return lambda array: session.run(['y'], {'x': array})[0]
 
 

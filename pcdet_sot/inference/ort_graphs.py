@@ -37,6 +37,17 @@ def _ort():
     return onnxruntime
 
 
+def ort_session(model_bytes, threads, ort=None):
+    """An ONNX Runtime CPU session of a serialized model, as this engine runs its graphs:
+    ``threads`` intra-op threads whose workers sleep between runs, one inter-op thread."""
+    ort = ort or _ort()
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.add_session_config_entry('session.intra_op.allow_spinning', '0')
+    return ort.InferenceSession(model_bytes, options, providers=['CPUExecutionProvider'])
+
+
 class OrtGraph:
     """One ONNX Runtime session called like a traced graph: ``graph(*tensors) -> tuple of tensors``."""
 
@@ -87,9 +98,4 @@ class OrtDenseGraphs(DenseGraphs):
                               dynamic_axes={n: {0: 'batch'} for n in inputs + outputs} if dynamic else None,
                               opset_version=OPSET,
                               do_constant_folding=True, dynamo=False)
-        options = self.ort.SessionOptions()
-        options.intra_op_num_threads = torch.get_num_threads()
-        options.inter_op_num_threads = 1
-        options.add_session_config_entry('session.intra_op.allow_spinning', '0')
-        session = self.ort.InferenceSession(buffer.getvalue(), options, providers=['CPUExecutionProvider'])
-        return OrtGraph(session, inputs)
+        return OrtGraph(ort_session(buffer.getvalue(), torch.get_num_threads(), self.ort), inputs)

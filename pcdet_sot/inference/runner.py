@@ -141,8 +141,12 @@ class TorchRunner:
             keep_freed_memory()
         threads = self.options.batch_threads or (torch.get_num_threads() if self.device.type == 'cpu' else 1)
         self.batch_threads = BatchThreads(threads, flush) if threads > 1 else None
-        self.one_object_one_thread = self.options.one_object_one_thread and self.batch_threads is not None
         self._local = threading.local()
+
+    @property
+    def one_object_one_thread(self):
+        """Whether a single object runs on a worker (``ONE_OBJECT_ONE_THREAD``, with worker threads)."""
+        return self.options.one_object_one_thread and self.batch_threads is not None
 
     @property
     def timer(self):

@@ -258,8 +258,7 @@ def crop_search(points, center_xyz, point_cloud_range):
     """Points of the search area: ``x, y`` shifted by ``center_xyz[:2]``, ``z`` kept absolute,
     filtered to ``point_cloud_range`` ``[x0, y0, z0, x1, y1, z1]`` (x, y relative to the centre)."""
     pcr = np.asarray(point_cloud_range, dtype=np.float64).reshape(6)
-    center = np.asarray(center_xyz, dtype=np.float64).reshape(-1)
-    return crop_axis_aligned(points, pcr[:3], pcr[3:], (center[0], center[1], 0.0))
+    return crop_axis_aligned(points, pcr[:3], pcr[3:], search_center_of(center_xyz))
 
 
 def search_window(points, center_xyz, point_cloud_range, reach=(0.0, 0.0, 0.0)):
@@ -267,9 +266,8 @@ def search_window(points, center_xyz, point_cloud_range, reach=(0.0, 0.0, 0.0)):
     (x, y, z half extents: a template crop centred anywhere in the area then lies inside too)
     and by twice :data:`EDGE_MARGIN` (the search crop itself lies inside)."""
     pcr = np.asarray(point_cloud_range, dtype=np.float64).reshape(6)
-    center = np.asarray(center_xyz, dtype=np.float64).reshape(-1)
     widen = np.asarray(reach, dtype=np.float64).reshape(3) + 2 * EDGE_MARGIN
-    shift = np.array([center[0], center[1], 0.0])
+    shift = search_center_of(center_xyz)
     return ScanWindow(points, pcr[:3] + shift - widen, pcr[3:] + shift + widen)
 
 

@@ -10,7 +10,7 @@ import math
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..model_utils.conv_tokens import patch_conv
+from ..model_utils.conv_tokens import patch_conv, tokens_to_map
 from ..model_utils.transformer import DropPath, multi_head_attention
 
 _LIST_KEYS = ('DEPTHS', 'EMBED_DIMS', 'NUM_HEADS', 'MLP_RATIOS', 'SR_RATIOS', 'PATCH_SIZE', 'PATCH_STRIDE')
@@ -55,7 +55,7 @@ class SRAttention(nn.Module):
         q = self.q(x)
         src = x
         if self.sr_ratio > 1:
-            fmap = x.transpose(1, 2).reshape(x.shape[0], int(x.shape[2]), height, width)
+            fmap = tokens_to_map(x, height, width)
             pad_h, pad_w = (-height) % self.sr_ratio, (-width) % self.sr_ratio
             if pad_h or pad_w:
                 fmap = F.pad(fmap, (0, pad_w, 0, pad_h))
@@ -76,7 +76,7 @@ class DWConvMlp(nn.Module):
 
     def forward(self, x, height, width):
         x = self.fc1(x)
-        x = self.dwconv(x.transpose(1, 2).reshape(x.shape[0], int(x.shape[2]), height, width)).flatten(2).transpose(1, 2)
+        x = self.dwconv(tokens_to_map(x, height, width)).flatten(2).transpose(1, 2)
         x = self.drop(self.act(x))
         return self.drop(self.fc2(x))
 
@@ -165,7 +165,7 @@ class PVTv2Siamese(nn.Module):
             for blk in blocks:
                 tokens = blk(tokens, height, width)
             tokens = norm(tokens)
-            x = tokens.transpose(1, 2).reshape(tokens.shape[0], int(tokens.shape[2]), height, width)
+            x = tokens_to_map(tokens, height, width)
             outs.append(x)
         batch_dict['multi_scale_features'] = outs
         batch_dict['spatial_features_2d'] = outs[self.output_level]

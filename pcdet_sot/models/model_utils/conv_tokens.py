@@ -1,4 +1,5 @@
-"""Convolutions whose kernel tiles the map, run as matrix products that give tokens."""
+"""Convolutions whose kernel tiles the map, run as matrix products that give tokens, and tokens
+seen as a map again."""
 import torch.nn.functional as F
 
 
@@ -19,3 +20,11 @@ def patch_conv(fmap, conv):
     ch, height, width = (int(n) for n in fmap.shape[1:])
     patches = fmap.reshape(bsz, ch, height // k, k, width // k, k).permute(0, 2, 4, 1, 3, 5)
     return F.linear(patches.reshape(bsz, (height // k) * (width // k), ch * k * k), conv.weight.flatten(1), conv.bias)
+
+
+def tokens_to_map(tokens, height, width):
+    """Tokens (B, H*W, C), row-major, as the map (B, C, H, W): a channels-last view, no copy.
+    ``height`` and ``width`` are Python ints and so is the width C read here, so a traced graph
+    does no size arithmetic for them, while the batch stays a size of the input (dynamic in the
+    ONNX graphs)."""
+    return tokens.transpose(1, 2).reshape(tokens.shape[0], int(tokens.shape[2]), height, width)

@@ -2,7 +2,7 @@
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..model_utils.conv_tokens import patch_conv
+from ..model_utils.conv_tokens import patch_conv, tokens_to_map
 from ..model_utils.transformer import CrossAttentionBlock, grid_sine_embedding
 
 
@@ -48,10 +48,10 @@ class CrossFPN(nn.Module):
                              f"{len(s_feats)} search maps")
         fused = []
         for lateral, block, t_map, s_map in zip(self.lateral_convs, self.cross_blocks, t_feats, s_feats):
-            bsz, _, height, width = s_map.shape
+            height, width = (int(n) for n in s_map.shape[2:])
             s_tokens, t_tokens = patch_conv(s_map, lateral), patch_conv(t_map, lateral)   # the 1x1 conv, as tokens
             out = block(s_tokens, t_tokens, self._pos(s_tokens, height, width), self._pos(t_tokens, *t_map.shape[2:]))
-            fused.append(out.transpose(1, 2).reshape(bsz, self.num_channels, height, width))
+            fused.append(tokens_to_map(out, height, width))
         for i in range(self.num_levels - 2, -1, -1):
             fused[i] = fused[i] + F.interpolate(fused[i + 1], size=fused[i].shape[-2:], mode='nearest')
         batch_dict['fused_features'] = [conv(f) for conv, f in zip(self.output_convs, fused)]
