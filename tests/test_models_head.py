@@ -29,6 +29,25 @@ def test_cell_centres_row_major():
     np.testing.assert_allclose(centres[4], [-1.5, -0.5])   # next row = next y
 
 
+def test_encoder_proposals_are_the_regression_plus_the_cell_origins():
+    head = make_head().eval()
+    raw = []
+    head.enc_reg[-1].register_forward_hook(lambda module, inputs, output: raw.append(output))
+    fused = [torch.randn(2, 16, 4 // 2 ** i or 1, 4 // 2 ** i or 1) for i in range(4)]
+    with torch.no_grad():
+        out = head.forward_network(fused)
+    origins = head.proposal_origins(4, 4)
+    centres = head.cell_centers(4, 4)
+    assert torch.equal(origins, torch.cat([centres, torch.full((16, 1), -1.0), torch.zeros(16, 2)], dim=1))
+    # bit for bit the concatenation it replaced: centres + x / y, the middle of the z range + z, sin, cos
+    expected = torch.cat([centres[None] + raw[0][..., :2], -1.0 + raw[0][..., 2:3], raw[0][..., 3:]], dim=-1)
+    assert torch.equal(out['enc_coords'], expected)
+    # one shared constant per map size (the traced graphs' constant), a plain tensor usable in training
+    with torch.inference_mode():
+        assert head.proposal_origins(4, 4) is origins and not origins.is_inference()
+    assert head.proposal_origins(2, 2).shape == (4, 5)
+
+
 @pytest.mark.parametrize('box, cells', [
     # axis aligned: x in [-0.6, 1.6] -> columns 1..3, y in [-1.1, 0.1] -> row 1
     ([0.5, -0.5, -1.0, 2.2, 1.2, 1.5, 0.0], [5, 6, 7]),

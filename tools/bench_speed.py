@@ -45,7 +45,7 @@ from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 from pcdet_sot.utils.threads import thread_settings
 
 from bench_report import add_write_flag, load_stamp, publish, section
-from gemm_peak import gemm_throughput
+from gemm_peak import gemm_throughput, onednn_fp32_throughput
 from tool_utils import KITTI_TRAINING, run_main
 from tracker_timing import StageTimer, eager_modules, run_child
 
@@ -180,7 +180,8 @@ b.batch_child(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]))
 '''
 
 
-BATCH_PATHS = {'today': {}, 'one_chunk': {'batch_threads': 1}, 'ort': {'dense_engine': 'onnxruntime'}}
+BATCH_PATHS = {'today': {}, 'one_chunk': {'batch_threads': 1}, 'unfused': {'onednn_fusion': False},
+               'ort': {'dense_engine': 'onnxruntime'}}
 
 
 def batch_child(path, num, rounds):
@@ -225,12 +226,13 @@ def batch_part(args):
     cfg = cfg_from_yaml_file(CAR_CFG)
     _, boxes, _ = real_scan(cfg)
     before_rate = gemm_throughput([2])[('float32', 2)]
-    paths = ('before', 'one_chunk', 'today', 'ort')
+    paths = ('before', 'one_chunk', 'unfused', 'today', 'ort')
     measured = {}
     for num in args.objects:
         measured[num] = {path: run_child(BATCH_CHILD, [path, str(num), str(args.batch_rounds)], f'batch {path} {num}')
                          for path in (paths if num % 2 else paths[::-1])}
     peak = max(before_rate, gemm_throughput([2])[('float32', 2)])   # the better of before and after, as bench_tracker
+    onednn_peak = onednn_fp32_throughput(2)
     rows = []
     for num, results in measured.items():
         step = {path: results[path]['STEP_MS'] / 1000 for path in paths}
@@ -242,6 +244,8 @@ def batch_part(args):
                     f"{100 * dense / peak:.0f} % | {1000 * step['today']:.1f} | {num / step['today']:.0f} | "
                     f"{step['before'] / step['today']:.2f}x | {step['one_chunk'] / step['today']:.2f}x | "
                     f"{results['today']['GFLOP'] / step['today']:.1f} | {100 * share['today']:.0f} % | "
+                    f"{100 * share['today'] * peak / onednn_peak:.0f} % | {1000 * step['unfused']:.1f} | "
+                    f"{step['unfused'] / step['today']:.2f}x | "
                     f"{1000 * step['ort']:.1f} | {num / step['ort']:.0f} | {100 * share['ort']:.0f} % |")
     body = (f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
             f'replicated to N) on that scan, 2 torch threads, shipped small Car weights; median of '
@@ -254,13 +258,18 @@ def batch_part(args):
             f'that path over its time, against the fp32 GEMM rate at 2 threads, {peak:.1f} GFLOP/s (the better '
             f'of its measurements before and after the paths, as tools/bench_tracker.py). *Dense '
             f'network*: the backbone and neck + head graphs alone within the one-chunk step (their time, '
-            f'their flops over it). *ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime`. '
+            f'their flops over it). *Unfused*: today with `TEST.FAST_PATH.ONEDNN_FUSION False` (the dense '
+            f'graphs without oneDNN fusion). *ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime`. '
+            f'The GEMM rate is torch.matmul\'s (MKL); oneDNN, which runs the fused graphs\' Linear layers, '
+            f'multiplies at {onednn_peak:.1f} GFLOP/s here (tools/gemm_peak.py `onednn_fp32_throughput`), and '
+            f'*today, of the oneDNN rate* holds today against that. '
             f'Goal: 40 % of the GEMM rate at {max(args.objects)} objects. {load_stamp()}.')
     return section(body, ['>objects', '>before ms per step', '>before object-frames / s', '>one chunk ms per step',
                           '>one chunk object-frames / s', '>one chunk, of the GEMM rate', '>dense network ms',
                           '>dense network, of the GEMM rate', '>today ms per step', '>today object-frames / s',
                           '>today vs before', '>today vs one chunk', '>today executed GFLOP/s',
-                          '>today, of the GEMM rate', '>ORT graphs ms per step', '>ORT graphs object-frames / s',
+                          '>today, of the GEMM rate', '>today, of the oneDNN rate', '>unfused ms per step',
+                          '>today vs unfused', '>ORT graphs ms per step', '>ORT graphs object-frames / s',
                           '>ORT graphs, of the GEMM rate'],
                    rows, SCAN, f', 2 torch threads, {os.environ.get("OMP_WAIT_POLICY", "unset")} wait policy')
 

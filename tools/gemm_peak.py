@@ -6,6 +6,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from pcdet_sot.inference.graphs import frozen_trace
 from pcdet_sot.inference.quantize import quantize_linear_int8
 
 GEMM_DTYPES = ('float32', 'bfloat16', 'int8')
@@ -48,3 +49,24 @@ def gemm_throughput(threads, sizes=(1024, 2048), repeats=7):
 def gemm_dtype(variant):
     """The GEMM a variant's linear layers run on (its % of GEMM peak is against that one)."""
     return 'int8' if 'int8' in variant else 'bfloat16' if 'bf16' in variant else 'float32'
+
+
+def onednn_fp32_throughput(threads, sizes=(1024, 2048), repeats=7):
+    """GFLOP/s of fp32 (n, n) x (n, n) products as oneDNN runs them: a frozen traced ``nn.Linear``
+    with oneDNN fusion (:func:`pcdet_sot.inference.graphs.frozen_trace`), the form of the fused
+    dense graphs' layers (``TEST.FAST_PATH.ONEDNN_FUSION``); median of ``repeats``, best size."""
+    torch.set_num_threads(threads)
+    best = 0.0
+    for n in sizes:
+        x = torch.randn(n, n)
+        graph = frozen_trace(nn.Linear(n, n, bias=False).eval(), x, fuse=True, name='GEMM')
+        with torch.inference_mode():
+            graph(x)
+            times = []
+            for _ in range(repeats):
+                start = time.perf_counter()
+                graph(x)
+                times.append(time.perf_counter() - start)
+        best = max(best, 2 * n ** 3 / float(np.median(times)) / 1e9)
+    return best
+

@@ -38,6 +38,11 @@ DENSE_ENGINE          (below) the backbone and the neck + head network as graphs
                               run by ONNX Runtime, CPU only, needs the ``onnx`` extra; lower
                               per-operation cost, docs/benchmarks.md) or ``eager`` (no graphs);
                               graphs only with BF16 and INT8 off, else eager
+ONEDNN_FUSION         True    TorchScript graphs of 2 or more maps (backbone) / 4 or more pairs (neck
+                              + head) built with oneDNN Graph fusion: their Linear layers as
+                              oneDNN products with the activation or residual add fused in
+                              (:mod:`pcdet_sot.inference.graphs`; CPU builds with oneDNN; equal up
+                              to float rounding)
 FLUSH_DENORMAL        True    ``torch.set_flush_denormal(True)`` when a CPU runner is built
                               (process-wide): denormal floats, which weights and activations of
                               some checkpoints produce, make each CPU operation on them many
@@ -79,6 +84,7 @@ class FastPathOptions:
     int8_modules: tuple = ('backbone_2d', 'neck', 'head')
     stack_branches: bool = True
     dense_engine: str = 'torchscript'
+    onednn_fusion: bool = True
     flush_denormal: bool = True
     keep_heap: bool = True
     batch_threads: int = 0
@@ -116,8 +122,8 @@ class FastPathOptions:
     def reference(cls):
         """Every step off: the model's own modules under ``torch.no_grad``."""
         return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False,
-                   stack_branches=False, dense_engine='eager', flush_denormal=False, keep_heap=False,
-                   batch_threads=1)
+                   stack_branches=False, dense_engine='eager', onednn_fusion=False, flush_denormal=False,
+                   keep_heap=False, batch_threads=1)
 
 
 RAW_KEYS = {'DENSE_ENGINE': str, 'BATCH_THREADS': int}   # TEST.FAST_PATH keys neither bool nor module lists

@@ -11,6 +11,19 @@ but moved headings past that bound on random weights, and made the neck + head s
 is not used (torch.compile, which torch 2.13 points to instead, took minutes to build). The VFE
 and the scatter, whose shapes follow the point count, and the head's decode stay eager.
 
+With ``TEST.FAST_PATH.ONEDNN_FUSION`` (on by default; CPU builds of torch with oneDNN), the
+graphs of a batch from :data:`FUSION_MIN_BATCH` on are built with oneDNN Graph fusion
+(``torch.jit.enable_onednn_fusion``, set only while such a graph is traced and run its first
+times, under this module's lock): its Linear layers then run as oneDNN matrix products with
+the following GELU, ReLU or residual add fused in, instead of a product (MKL, which runs its
+AVX2 code on AMD CPUs), a pass for the activation and one for the add. The smallest batches
+measured slower fused (the neck and head of one pair), and torch 2.13's fusion of the
+backbone's graph of one map corrupted the heap, so those stay unfused; a graph that was to be
+fused and is not raises (:meth:`DenseGraphs.build`). Values agree with the unfused graph's to
+float rounding (the fast-path bound). A fused graph runs fused only on inputs of the memory
+layout it was built on (else TorchScript runs its unfused fallback), so the backbone's input
+is made channels-last, the scatter's layout, first.
+
 ``TEST.FAST_PATH.DENSE_ENGINE`` picks the engine: ``torchscript`` (this module), ``onnxruntime``
 (:mod:`pcdet_sot.inference.ort_graphs`: the same wrappers exported to ONNX and run by ONNX
 Runtime, whose per-operation cost on these small maps is lower) or ``eager`` (no graphs).
@@ -36,6 +49,8 @@ from ..models.heads.set_prediction_head import SetPredictionHead
 from ..models.necks.cross_fpn import CrossFPN
 
 MAX_GRAPHS = 12
+FUSION_MIN_BATCH = {'backbone': 2, 'neck_head': 4}   # maps / pairs; docs/benchmarks.md (fusion)
+FUSION_WARMUP_RUNS = 3   # TorchScript's profiling executor optimizes (fuses) a graph on its second run
 HEAD_KEYS = ('enc_coords', 'enc_logits', 'dec_coords', 'dec_logits', 'proposal_index')
 
 
@@ -86,6 +101,31 @@ def _shapes(example, batch=True):
     return tuple(example.shape[0 if batch else 1:]), example.dtype
 
 
+def frozen_trace(module, example, fuse=False, name='graph'):
+    """``module`` traced on ``example`` and frozen; ``fuse``: with oneDNN fusion (the switch set
+    while it is traced and run until TorchScript has optimized it, then put back), raising unless
+    the optimized graph holds oneDNN fusion groups."""
+    previous = torch.jit.onednn_fusion_enabled()
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', torch.jit.TracerWarning)
+        warnings.simplefilter('ignore', DeprecationWarning)   # torch 2.13 points to torch.compile: see the module docstring
+        torch.jit.enable_onednn_fusion(fuse)
+        try:
+            graph = torch.jit.freeze(torch.jit.trace(module, example, check_trace=False))
+            if fuse:
+                args = example if isinstance(example, tuple) else (example,)
+                with torch.no_grad():
+                    for _ in range(FUSION_WARMUP_RUNS):
+                        graph(*args)
+                if 'prim::oneDNNFusionGroup' not in str(torch.jit.last_executed_optimized_graph()):   # per thread
+                    raise RuntimeError(f'TEST.FAST_PATH.ONEDNN_FUSION: the {name} graph of {_shapes(example)} ran '
+                                       f'without oneDNN fusion groups (this torch build does not fuse it); '
+                                       f'set ONEDNN_FUSION: False')
+        finally:
+            torch.jit.enable_onednn_fusion(previous)
+    return graph
+
+
 def flat_tensors(example):
     """The tensors of nested tuples / lists, in order."""
     if isinstance(example, (tuple, list)):
@@ -101,8 +141,9 @@ class DenseGraphs:
     one graph for most batch sizes.
     """
 
-    def __init__(self, model, device):
+    def __init__(self, model, device, fusion=False):
         self.model, self.device = model, torch.device(device)
+        self.fusion = bool(fusion) and self.device.type == 'cpu' and torch.backends.mkldnn.is_available()
         self.graphs = OrderedDict()
         self.grid_hw = {}
         self.traces = 0   # how many graphs were built (tests, benchmarks)
@@ -117,11 +158,12 @@ class DenseGraphs:
 
     def build(self, key, wrapper, example):
         """A callable ``graph(*example) -> tuple of tensors`` computing ``wrapper(*example)``
-        (``key``: :meth:`graph_key` of ``example``)."""
-        with warnings.catch_warnings():
-            warnings.simplefilter('ignore', torch.jit.TracerWarning)
-            warnings.simplefilter('ignore', DeprecationWarning)   # torch 2.13 points to torch.compile: see the module docstring
-            return torch.jit.freeze(torch.jit.trace(channels_last_convs(wrapper).eval(), example, check_trace=False))
+        (``key``: :meth:`graph_key` of ``example``), fused when :meth:`fuses` says so."""
+        return frozen_trace(channels_last_convs(wrapper).eval(), example, self.fuses(key[0], example), key[0])
+
+    def fuses(self, name, example):
+        """Whether the graph ``name`` of ``example`` is built with oneDNN fusion (module docstring)."""
+        return self.fusion and name in FUSION_MIN_BATCH and flat_tensors(example)[0].shape[0] >= FUSION_MIN_BATCH[name]
 
     def graph_key(self, name, example):
         """Inputs with equal keys run the same graph: here, those of equal shapes."""
@@ -158,7 +200,7 @@ class DenseGraphs:
 
     def backbone(self, module, branch):
         """In place of ``module(branch)`` (the backbone of run_branch_modules)."""
-        x = branch['spatial_features']
+        x = branch['spatial_features'].contiguous(memory_format=torch.channels_last)   # the scatter's: no copy
         feats = list(self._graph('backbone', self._backbone, x)(x))
         branch['multi_scale_features'] = feats
         branch['spatial_features_2d'] = feats[module.output_level]
@@ -182,10 +224,11 @@ class DenseGraphs:
 DENSE_ENGINES = ('torchscript', 'onnxruntime', 'eager')   # TEST.FAST_PATH.DENSE_ENGINE
 
 
-def dense_graphs(engine, model, device):
-    """The :class:`DenseGraphs` of ``engine`` (one of :data:`DENSE_ENGINES` but ``eager``)."""
+def dense_graphs(engine, model, device, fusion=False):
+    """The :class:`DenseGraphs` of ``engine`` (one of :data:`DENSE_ENGINES` but ``eager``);
+    ``fusion``: oneDNN fusion of the TorchScript graphs (module docstring)."""
     if engine == 'torchscript':
-        return DenseGraphs(model, device)
+        return DenseGraphs(model, device, fusion)
     if engine == 'onnxruntime':
         from .ort_graphs import OrtDenseGraphs
         return OrtDenseGraphs(model, device)

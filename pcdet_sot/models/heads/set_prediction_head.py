@@ -24,6 +24,7 @@ and the class Linear layers) run in fp32 on fp32 inputs, and cell centres, propo
 the decoded boxes stay fp32, so a low-precision network changes the features the boxes come from,
 not the rounding of the coordinates (bf16 rounds 2-4 m to 16 mm steps).
 """
+import functools
 import math
 
 import numpy as np
@@ -34,6 +35,24 @@ import torch.nn.functional as F
 from ..model_utils.conv_tokens import patch_conv
 from ..model_utils.transformer import CrossAttentionBlock, SelfAttentionBlock, grid_sine_embedding, sine_embedding
 from .set_matching import HungarianMatcher, SetLoss, box_to_target, cells_in_footprint
+
+
+def cell_centers(pc_range, cell_size, height, width):
+    """(H*W, 2) the centres (x, y) of a ``height`` x ``width`` grid of ``cell_size`` (2,) cells from
+    the corner of ``pc_range`` (6,), row-major."""
+    xs = pc_range[0] + (torch.arange(width, device=pc_range.device, dtype=pc_range.dtype) + 0.5) * cell_size[0]
+    ys = pc_range[1] + (torch.arange(height, device=pc_range.device, dtype=pc_range.dtype) + 0.5) * cell_size[1]
+    grid_y, grid_x = torch.meshgrid(ys, xs, indexing='ij')
+    return torch.stack([grid_x, grid_y], dim=-1).reshape(-1, 2)
+
+
+@functools.lru_cache(maxsize=64)
+def _proposal_origins(range_values, height, width, device, dtype):
+    with torch.inference_mode(False), torch.no_grad():   # a plain tensor, usable in training too
+        pc_range, cell_size = (torch.tensor(v, dtype=dtype, device=device) for v in range_values)
+        centers = cell_centers(pc_range, cell_size, height, width)
+        z_ref = (pc_range[2] + pc_range[5]) / 2
+        return torch.cat([centers, z_ref.expand(len(centers), 1), torch.zeros_like(centers)], dim=1)
 
 
 def mlp(in_dim, hidden_dim, out_dim, num_layers):
@@ -79,6 +98,7 @@ class SetPredictionHead(nn.Module):
                              persistent=False)
         voxel_size = torch.as_tensor(voxel_size, dtype=torch.float32).reshape(3)
         self.register_buffer('cell_size', voxel_size[:2] * float(feature_strides[0]), persistent=False)
+        self._range_values = (tuple(self.pc_range.tolist()), tuple(self.cell_size.tolist()))   # float32 values, exact
 
         self.input_proj = nn.Conv2d(int(input_channels) * len(feature_strides), dim, 1)
         self.encoder = nn.ModuleList([SelfAttentionBlock(dim, heads, ffn, dropout)
@@ -118,11 +138,13 @@ class SetPredictionHead(nn.Module):
     # -- geometry ---------------------------------------------------------------------------
     def cell_centers(self, height, width):
         """(H*W, 2) level-1 cell centres (x, y), row-major, in the search frame."""
-        rng, size = self.pc_range, self.cell_size
-        xs = rng[0] + (torch.arange(width, device=rng.device, dtype=rng.dtype) + 0.5) * size[0]
-        ys = rng[1] + (torch.arange(height, device=rng.device, dtype=rng.dtype) + 0.5) * size[1]
-        grid_y, grid_x = torch.meshgrid(ys, xs, indexing='ij')
-        return torch.stack([grid_x, grid_y], dim=-1).reshape(-1, 2)
+        return cell_centers(self.pc_range, self.cell_size, height, width)
+
+    def proposal_origins(self, height, width):
+        """(H*W, 5) what each encoder token's regression is relative to: ``[cell x, cell y, middle of
+        the z range, 0, 0]``; one tensor per map size, device and dtype, shared (a constant of the
+        traced graphs, pcdet_sot/inference/graphs.py; do not modify it in place)."""
+        return _proposal_origins(self._range_values, int(height), int(width), self.pc_range.device, self.pc_range.dtype)
 
     def normalize_coords(self, coords):
         """``[x, y, z, sin, cos]`` -> values in [0, 2*pi] for the sine embedding."""
@@ -162,10 +184,10 @@ class SetPredictionHead(nn.Module):
             tokens = blk(tokens, pos)
         memory = self.enc_norm(tokens)
 
-        centers = self.cell_centers(height, width)  # float32, as all box arithmetic below
-        z_ref = (self.pc_range[2] + self.pc_range[5]) / 2
-        raw = self.regress(self.enc_reg, memory)
-        enc_coords = torch.cat([centers[None] + raw[..., :2], z_ref + raw[..., 2:3], raw[..., 3:]], dim=-1)
+        # float32, as all box arithmetic below. The raw values plus the origins, written as the
+        # subtraction of the negated origins (the same values): torch 2.13's oneDNN fusion
+        # (TEST.FAST_PATH.ONEDNN_FUSION) fails to compile a Linear followed by the add of a constant
+        enc_coords = self.regress(self.enc_reg, memory) - (-self.proposal_origins(height, width))
         enc_logits = self.fp32_output(self.enc_cls, memory)
 
         k = min(self.num_proposals, memory.shape[1])
