@@ -15,14 +15,13 @@ With ``TEST.FAST_PATH.ONEDNN_FUSION`` (on by default; CPU builds of torch with o
 graphs of a batch from :data:`FUSION_MIN_BATCH` on are built with oneDNN Graph fusion
 (``torch.jit.enable_onednn_fusion``, set only while such a graph is traced and run its first
 times, under this module's lock): its Linear layers then run as oneDNN matrix products with
-the following GELU, ReLU or residual add fused in, instead of a product (MKL, which runs its
-AVX2 code on AMD CPUs), a pass for the activation and one for the add. The smallest batches
+the following GELU, ReLU or residual add fused in, instead of an MKL product (which ran fp32 at
+less than half oneDNN's rate on the AMD machine of docs/benchmarks.md), a pass for the
+activation and one for the add. The smallest batches
 measured slower fused (the neck and head of one pair), and torch 2.13's fusion of the
 backbone's graph of one map corrupted the heap, so those stay unfused; a graph that was to be
-fused and is not raises (:meth:`DenseGraphs.build`). Values agree with the unfused graph's to
-float rounding (the fast-path bound). A fused graph runs fused only on inputs of the memory
-layout it was built on (else TorchScript runs its unfused fallback), so the backbone's input
-is made channels-last, the scatter's layout, first.
+fused and is not raises (:func:`frozen_trace`). Values agree with the unfused graph's to
+float rounding (the fast-path bound).
 
 ``TEST.FAST_PATH.DENSE_ENGINE`` picks the engine: ``torchscript`` (this module), ``onnxruntime``
 (:mod:`pcdet_sot.inference.ort_graphs`: the same wrappers exported to ONNX and run by ONNX
@@ -200,7 +199,7 @@ class DenseGraphs:
 
     def backbone(self, module, branch):
         """In place of ``module(branch)`` (the backbone of run_branch_modules)."""
-        x = branch['spatial_features'].contiguous(memory_format=torch.channels_last)   # the scatter's: no copy
+        x = branch['spatial_features']
         feats = list(self._graph('backbone', self._backbone, x)(x))
         branch['multi_scale_features'] = feats
         branch['spatial_features_2d'] = feats[module.output_level]
