@@ -6,7 +6,7 @@ import torch
 from easydict import EasyDict
 
 from pcdet_sot.inference.parity import randomize_untrained_layers
-from pcdet_sot.inference.point_features import level_major_columns, level_major_pyramid, pfn_inputs
+from pcdet_sot.inference.point_features import pfn_inputs
 from pcdet_sot.inference.runner import sparse_vfe_forward
 from pcdet_sot.models.model_utils.dummy_inputs import random_branch
 from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
@@ -18,16 +18,22 @@ ARGS = (4, INFO['voxel_size'], INFO['point_cloud_range'])
 
 
 @pytest.mark.parametrize('bits', [1, 2, 3, 4])
-def test_level_major_pyramid_is_the_encoding_bit_for_bit_in_level_order(bits):
-    rng = np.random.default_rng(bits)
-    rows = torch.from_numpy(rng.normal(0, 20, (500, 7)).astype(np.float32))
-    rows[:40] = torch.from_numpy(rng.integers(-64, 64, (40, 7)).astype(np.float32))   # ties at every scale
-    encoded = pyramid_encode(rows, bits)
-    level_major = level_major_pyramid(rows, bits)
-    columns = level_major_columns(bits, rows.shape[1])
+def test_the_pass_encodes_the_pyramid_bit_for_bit_in_level_order(bits):
+    vfe = PyramidPillarVFE(EasyDict(NUM_FILTERS=[32], BITS=bits), *ARGS)
+    branch = random_branch(INFO, [300], 16, np.random.default_rng(bits))
+    # points on a 1/8 m lattice: every raw value and offset a multiple of 1/8, so halves (ties of
+    # the rounding) at every scale; and points far out: large levels
+    lattice = np.random.default_rng(bits + 10).integers(-96, 96, branch['voxels'].shape) / 8.0
+    branch['voxels'] = torch.from_numpy(lattice.astype(np.float32))
+    branch['voxels'][:20, :, :3] *= 40
+    encoded, pillar_index = vfe.valid_point_features(branch)   # torch: pyramid_encode
+    rows, index, columns = pfn_inputs(vfe, branch)
     assert sorted(columns.tolist()) == list(range(encoded.shape[1]))
-    assert torch.equal(level_major, encoded[:, columns])
-    assert not torch.equal(level_major, encoded)   # the layouts do differ
+    assert torch.equal(index, pillar_index)
+    assert torch.equal(rows, encoded[:, columns])
+    assert not torch.equal(rows, encoded)   # the layouts do differ
+    levels = encoded.view(len(encoded), -1, bits + 1)[..., :bits]
+    assert ((levels * 2).remainder(2) == 1).sum() == 0 and (levels.abs() >= 2).any()   # integers, some large
 
 
 class OwnEncoding(PyramidPillarVFE):

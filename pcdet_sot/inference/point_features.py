@@ -6,21 +6,23 @@ before the encoding (the mask, its nonzero, gathers of the points, the pillar me
 centres, a concatenation), each a pass over all the points of a batch and, at batch 1, each a
 per-operation cost larger than its arithmetic. :func:`valid_point_features` writes the same
 unencoded rows in one numba pass, with the same float32 operations in the same order (pillar
-sums in slot order, then divisions), and then applies the VFE's own ``encode`` (the pyramid
-encoding of PyramidPillarVFE) to them: the rows are equal to the tensor form up to the last bit
-of the distance column (``WITH_DISTANCE``: a square root of a sum of three squares, which torch
-may order differently). The encoding stays in torch: its levels are chains of dependent
-operations per value that a per-point loop runs several times slower than torch's vector passes.
+sums in slot order, then divisions), and then applies the VFE's own ``encode`` to them: the
+rows are equal to the tensor form up to the last bit of the distance column (``WITH_DISTANCE``:
+a square root of a sum of three squares, which torch may order differently).
 
 :func:`kernel_applies` names the VFEs it reproduces: PillarVFE and its subclasses that keep its
 point inputs (a subclass with its own ``_branch_inputs``, ``_encoded`` or
 ``valid_point_features`` runs its own tensor code).
 
 :func:`pfn_inputs` is what the sparse VFE feeds the PFN: the same rows, but for the pyramid
-encoding of :class:`~pcdet_sot.models.vfe.pyramid_pillar_vfe.PyramidPillarVFE` laid out level by
-level (:func:`level_major_pyramid`: the same values bit for bit; the layout of
-``pyramid_encode``, each channel's levels adjacent, costs a gathering copy of the widest tensor
-of the VFE), with the column order that the PFN's first Linear then takes its weight in.
+encoding of :class:`~pcdet_sot.models.vfe.pyramid_pillar_vfe.PyramidPillarVFE` encoded by the
+same pass and laid out level by level (column ``level * C + channel``, where ``pyramid_encode``
+puts a channel's levels side by side: that layout costs a gathering copy of the widest tensor
+of the VFE), with the column order that the PFN's first Linear then takes its weight in. The
+levels are ``pyramid_encode``'s float32 operations on the same values (a division by a power of
+two is the product with its inverse, exactly), bit for bit; for the 128 objects of one scan the
+pass took 30 ms on one thread where the unencoded pass and torch's level-by-level encoding took
+40 (2026-12-19, the AMD machine of docs/benchmarks.md).
 
 :func:`pillar_max` is :func:`pcdet_sot.inference.pfn.pfn_points`' max over each pillar's rows
 on CPU tensors (bit-equal to the ``scatter_reduce`` form, which costs several passes).
@@ -42,7 +44,7 @@ def kernel_applies(vfe):
 
 
 @numba.njit(cache=True, nogil=True)
-def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, with_distance):
+def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, with_distance, bits):
     m_count, slots, channels = voxels.shape
     half = voxel_size / np.float32(2)
     total = 0
@@ -50,9 +52,10 @@ def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, wi
         total += min(max(num_points[m], 0), slots)
     first = 0 if use_abs else 3
     raw = channels - first + 6 + (1 if with_distance else 0)
-    out = np.empty((total, raw), dtype=np.float32)
+    out = np.empty((total, raw * (bits + 1)), dtype=np.float32)
     pillar_index = np.empty(total, dtype=np.int64)
     stat = np.empty(6, dtype=np.float32)   # the pillar's mean xyz, then its centre xyz
+    residual = np.empty(raw, dtype=np.float32)
     row = 0
     for m in range(m_count):
         valid = min(max(num_points[m], 0), slots)
@@ -75,13 +78,27 @@ def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, wi
             if with_distance:
                 x, y, z = voxels[m, p, 0], voxels[m, p, 1], voxels[m, p, 2]
                 out[row, k + 6] = np.sqrt(x * x + y * y + z * z)
+            if bits:   # pyramid_encode's levels, level by level (column level * raw + channel)
+                for c in range(raw):
+                    residual[c] = out[row, c]
+                for i in range(bits):
+                    scale = np.float32(2.0 ** (bits - i))
+                    inverse = np.float32(1) / scale   # a power of 2: times it is the division, exactly
+                    for c in range(raw):
+                        q = np.rint(residual[c] * inverse)   # halves to even, as torch.round
+                        out[row, i * raw + c] = q
+                        residual[c] = residual[c] - scale * q
+                for c in range(raw):
+                    out[row, bits * raw + c] = residual[c]
             pillar_index[row] = m
             row += 1
     return out, pillar_index
 
 
-def _raw_rows(vfe, batch_dict):
-    """The unencoded rows and their pillar index (tensors) of :func:`valid_point_features`."""
+def _raw_rows(vfe, batch_dict, bits=0):
+    """The rows and their pillar index (tensors) of :func:`valid_point_features`, unencoded
+    (``bits`` 0) or with the pyramid encoding of ``bits`` levels laid out level by level
+    (:func:`pfn_inputs`)."""
     if not kernel_applies(vfe):
         raise TypeError(f'{type(vfe).__name__} has its own point features: use its valid_point_features')
     voxels = batch_dict['voxels']
@@ -91,7 +108,7 @@ def _raw_rows(vfe, batch_dict):
         np.ascontiguousarray(batch_dict['voxel_num_points'].cpu().numpy()),
         np.ascontiguousarray(batch_dict['voxel_coords'].cpu().numpy()),
         vfe.voxel_size.cpu().numpy(), vfe.range_min.cpu().numpy(), bool(vfe.use_absolute_xyz),
-        bool(vfe.with_distance))
+        bool(vfe.with_distance), int(bits))
     return torch.from_numpy(rows), torch.from_numpy(pillar_index)
 
 
@@ -102,39 +119,20 @@ def valid_point_features(vfe, batch_dict):
     return vfe.encode(rows), pillar_index
 
 
-def level_major_pyramid(rows, bits):
-    """``pyramid_encode(rows, bits)`` (N, C) -> (N, (bits + 1) * C) with the levels one after the
-    other: column ``l * C + c`` holds its column ``c * (bits + 1) + l``, bit for bit (the same
-    operations on the same values). Each level is computed on contiguous (N, C) tensors and then
-    copied into place: elementwise operations, ``round`` above all, run many times slower on a
-    strided view of the (N, bits + 1, C) buffer."""
-    num, channels = rows.shape
-    out = rows.new_empty((num, bits + 1, channels))
-    residual, level = rows.clone(), torch.empty_like(rows)
-    for i in range(bits):
-        scale = 2.0 ** (bits - i)
-        torch.div(residual, scale, out=level)
-        level.round_()
-        residual.sub_(level, alpha=scale)
-        out[:, i].copy_(level)
-    out[:, bits].copy_(residual)
-    return out.view(num, -1)
-
-
 def level_major_columns(bits, channels):
-    """(channels * (bits + 1),) long: for each column of :func:`level_major_pyramid` the column of
-    ``pyramid_encode`` it holds."""
+    """(channels * (bits + 1),) long: for each column of the level-by-level pyramid of
+    :func:`pfn_inputs` (column ``level * channels + channel``) the column of ``pyramid_encode`` it holds."""
     return torch.arange(channels * (bits + 1)).view(channels, bits + 1).t().reshape(-1)
 
 
 def pfn_inputs(vfe, batch_dict):
     """The PFN's input rows (N, C_in), their pillar index (N,) and the order of their columns as
     a (C_in,) index into ``vfe.encode``'s columns, or None for that order itself: level by level
-    for PyramidPillarVFE's own encoding (:func:`level_major_pyramid`), else ``vfe.encode``'s."""
-    rows, pillar_index = _raw_rows(vfe, batch_dict)
+    for PyramidPillarVFE's own encoding (encoded by the numba pass), else ``vfe.encode``'s."""
     if isinstance(vfe, PyramidPillarVFE) and type(vfe).encode is PyramidPillarVFE.encode:
-        return (level_major_pyramid(rows, vfe.bits), pillar_index,
-                level_major_columns(vfe.bits, rows.shape[1]))
+        rows, pillar_index = _raw_rows(vfe, batch_dict, vfe.bits)
+        return rows, pillar_index, level_major_columns(vfe.bits, rows.shape[1] // (vfe.bits + 1))
+    rows, pillar_index = _raw_rows(vfe, batch_dict)
     return vfe.encode(rows), pillar_index, None
 
 
