@@ -49,7 +49,8 @@ from ..models.necks.cross_fpn import CrossFPN
 
 MAX_GRAPHS = 12
 FUSION_MIN_BATCH = {'backbone': 2, 'neck_head': 4}   # maps / pairs; docs/benchmarks.md (fusion)
-FUSION_WARMUP_RUNS = 3   # TorchScript's profiling executor optimizes (fuses) a graph on its second run
+FUSION_WARMUP_RUNS = 3   # TorchScript's profiling executor optimizes (and fuses) a graph on its second run
+_FUSION_SWITCH = threading.Lock()   # torch's fusion switch is global: one graph built at a time
 HEAD_KEYS = ('enc_coords', 'enc_logits', 'dec_coords', 'dec_logits', 'proposal_index')
 
 
@@ -101,27 +102,28 @@ def _shapes(example, batch=True):
 
 
 def frozen_trace(module, example, fuse=False, name='graph'):
-    """``module`` traced on ``example`` and frozen; ``fuse``: with oneDNN fusion (the switch set
-    while it is traced and run until TorchScript has optimized it, then put back), raising unless
-    the optimized graph holds oneDNN fusion groups."""
-    previous = torch.jit.onednn_fusion_enabled()
-    with warnings.catch_warnings():
+    """``module`` traced on ``example``, frozen and run until TorchScript has optimized it, with
+    torch's oneDNN fusion switch set to ``fuse`` meanwhile and then put back. The switch is global
+    and TorchScript reads it when it optimizes a graph (on its second run), so the runs happen
+    here, one graph at a time: an unfused graph is not fused by a fused build on another thread.
+    ``fuse``: raise unless the optimized graph holds oneDNN fusion groups."""
+    args = example if isinstance(example, tuple) else (example,)
+    with _FUSION_SWITCH, warnings.catch_warnings():
         warnings.simplefilter('ignore', torch.jit.TracerWarning)
         warnings.simplefilter('ignore', DeprecationWarning)   # torch 2.13 points to torch.compile: see the module docstring
+        previous = torch.jit.onednn_fusion_enabled()
         torch.jit.enable_onednn_fusion(fuse)
         try:
             graph = torch.jit.freeze(torch.jit.trace(module, example, check_trace=False))
-            if fuse:
-                args = example if isinstance(example, tuple) else (example,)
-                with torch.no_grad():
-                    for _ in range(FUSION_WARMUP_RUNS):
-                        graph(*args)
-                if 'prim::oneDNNFusionGroup' not in str(torch.jit.last_executed_optimized_graph()):   # per thread
-                    raise RuntimeError(f'TEST.FAST_PATH.ONEDNN_FUSION: the {name} graph of {_shapes(example)} ran '
-                                       f'without oneDNN fusion groups (this torch build does not fuse it); '
-                                       f'set ONEDNN_FUSION: False')
+            with torch.no_grad():
+                for _ in range(FUSION_WARMUP_RUNS):
+                    graph(*args)
+            fused = 'prim::oneDNNFusionGroup' in str(torch.jit.last_executed_optimized_graph())   # per thread
         finally:
             torch.jit.enable_onednn_fusion(previous)
+    if fuse and not fused:
+        raise RuntimeError(f'TEST.FAST_PATH.ONEDNN_FUSION: the {name} graph of {_shapes(example)} ran without '
+                           f'oneDNN fusion groups (this torch build does not fuse it); set ONEDNN_FUSION: False')
     return graph
 
 

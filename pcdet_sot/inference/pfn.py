@@ -15,6 +15,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .pfn_product import product_applies, product_max
 from .point_features import pillar_max
 
 
@@ -74,15 +75,19 @@ def _activate_(act, y):
     return act(y)
 
 
-def pfn_points(layers, x, pillar_index, num_pillars, columns=None):
+def pfn_points(layers, x, pillar_index, num_pillars, columns=None, fused_product=False):
     """:func:`pfn_valid_points` on the valid points' rows ``x`` (N, Cin) with their pillar
     index (N,), as :meth:`PillarVFE.valid_point_features` returns them; (num_pillars, C).
     ``columns``: (Cin,) the column of those rows that each column of ``x`` holds, when ``x``
-    has them in another order (:func:`pcdet_sot.inference.point_features.pfn_inputs`)."""
+    has them in another order (:func:`pcdet_sot.inference.point_features.pfn_inputs`).
+    ``fused_product``: the last layer in blocks through a oneDNN-fused graph where
+    :func:`pcdet_sot.inference.pfn_product.product_applies` (equal up to float rounding)."""
     for depth, layer in enumerate(layers):
         weight, bias = folded_affine(layer)
         if depth == 0 and columns is not None:
             weight = weight[:, columns]
+        if layer.last_vfe and fused_product and product_applies(layer.act, x):
+            return product_max(layer.act, x, weight, bias, pillar_index, num_pillars, _activate_)
         y = _activate_(layer.act, torch.addmm(bias, x, weight.t()))
         pillar_max = _pillar_max(y, pillar_index, num_pillars)
         if layer.last_vfe:

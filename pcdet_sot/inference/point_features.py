@@ -137,23 +137,42 @@ def pfn_inputs(vfe, batch_dict):
 
 
 @numba.njit(cache=True, nogil=True)
-def _pillar_max(values, pillar_index, num_pillars):
+def _pillar_max_into(values, pillar_index, out):
     rows, channels = values.shape
-    out = np.full((num_pillars, channels), -np.inf, dtype=values.dtype)
     for i in range(rows):
         p = pillar_index[i]
         for c in range(channels):
             if values[i, c] > out[p, c]:
                 out[p, c] = values[i, c]
-    for p in range(num_pillars):
-        for c in range(channels):
+
+
+@numba.njit(cache=True, nogil=True)
+def _finite_or_zero(out):
+    for p in range(out.shape[0]):
+        for c in range(out.shape[1]):
             if not np.isfinite(out[p, c]):
                 out[p, c] = 0
-    return out
+
+
+class PillarMax:
+    """Per pillar the running max of the rows given to :meth:`add` (float32 CPU, ``pillar_index``
+    (N,) in ``[0, num_pillars)``), as a (num_pillars, C) tensor from :meth:`result`: 0 for a
+    pillar with no row (and where the max is not finite)."""
+
+    def __init__(self, num_pillars, channels):
+        self.out = np.full((int(num_pillars), int(channels)), -np.inf, dtype=np.float32)
+
+    def add(self, values, pillar_index):
+        _pillar_max_into(np.ascontiguousarray(values.numpy()), np.ascontiguousarray(pillar_index.numpy()), self.out)
+
+    def result(self):
+        _finite_or_zero(self.out)
+        return torch.from_numpy(self.out)
 
 
 def pillar_max(values, pillar_index, num_pillars):
     """Per pillar the max of its rows of ``values`` (N, C) float32 CPU, ``pillar_index`` (N,)
     in ``[0, num_pillars)``; 0 for a pillar with no row (and where the max is not finite)."""
-    return torch.from_numpy(_pillar_max(np.ascontiguousarray(values.numpy()),
-                                        np.ascontiguousarray(pillar_index.numpy()), int(num_pillars)))
+    running = PillarMax(num_pillars, values.shape[1])
+    running.add(values, pillar_index)
+    return running.result()

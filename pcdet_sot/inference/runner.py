@@ -39,13 +39,16 @@ def sparse_vfe_applies(vfe):
     return pillar_vfe_family(vfe) and vfe.mask_padded_slots
 
 
-def sparse_vfe_forward(vfe, branch, point_kernel=False):
+def sparse_vfe_forward(vfe, branch, point_kernel=False, fused_product=False):
     """``vfe(branch)`` in eval mode with the PFN on the valid points only: writes ``pillar_features``
     (M, C). ``point_kernel``: the PFN's input rows from the numba pass of
-    :mod:`pcdet_sot.inference.point_features` (CPU; the VFEs of its ``kernel_applies``)."""
+    :mod:`pcdet_sot.inference.point_features` (CPU; the VFEs of its ``kernel_applies``);
+    ``fused_product``: the last PFN layer of many rows as a oneDNN-fused graph
+    (:mod:`pcdet_sot.inference.pfn_product`)."""
     features, pillar_index, columns = (pfn_inputs(vfe, branch) if point_kernel
                                        else (*vfe.valid_point_features(branch), None))
-    branch['pillar_features'] = pfn_points(vfe.pfn_layers, features, pillar_index, branch['voxels'].shape[0], columns)
+    branch['pillar_features'] = pfn_points(vfe.pfn_layers, features, pillar_index, branch['voxels'].shape[0], columns,
+                                           fused_product)
     return branch
 
 
@@ -129,7 +132,8 @@ class TorchRunner:
         self.model = self._int8_copy(model) if self.options.int8 else model
         self.use_sparse_vfe = self.options.sparse_vfe and self.stepwise and sparse_vfe_applies(model.vfe)
         self.uses_point_kernel = self.use_sparse_vfe and self.device.type == 'cpu' and kernel_applies(model.vfe)
-        self._vfe_step = functools.partial(sparse_vfe_forward, point_kernel=self.uses_point_kernel)
+        self._vfe_step = functools.partial(sparse_vfe_forward, point_kernel=self.uses_point_kernel,
+                                           fused_product=self.options.onednn_fusion)
         self.caches_template = self.options.cache_template and self.stepwise
         self.stacks_branches = self.options.stack_branches and self.stepwise
         graphs = self.options.dense_engine != 'eager' and self.stepwise and not (self.options.bf16 or self.options.int8)

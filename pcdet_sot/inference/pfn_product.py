@@ -1,0 +1,66 @@
+"""The last PFN layer on the CPU for many points: its product and activation as a oneDNN-fused
+graph over blocks of rows, each block's per-pillar max taken while it is in cache.
+
+For the many objects of a ``track_batch`` the PFN's input is hundreds of thousands of rows of
+40 (the pyramid-encoded point features of the PillarTrack configs) and its product an
+inner-size-40 matrix product that MKL ran at a fifth of the machine's fp32 rate; the fused
+graph (:func:`pcdet_sot.inference.graphs.frozen_trace`: ``F.linear`` then the ReLU or
+LeakyReLU, weight and bias as inputs, so one graph serves every checkpoint) ran the same
+blocks in 0.4-0.5 of the time (docs/benchmarks.md, the many-objects section's unfused path).
+Rows past the last full block of :data:`BLOCK_ROWS`, and calls of fewer rows (a single tracker's
+frame), take the plain product. Values agree with it to float rounding.
+"""
+import threading
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .graphs import frozen_trace
+from .point_features import PillarMax
+
+BLOCK_ROWS = 8192   # a (BLOCK_ROWS, 32) float32 block is 1 MB
+_GRAPHS = {}
+_LOCK = threading.Lock()
+
+
+class _Product(nn.Module):
+    def __init__(self, act):
+        super().__init__()
+        self.act = act
+
+    def forward(self, x, weight, bias):
+        return self.act(F.linear(x, weight, bias))
+
+
+def product_applies(act, x):
+    """Whether :func:`product_max` runs ``x`` (N, C_in) through the fused graph: float32 CPU rows
+    without gradients, at least one block of them, a ReLU or LeakyReLU, a torch with oneDNN."""
+    return (type(act) in (nn.ReLU, nn.LeakyReLU) and x.device.type == 'cpu' and x.dtype == torch.float32
+            and not x.requires_grad and x.shape[0] >= BLOCK_ROWS and torch.backends.mkldnn.is_available())
+
+
+def _graph(act, cin, cout):
+    slope = act.negative_slope if isinstance(act, nn.LeakyReLU) else None
+    key = (slope, cin, cout)
+    with _LOCK:
+        if key not in _GRAPHS:
+            fresh = nn.ReLU() if slope is None else nn.LeakyReLU(slope)   # not in place: fusable
+            example = (torch.zeros(BLOCK_ROWS, cin), torch.zeros(cout, cin), torch.zeros(cout))
+            _GRAPHS[key] = frozen_trace(_Product(fresh).eval(), example, fuse=True, name='PFN product')
+        return _GRAPHS[key]
+
+
+def product_max(act, x, weight, bias, pillar_index, num_pillars, activate):
+    """Per pillar the max of ``act(x @ weight.T + bias)`` over its rows (``pillar_index`` (N,)):
+    (num_pillars, C), 0 for a pillar without rows; ``activate(act, y)``: the plain path's
+    activation, for the rows past the last block. Needs :func:`product_applies`."""
+    weight, bias = weight.contiguous(), bias.contiguous()   # the layouts the graph was built on
+    graph = _graph(act, x.shape[1], weight.shape[0])
+    running = PillarMax(num_pillars, weight.shape[0])
+    full = x.shape[0] - x.shape[0] % BLOCK_ROWS
+    for start in range(0, full, BLOCK_ROWS):
+        running.add(graph(x[start:start + BLOCK_ROWS], weight, bias), pillar_index[start:start + BLOCK_ROWS])
+    if full < x.shape[0]:
+        running.add(activate(act, torch.addmm(bias, x[full:], weight.t())), pillar_index[full:])
+    return running.result()
