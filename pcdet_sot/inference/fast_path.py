@@ -41,8 +41,10 @@ DENSE_ENGINE          (below) the backbone and the neck + head network as graphs
 ONEDNN_FUSION         True    TorchScript graphs of 2 or more maps (backbone) / 4 or more pairs (neck
                               + head) built with oneDNN Graph fusion: their Linear layers as
                               oneDNN products with the activation or residual add fused in
-                              (:mod:`pcdet_sot.inference.graphs`; CPU builds with oneDNN; equal up
-                              to float rounding)
+                              (:mod:`pcdet_sot.inference.graphs`), and the last PFN layer of
+                              8192 or more points as such a product in blocks
+                              (:mod:`pcdet_sot.inference.pfn_product`); CPU builds with oneDNN;
+                              equal up to float rounding
 FLUSH_DENORMAL        True    ``torch.set_flush_denormal(True)`` when a CPU runner is built
                               (process-wide): denormal floats, which weights and activations of
                               some checkpoints produce, make each CPU operation on them many
