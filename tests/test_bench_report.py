@@ -189,6 +189,24 @@ def test_bench_gemm_times_both_engines_on_the_same_layer(monkeypatch):
     assert all(float(r.rstrip(' |').split(' | ')[-1].rstrip('x')) > 0 for r in rows)
 
 
+def test_bench_fusion_times_each_graph_both_ways(monkeypatch, capsys, shared_data):
+    module = load_tool('bench_fusion')
+    assert module.SECTION.startswith('## ') and 'tools/bench_fusion.py' in module.SECTION and module.publish is publish
+    monkeypatch.setattr(module, 'BATCHES', (1, 4))
+    monkeypatch.setattr(module, 'PFN_ROWS', (module.pfn_product.BLOCK_ROWS,))
+    threads = torch.get_num_threads()
+    try:
+        module.main(['--calls', '10', '--rounds', '1'])
+    finally:
+        torch.set_num_threads(threads)   # the tool runs on one thread: the later tests keep the default
+    table = capsys.readouterr().out
+    rows = [line for line in table.splitlines() if line.startswith('| 1 |') or line.startswith('| 4 |')]
+    assert len(rows) == 2 and 'not built' in rows[0] and 'not built' not in rows[1]   # no fused backbone of one map
+    assert all(float(cell.rstrip('x')) > 0 for cell in rows[1].strip('| ').split(' | ')[1:])
+    assert f'| {module.pfn_product.BLOCK_ROWS} x ' in table
+    assert '| unfused (default) |' in table and '| fused |' in table   # the frame part
+
+
 def test_sections_show_paths_relative_to_the_repository_and_its_neighbours(tmp_path):
     assert display_path(REPO / 'data' / 'kitti_replay') == 'data/kitti_replay'
     assert display_path(REPO.parent / 'shared' / 'data' / 'kitti_tracking') == '../shared/data/kitti_tracking'

@@ -2,13 +2,14 @@
 graph over blocks of rows, each block's per-pillar max taken while it is in cache.
 
 For the many objects of a ``track_batch`` the PFN's input is hundreds of thousands of rows of
-40 (the pyramid-encoded point features of the PillarTrack configs) and its product an
-inner-size-40 matrix product that MKL ran at a fifth of the machine's fp32 rate; the fused
-graph (:func:`pcdet_sot.inference.graphs.frozen_trace`: ``F.linear`` then the ReLU or
-LeakyReLU, weight and bias as inputs, so one graph serves every checkpoint) ran the same
-blocks in 0.4-0.5 of the time (docs/benchmarks.md, the many-objects section's unfused path).
-Rows past the last full block of :data:`BLOCK_ROWS`, and calls of fewer rows (a single tracker's
-frame), take the plain product. Values agree with it to float rounding.
+40 (the pyramid-encoded point features of the PillarTrack configs) and its product a matrix
+product of inner size 40, then a pass for the activation and one for the max, over an output
+of tens of megabytes. The fused graph (:func:`product_graph`: ``F.linear`` then the ReLU or
+LeakyReLU, weight and bias as inputs, so one graph serves every checkpoint) takes less time
+for the same rows (tools/bench_fusion.py, docs/benchmarks.md), and each block's output is
+maxed while it is in cache. Rows past the last full block of :data:`BLOCK_ROWS`, and calls of
+fewer rows (a single tracker's frame), take the plain product. Values agree with it to float
+rounding.
 """
 import threading
 
@@ -40,7 +41,9 @@ def product_applies(act, x):
             and not x.requires_grad and x.shape[0] >= BLOCK_ROWS and torch.backends.mkldnn.is_available())
 
 
-def _graph(act, cin, cout):
+def product_graph(act, cin, cout):
+    """The fused graph ``graph(x (BLOCK_ROWS, cin), weight (cout, cin), bias (cout,)) -> act(x @ weight.T
+    + bias)`` for a ReLU or LeakyReLU ``act``, built once per slope and shape (all threads)."""
     slope = act.negative_slope if isinstance(act, nn.LeakyReLU) else None
     key = (slope, cin, cout)
     with _LOCK:
@@ -56,7 +59,7 @@ def product_max(act, x, weight, bias, pillar_index, num_pillars, activate):
     (num_pillars, C), 0 for a pillar without rows; ``activate(act, y)``: the plain path's
     activation, for the rows past the last block. Needs :func:`product_applies`."""
     weight, bias = weight.contiguous(), bias.contiguous()   # the layouts the graph was built on
-    graph = _graph(act, x.shape[1], weight.shape[0])
+    graph = product_graph(act, x.shape[1], weight.shape[0])
     running = PillarMax(num_pillars, weight.shape[0])
     full = x.shape[0] - x.shape[0] % BLOCK_ROWS
     for start in range(0, full, BLOCK_ROWS):
