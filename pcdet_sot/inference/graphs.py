@@ -17,11 +17,12 @@ graphs of a batch from :data:`FUSION_MIN_BATCH` on are built with oneDNN Graph f
 times, under this module's lock): its Linear layers then run as oneDNN matrix products with
 the following GELU, ReLU or residual add fused in, instead of an MKL product (which ran fp32 at
 less than half oneDNN's rate on the AMD machine of docs/benchmarks.md), a pass for the
-activation and one for the add. The smallest batches
-measured slower fused (the neck and head of one pair), and torch 2.13's fusion of the
-backbone's graph of one map corrupted the heap, so those stay unfused; a graph that was to be
-fused and is not raises (:func:`frozen_trace`). Values agree with the unfused graph's to
-float rounding (the fast-path bound).
+activation and one for the add. The neck and head of one pair ran slower fused inside a
+tracker (tools/bench_fusion.py), and torch 2.13's fusion of the backbone's graph of one map
+corrupted the heap, so those stay unfused; a graph that was to be fused and is not raises
+(:func:`frozen_trace`). Values agree with the unfused graph's to float rounding (the fast-path
+bound), and, as without fusion, a batch's rounding can differ from that of the same sample in
+another batch size.
 
 ``TEST.FAST_PATH.DENSE_ENGINE`` picks the engine: ``torchscript`` (this module), ``onnxruntime``
 (:mod:`pcdet_sot.inference.ort_graphs`: the same wrappers exported to ONNX and run by ONNX
@@ -48,7 +49,7 @@ from ..models.heads.set_prediction_head import SetPredictionHead
 from ..models.necks.cross_fpn import CrossFPN
 
 MAX_GRAPHS = 12
-FUSION_MIN_BATCH = {'backbone': 2, 'neck_head': 4}   # maps / pairs; docs/benchmarks.md (fusion)
+FUSION_MIN_BATCH = {'backbone': 2, 'neck_head': 4}   # maps / pairs (tools/bench_fusion.py)
 FUSION_WARMUP_RUNS = 3   # TorchScript's profiling executor optimizes (and fuses) a graph on its second run
 _FUSION_SWITCH = threading.Lock()   # torch's fusion switch is global: one graph built at a time
 HEAD_KEYS = ('enc_coords', 'enc_logits', 'dec_coords', 'dec_logits', 'proposal_index')
