@@ -227,10 +227,14 @@ def batch_part(args):
     _, boxes, _ = real_scan(cfg)
     before_rate = gemm_throughput([2])[('float32', 2)]
     paths = ('before', 'one_chunk', 'unfused', 'today', 'ort')
-    measured = {}
-    for num in args.objects:
-        measured[num] = {path: run_child(BATCH_CHILD, [path, str(num), str(args.batch_rounds)], f'batch {path} {num}')
-                         for path in (paths if num % 2 else paths[::-1])}
+    runs = {num: {path: [] for path in paths} for num in args.objects}
+    for repeat in range(args.batch_repeats):   # whole rounds over every N and path: a slow spell of the machine
+        for num in args.objects:               # falls on one round of each, not on one path
+            for path in (paths if (num + repeat) % 2 else paths[::-1]):
+                runs[num][path].append(run_child(BATCH_CHILD, [path, str(num), str(args.batch_rounds)],
+                                                 f'batch {path} {num}'))
+    measured = {num: {path: {key: float(np.median([r[key] for r in results])) for key in results[0]}
+                      for path, results in per_path.items()} for num, per_path in runs.items()}
     peak = max(before_rate, gemm_throughput([2])[('float32', 2)])   # the better of before and after, as bench_tracker
     onednn_peak = onednn_fp32_throughput(2)
     rows = []
@@ -249,7 +253,8 @@ def batch_part(args):
                     f"{1000 * step['ort']:.1f} | {num / step['ort']:.0f} | {100 * share['ort']:.0f} % |")
     body = (f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
             f'replicated to N) on that scan, 2 torch threads, shipped small Car weights; median of '
-            f'{args.batch_rounds} steps after 2, one fresh process per path and N (the order alternates). '
+            f'{args.batch_rounds} steps after 2 in a fresh process per path and N, and the median of '
+            f'{args.batch_repeats} such processes, in rounds over every N and path (the order alternates). '
             f'*Before*: the path of commit 1bece5e (`BeforeRunner`; the scan checked once per tracker; '
             f'malloc\'s default settings). *One chunk*: today\'s fast path with `BATCH_THREADS 1` (one network '
             f'call on 2 intra-op threads). *Today*: the default `TEST.FAST_PATH` (`BATCH_THREADS` 0: the trackers '
@@ -349,6 +354,7 @@ def main(argv=None):
     parser.add_argument('--warmup', type=int, default=20, help='untimed frames per path of the frame part')
     parser.add_argument('--objects', type=int, nargs='+', default=[1, 2, 8, 32, 128])
     parser.add_argument('--batch_rounds', type=int, default=10)
+    parser.add_argument('--batch_repeats', type=int, default=3, help='processes per path and N of the batch part')
     parser.add_argument('--tracklets', type=int, default=6, help='synthetic Car tracklets of the spells part')
     parser.add_argument('--short_epoch', type=int, default=200,
                         help='training iterations of the spells part\'s "one short epoch" checkpoint '
