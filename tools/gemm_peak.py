@@ -30,20 +30,26 @@ def gemm_throughput(threads, sizes=(1024, 2048), repeats=7):
     for num in threads:
         torch.set_num_threads(num)
         for dtype in GEMM_DTYPES:
-            best = 0.0
-            for n in sizes:
-                gemm = square_gemm(dtype, n)
-                with torch.inference_mode():
-                    for _ in range(2):
-                        gemm()
-                    times = []
-                    for _ in range(repeats):
-                        start = time.perf_counter()
-                        gemm()
-                        times.append(time.perf_counter() - start)
-                best = max(best, 2 * n ** 3 / float(np.median(times)) / 1e9)
-            out[(dtype, num)] = best
+            out[(dtype, num)] = best_rate(lambda n, dtype=dtype: square_gemm(dtype, n), sizes, repeats)
     return out
+
+
+def best_rate(make_gemm, sizes, repeats):
+    """GFLOP/s of ``make_gemm(n)()``, an (n, n) x (n, n) product: the median of ``repeats`` calls
+    after 2, at the best of ``sizes``."""
+    best = 0.0
+    for n in sizes:
+        gemm = make_gemm(n)
+        with torch.inference_mode():
+            for _ in range(2):
+                gemm()
+            times = []
+            for _ in range(repeats):
+                start = time.perf_counter()
+                gemm()
+                times.append(time.perf_counter() - start)
+        best = max(best, 2 * n ** 3 / float(np.median(times)) / 1e9)
+    return best
 
 
 def gemm_dtype(variant):
@@ -56,17 +62,9 @@ def onednn_fp32_throughput(threads, sizes=(1024, 2048), repeats=7):
     with oneDNN fusion (:func:`pcdet_sot.inference.graphs.frozen_trace`), the form of the fused
     dense graphs' layers (``TEST.FAST_PATH.ONEDNN_FUSION``); median of ``repeats``, best size."""
     torch.set_num_threads(threads)
-    best = 0.0
-    for n in sizes:
+
+    def linear(n):
         x = torch.randn(n, n)
         graph = frozen_trace(nn.Linear(n, n, bias=False).eval(), x, fuse=True, name='GEMM')
-        with torch.inference_mode():
-            graph(x)
-            times = []
-            for _ in range(repeats):
-                start = time.perf_counter()
-                graph(x)
-                times.append(time.perf_counter() - start)
-        best = max(best, 2 * n ** 3 / float(np.median(times)) / 1e9)
-    return best
-
+        return lambda: graph(x)
+    return best_rate(linear, sizes, repeats)

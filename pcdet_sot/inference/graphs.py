@@ -119,7 +119,7 @@ def frozen_trace(module, example, fuse=False, name='graph'):
             with torch.no_grad():
                 for _ in range(FUSION_WARMUP_RUNS):
                     graph(*args)
-            fused = 'prim::oneDNNFusionGroup' in str(torch.jit.last_executed_optimized_graph())   # per thread
+            fused = fuse and 'prim::oneDNNFusionGroup' in str(torch.jit.last_executed_optimized_graph())   # per thread
         finally:
             torch.jit.enable_onednn_fusion(previous)
     if fuse and not fused:

@@ -87,7 +87,7 @@ def pfn_points(layers, x, pillar_index, num_pillars, columns=None, fused_product
         if depth == 0 and columns is not None:
             weight = weight[:, columns]
         if layer.last_vfe and fused_product and product_applies(layer.act, x):
-            return product_max(layer.act, x, weight, bias, pillar_index, num_pillars, _activate_)
+            return product_max(layer.act, x, weight, bias, pillar_index, num_pillars)
         y = _activate_(layer.act, torch.addmm(bias, x, weight.t()))
         pillar_max = _pillar_max(y, pillar_index, num_pillars)
         if layer.last_vfe:

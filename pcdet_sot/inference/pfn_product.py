@@ -54,10 +54,9 @@ def product_graph(act, cin, cout):
         return _GRAPHS[key]
 
 
-def product_max(act, x, weight, bias, pillar_index, num_pillars, activate):
+def product_max(act, x, weight, bias, pillar_index, num_pillars):
     """Per pillar the max of ``act(x @ weight.T + bias)`` over its rows (``pillar_index`` (N,)):
-    (num_pillars, C), 0 for a pillar without rows; ``activate(act, y)``: the plain path's
-    activation, for the rows past the last block. Needs :func:`product_applies`."""
+    (num_pillars, C), 0 for a pillar without rows. Needs :func:`product_applies`."""
     weight, bias = weight.contiguous(), bias.contiguous()   # the layouts the graph was built on
     graph = product_graph(act, x.shape[1], weight.shape[0])
     running = PillarMax(num_pillars, weight.shape[0])
@@ -65,5 +64,5 @@ def product_max(act, x, weight, bias, pillar_index, num_pillars, activate):
     for start in range(0, full, BLOCK_ROWS):
         running.add(graph(x[start:start + BLOCK_ROWS], weight, bias), pillar_index[start:start + BLOCK_ROWS])
     if full < x.shape[0]:
-        running.add(activate(act, torch.addmm(bias, x[full:], weight.t())), pillar_index[full:])
+        running.add(act(torch.addmm(bias, x[full:], weight.t())), pillar_index[full:])
     return running.result()
