@@ -44,8 +44,9 @@ def kernel_applies(vfe):
 
 
 @numba.njit(cache=True, nogil=True)
-def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, with_distance, bits):
+def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, with_distance, scales):
     m_count, slots, channels = voxels.shape
+    bits = len(scales) - 1
     half = voxel_size / np.float32(2)
     total = 0
     for m in range(m_count):
@@ -55,7 +56,6 @@ def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, wi
     out = np.empty((total, raw * (bits + 1)), dtype=np.float32)
     pillar_index = np.empty(total, dtype=np.int64)
     stat = np.empty(6, dtype=np.float32)   # the pillar's mean xyz, then its centre xyz
-    residual = np.empty(raw, dtype=np.float32)
     row = 0
     for m in range(m_count):
         valid = min(max(num_points[m], 0), slots)
@@ -78,18 +78,16 @@ def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, wi
             if with_distance:
                 x, y, z = voxels[m, p, 0], voxels[m, p, 1], voxels[m, p, 2]
                 out[row, k + 6] = np.sqrt(x * x + y * y + z * z)
-            if bits:   # pyramid_encode's levels, level by level (column level * raw + channel)
-                for c in range(raw):
-                    residual[c] = out[row, c]
+            # pyramid_encode's levels, level by level (column level * raw + channel). ``scales``: the
+            # levels' scales, then the residual's (1): a tuple never empty, whose length compiles
+            # into the loop count, so the loop is unrolled (with an array of scales: 3x slower)
+            for c in range(raw):
+                v = out[row, c]
                 for i in range(bits):
-                    scale = np.float32(2.0 ** (bits - i))
-                    inverse = np.float32(1) / scale   # a power of 2: times it is the division, exactly
-                    for c in range(raw):
-                        q = np.rint(residual[c] * inverse)   # halves to even, as torch.round
-                        out[row, i * raw + c] = q
-                        residual[c] = residual[c] - scale * q
-                for c in range(raw):
-                    out[row, bits * raw + c] = residual[c]
+                    q = np.rint(v * (np.float32(1) / scales[i]))   # halves to even, as torch.round; 1 / a
+                    out[row, i * raw + c] = q                      # power of 2: the division, exactly
+                    v = v - scales[i] * q
+                out[row, bits * raw + c] = v
             pillar_index[row] = m
             row += 1
     return out, pillar_index
@@ -108,7 +106,7 @@ def _raw_rows(vfe, batch_dict, bits=0):
         np.ascontiguousarray(batch_dict['voxel_num_points'].cpu().numpy()),
         np.ascontiguousarray(batch_dict['voxel_coords'].cpu().numpy()),
         vfe.voxel_size.cpu().numpy(), vfe.range_min.cpu().numpy(), bool(vfe.use_absolute_xyz),
-        bool(vfe.with_distance), int(bits))
+        bool(vfe.with_distance), tuple(np.float32(2.0 ** (bits - i)) for i in range(bits + 1)))
     return torch.from_numpy(rows), torch.from_numpy(pillar_index)
 
 
