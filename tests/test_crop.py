@@ -143,3 +143,34 @@ def test_template_of_a_needle_box_keeps_the_points_on_its_end_faces():
     box = np.array([0.0, 0.0, 0.0, 4.0, 0.01, 1.0, 0.0])
     points = np.array([[2.0, 0.0, 0.0, 0.0], [-2.0, 0.0, 0.0, 1.0]], np.float32)
     np.testing.assert_array_equal(np.sort(crop_template(points, box)[:, 3]), [0.0, 1.0])
+
+
+def _composed_template_crop(points, box, scale, offset):
+    """The template crop as its parts define it: the axis-aligned pre-cut, the rotated box
+    test of box_utils, then box_utils' change of frame (numpy)."""
+    from pcdet_sot.datasets.processor.crop import precut_half
+    from pcdet_sot.utils.box_utils import points_in_box, world_to_box_points
+    big = enlarge_box(box, scale, offset)
+    reach = precut_half(big[3:6])
+    near = crop_axis_aligned(points, big[:3] - reach, big[:3] + reach)
+    return world_to_box_points(near[points_in_box(near, big)], box)
+
+
+def test_template_crop_is_its_composed_definition_bit_for_bit():
+    """The one-pass kernel keeps the rows, order and float32 values of pre-cut + points_in_box +
+    world_to_box_points, at any heading, with points on the box's faces and a NaN row."""
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        box = np.r_[rng.uniform(-30, 30, 2), rng.uniform(-2, 1), rng.uniform(0.5, 5, 3), rng.uniform(-np.pi, np.pi)]
+        if trial == 0:   # heading 0 and values exact in float32: the face points lie on the faces exactly
+            box = np.array([2.0, -3.0, -0.5, 4.0, 2.0, 1.5, 0.0])
+        local = rng.uniform(-0.75, 0.75, (3000, 3)) * box[3:6] * 1.4
+        local[:200] = np.sign(local[:200]) * box[3:6] / 2   # corners of the box itself
+        local[200:400, 1] = np.sign(local[200:400, 1]) * box[4] / 2   # points on its sides
+        points = np.c_[box_to_world_points(local, box), rng.normal(size=(3000, 2))].astype(np.float32)
+        points[7, 1] = np.nan
+        scale, offset = (1.0, 0.0) if trial % 2 == 0 else (1.25, 0.3)
+        want = _composed_template_crop(points, box, scale, offset)
+        got = crop_template(points, box, scale, offset)
+        assert len(want) > 100 and got.dtype == want.dtype == np.float32
+        np.testing.assert_array_equal(got, want)

@@ -123,7 +123,7 @@ def test_window_crops_are_the_whole_scan_crops_inside_the_window_and_beyond(inde
 
 def test_a_tracker_step_passes_over_the_whole_scan_once(monkeypatch):
     passes = []
-    for name in ('_rows_in', '_crop_rows'):
+    for name in ('_rows_in', '_crop_rows', '_box_rows'):
         kernel = getattr(crop_module, name)
         monkeypatch.setattr(crop_module, name, lambda points, rows, *a, k=kernel: (
             passes.append(rows is None), k(points, rows, *a))[1])

@@ -20,7 +20,6 @@ tests (and rejects, as the whole-scan test does).
 import numba
 import numpy as np
 
-from pcdet_sot.utils.box_utils import points_in_box, world_to_box_points
 
 
 DEFAULT_CELL = 1.0   # metres (ScanIndex); a search area of the small configs covers about 7 x 7 cells
@@ -58,6 +57,51 @@ def _crop_rows(points, rows, lo, hi, shift):
             out[k, 0] = points[i, 0] - shift[0]
             out[k, 1] = points[i, 1] - shift[1]
             out[k, 2] = points[i, 2] - shift[2]
+            for j in range(3, c):
+                out[k, j] = points[i, j]
+            k += 1
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _box_rows(points, rows, lo, hi, box, half, rotation):
+    """:func:`crop_template`'s points in one pass: the rows of ``points`` (among ``rows``, or
+    every row when ``rows`` is None) inside the axis-aligned pre-cut ``[lo, hi)`` and the box of
+    centre ``box[:3]``, heading ``box[6]`` and half sizes ``half`` (float64, borders inclusive, as
+    :func:`~pcdet_sot.utils.box_utils.points_in_box`), returned in the box frame as
+    :func:`~pcdet_sot.utils.box_utils.world_to_box_points` computes it: the centre subtracted in
+    float32, then rotated by the float32 ``rotation`` (cos, sin of minus the heading)."""
+    n = points.shape[0] if rows is None else rows.shape[0]
+    cos, sin = np.cos(-box[6]), np.sin(-box[6])
+    keep = np.zeros(n, dtype=np.bool_)
+    k = 0
+    for r in range(n):
+        i = r if rows is None else rows[r]
+        x, y, z = np.float64(points[i, 0]), np.float64(points[i, 1]), np.float64(points[i, 2])
+        if not (x >= lo[0] and x < hi[0] and y >= lo[1] and y < hi[1] and z >= lo[2] and z < hi[2]):
+            continue
+        dz = z - box[2]
+        if dz > half[2] or dz < -half[2]:
+            continue
+        dx, dy = x - box[0], y - box[1]
+        lx = dx * cos - dy * sin
+        if lx > half[0] or lx < -half[0]:
+            continue
+        ly = dx * sin + dy * cos
+        if -half[1] <= ly <= half[1]:
+            keep[r] = True
+            k += 1
+    c = points.shape[1]
+    out = np.empty((k, c), dtype=np.float32)
+    centre = box[:3].astype(np.float32)
+    k = 0
+    for r in range(n):
+        if keep[r]:
+            i = r if rows is None else rows[r]
+            x, y = points[i, 0] - centre[0], points[i, 1] - centre[1]
+            out[k, 0] = x * rotation[0] - y * rotation[1]
+            out[k, 1] = x * rotation[1] + y * rotation[0]
+            out[k, 2] = points[i, 2] - centre[2]
             for j in range(3, c):
                 out[k, j] = points[i, j]
             k += 1
@@ -183,9 +227,9 @@ class ScanIndex:
         rows.sort()   # the original point order (numpy's sort: numba's is several times slower)
         return rows
 
-    def crop_axis_aligned(self, lo, hi, shift):
-        """:func:`crop_axis_aligned` of the indexed points (``lo``, ``hi``, ``shift``: (3,) float64)."""
-        return _crop_rows(self.points, self.rows_near(lo, hi, shift), lo, hi, shift)
+    def source(self, lo, hi, shift):
+        """:func:`crop_source` of the indexed points."""
+        return self.points, self.rows_near(lo, hi, shift)
 
 
 class ScanWindow:
@@ -202,11 +246,11 @@ class ScanWindow:
         self.points = scan.points if indexed else _as_points(scan)
         self.rows = _rows_in(self.points, scan.rows_near(self.lo, self.hi) if indexed else None, self.lo, self.hi)
 
-    def crop_axis_aligned(self, lo, hi, shift):
-        """:func:`crop_axis_aligned` of the scan (``lo``, ``hi``, ``shift``: (3,) float64)."""
+    def source(self, lo, hi, shift):
+        """:func:`crop_source` of the scan: the window's rows for a crop inside it."""
         if np.all(lo + shift - EDGE_MARGIN >= self.lo) and np.all(hi + shift + EDGE_MARGIN <= self.hi):
-            return _crop_rows(self.points, self.rows, lo, hi, shift)
-        return crop_axis_aligned(self.scan, lo, hi, shift)
+            return self.points, self.rows
+        return crop_source(self.scan, lo, hi, shift)
 
 
 def _as_points(points):
@@ -221,9 +265,16 @@ def crop_axis_aligned(points, lo, hi, shift=(0.0, 0.0, 0.0)):
     ``points``: an (N, C) array, or a :class:`ScanIndex` or :class:`ScanWindow` of one (the same
     rows, fewer tested)."""
     lo, hi, shift = (np.asarray(v, dtype=np.float64).reshape(3) for v in (lo, hi, shift))
+    return _crop_rows(*crop_source(points, lo, hi, shift), lo, hi, shift)
+
+
+def crop_source(points, lo, hi, shift):
+    """``(points (N, C) float32, rows)``: what a crop of the window ``[lo, hi) + shift`` ((3,)
+    float64 each) tests: the rows ``rows`` of the array (in scan order), or all of them when
+    ``rows`` is None. ``points``: an array, a :class:`ScanIndex` or a :class:`ScanWindow`."""
     if isinstance(points, (ScanIndex, ScanWindow)):
-        return points.crop_axis_aligned(lo, hi, shift)
-    return _crop_rows(_as_points(points), None, lo, hi, shift)
+        return points.source(lo, hi, shift)
+    return _as_points(points), None
 
 
 def enlarge_box(box, scale=1.0, offset=0.0):
@@ -248,10 +299,11 @@ def crop_template(points, box, scale=1.0, offset=0.0):
     of ``box`` (origin at its centre, x along its heading). ``(N, C)`` -> ``(K, C)`` float32.
     ``points``: an array, a :class:`ScanIndex` or a :class:`ScanWindow`."""
     big = enlarge_box(box, scale, offset)
-    half = precut_half(big[3:6])   # cheap axis-aligned pre-cut before the exact rotated test
-    near = crop_axis_aligned(points, big[:3] - half, big[:3] + half)
-    inside = near[points_in_box(near, big)]
-    return world_to_box_points(inside, box)
+    reach = precut_half(big[3:6])   # cheap axis-aligned pre-cut before the exact rotated test
+    lo, hi = big[:3] - reach, big[:3] + reach
+    heading = -big[6]
+    rotation = np.array([np.cos(heading), np.sin(heading)], dtype=np.float32)   # numpy's, as world_to_box_points
+    return _box_rows(*crop_source(points, lo, hi, np.zeros(3)), lo, hi, big, big[3:6] / 2, rotation)
 
 
 def crop_search(points, center_xyz, point_cloud_range):
