@@ -299,8 +299,8 @@ def test_the_runner_uses_the_numba_point_features_on_the_cpu(small_car_network, 
     model, processor = small_car_network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 2)
     calls = []
-    real = point_features._raw_features
-    monkeypatch.setattr(point_features, '_raw_features', lambda *a: calls.append(1) or real(*a))
+    real = point_features._fill_rows
+    monkeypatch.setattr(point_features, '_fill_rows', lambda *a: calls.append(1) or real(*a))
     runner = TorchRunner(model, FastPathOptions(dense_engine='eager', batch_threads=1))   # one call: one pass
     tensor_rows = TorchRunner(model, FastPathOptions(dense_engine='eager', batch_threads=1))
     tensor_rows._vfe_step = sparse_vfe_forward   # the tensor rows of vfe.valid_point_features

@@ -15,7 +15,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .pfn_product import product_applies, product_max
+from .pfn_product import BLOCK_ROWS, fused_product_applies, product_applies, product_max, row_blocks
 from .point_features import pillar_max
 
 
@@ -87,13 +87,30 @@ def pfn_points(layers, x, pillar_index, num_pillars, columns=None, fused_product
         if depth == 0 and columns is not None:
             weight = weight[:, columns]
         if layer.last_vfe and fused_product and product_applies(layer.act, x):
-            return product_max(layer.act, x, weight, bias, pillar_index, num_pillars)
+            return product_max(layer.act, row_blocks(x, pillar_index), weight, bias, num_pillars)
         y = _activate_(layer.act, torch.addmm(bias, x, weight.t()))
         pillar_max = _pillar_max(y, pillar_index, num_pillars)
         if layer.last_vfe:
             return pillar_max
         x = torch.cat([y, pillar_max[pillar_index]], dim=1)
     raise ValueError('the PFN has no last layer')
+
+
+def streams(layers, num_rows):
+    """:func:`pfn_streamed` applies: a single PFN layer (eval) whose product of ``num_rows`` rows
+    runs fused (:func:`pcdet_sot.inference.pfn_product.fused_product_applies`)."""
+    return len(layers) == 1 and layers[0].last_vfe and fused_product_applies(layers[0].act, num_rows)
+
+
+def pfn_streamed(layers, point_rows, num_pillars, columns=None):
+    """:func:`pfn_points` of a single-layer PFN (:func:`streams`) on the rows of ``point_rows``
+    (a :class:`~pcdet_sot.inference.point_features.PointRows`), made a block at a time and each
+    multiplied and maxed while it is in cache (the fused product): (num_pillars, C)."""
+    layer = layers[0]
+    weight, bias = folded_affine(layer)
+    if columns is not None:
+        weight = weight[:, columns]
+    return product_max(layer.act, point_rows.blocks(BLOCK_ROWS), weight, bias, num_pillars)
 
 
 def pfn_dense(layers, features, mask):

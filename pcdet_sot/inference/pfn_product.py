@@ -9,7 +9,9 @@ LeakyReLU, weight and bias as inputs, so one graph serves every checkpoint) take
 for the same rows (tools/bench_fusion.py, docs/benchmarks.md), and each block's output is
 maxed while it is in cache. Rows past the last full block of :data:`BLOCK_ROWS`, and calls of
 fewer rows (a single tracker's frame), take the plain product. Values agree with it to float
-rounding.
+rounding. The blocks may be made as they are used (the VFE's rows of a ``track_batch``,
+:meth:`pcdet_sot.inference.point_features.PointRows.blocks`): a block of rows is then made,
+multiplied and maxed while it is in cache, and the rows of all the points are never written out.
 """
 import threading
 
@@ -37,8 +39,20 @@ class _Product(nn.Module):
 def product_applies(act, x):
     """Whether :func:`product_max` runs ``x`` (N, C_in) through the fused graph: float32 CPU rows
     without gradients, at least one block of them, a ReLU or LeakyReLU, a torch with oneDNN."""
-    return (type(act) in (nn.ReLU, nn.LeakyReLU) and x.device.type == 'cpu' and x.dtype == torch.float32
-            and not x.requires_grad and x.shape[0] >= BLOCK_ROWS and torch.backends.mkldnn.is_available())
+    return (x.device.type == 'cpu' and x.dtype == torch.float32 and not x.requires_grad
+            and fused_product_applies(act, x.shape[0]))
+
+
+def fused_product_applies(act, num_rows):
+    """Whether a ReLU or LeakyReLU layer's product of ``num_rows`` float32 CPU rows (no gradients)
+    runs through the fused graph: at least one block of them, a torch with oneDNN."""
+    return type(act) in (nn.ReLU, nn.LeakyReLU) and num_rows >= BLOCK_ROWS and torch.backends.mkldnn.is_available()
+
+
+def row_blocks(x, pillar_index):
+    """``(rows, pillar_index)`` slices of :data:`BLOCK_ROWS` rows of ``x`` (N, C_in), the last of fewer."""
+    for start in range(0, x.shape[0], BLOCK_ROWS):
+        yield x[start:start + BLOCK_ROWS], pillar_index[start:start + BLOCK_ROWS]
 
 
 def product_graph(act, cin, cout):
@@ -54,15 +68,15 @@ def product_graph(act, cin, cout):
         return _GRAPHS[key]
 
 
-def product_max(act, x, weight, bias, pillar_index, num_pillars):
-    """Per pillar the max of ``act(x @ weight.T + bias)`` over its rows (``pillar_index`` (N,)):
-    (num_pillars, C), 0 for a pillar without rows. Needs :func:`product_applies`."""
+def product_max(act, blocks, weight, bias, num_pillars):
+    """Per pillar the max of ``act(x @ weight.T + bias)`` over its rows: (num_pillars, C), 0 for a
+    pillar without rows. ``blocks``: ``(x (n, C_in), pillar_index (n,))`` float32 CPU tensors of
+    :data:`BLOCK_ROWS` rows each but the last (:func:`row_blocks`, or
+    :meth:`pcdet_sot.inference.point_features.PointRows.blocks`), each used before the next is made."""
     weight, bias = weight.contiguous(), bias.contiguous()   # the layouts the graph was built on
-    graph = product_graph(act, x.shape[1], weight.shape[0])
+    graph = product_graph(act, weight.shape[1], weight.shape[0])
     running = PillarMax(num_pillars, weight.shape[0])
-    full = x.shape[0] - x.shape[0] % BLOCK_ROWS
-    for start in range(0, full, BLOCK_ROWS):
-        running.add(graph(x[start:start + BLOCK_ROWS], weight, bias), pillar_index[start:start + BLOCK_ROWS])
-    if full < x.shape[0]:
-        running.add(act(torch.addmm(bias, x[full:], weight.t())), pillar_index[full:])
+    for x, pillar_index in blocks:
+        running.add(graph(x, weight, bias) if x.shape[0] == BLOCK_ROWS else act(torch.addmm(bias, x, weight.t())),
+                    pillar_index)
     return running.result()

@@ -44,31 +44,30 @@ def kernel_applies(vfe):
 
 
 @numba.njit(cache=True, nogil=True)
-def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, with_distance, scales):
+def _fill_rows(voxels, num_points, coords, voxel_size, range_min, use_abs, with_distance, scales,
+               pillar, slot, out, pillar_index):
+    """The valid points' rows from slot ``slot`` of pillar ``pillar`` on, written into ``out`` and
+    ``pillar_index`` until they are full or the pillars end; returns ``(pillar, slot, rows written)``,
+    where the next call goes on. ``scales``: the pyramid levels' scales, then the residual's (1)."""
     m_count, slots, channels = voxels.shape
     bits = len(scales) - 1
     half = voxel_size / np.float32(2)
-    total = 0
-    for m in range(m_count):
-        total += min(max(num_points[m], 0), slots)
     first = 0 if use_abs else 3
     raw = channels - first + 6 + (1 if with_distance else 0)
-    out = np.empty((total, raw * (bits + 1)), dtype=np.float32)
-    pillar_index = np.empty(total, dtype=np.int64)
     stat = np.empty(6, dtype=np.float32)   # the pillar's mean xyz, then its centre xyz
-    row = 0
-    for m in range(m_count):
+    row, capacity, m = 0, out.shape[0], pillar
+    while m < m_count and row < capacity:
         valid = min(max(num_points[m], 0), slots)
-        if valid == 0:
-            continue
-        count = np.float32(max(num_points[m], 1))
-        for a in range(3):
-            total_a = np.float32(0)
-            for p in range(valid):
-                total_a += voxels[m, p, a]
-            stat[a] = total_a / count
-            stat[3 + a] = np.float32(coords[m, 3 - a]) * voxel_size[a] + half[a] + range_min[a]
-        for p in range(valid):
+        stop = min(valid, slot + capacity - row)
+        if stop > slot:   # a pillar's mean is taken over all its points, wherever the block starts
+            count = np.float32(max(num_points[m], 1))
+            for a in range(3):
+                total_a = np.float32(0)
+                for p in range(valid):
+                    total_a += voxels[m, p, a]
+                stat[a] = total_a / count
+                stat[3 + a] = np.float32(coords[m, 3 - a]) * voxel_size[a] + half[a] + range_min[a]
+        for p in range(slot, stop):
             k = 0
             for c in range(first, channels):
                 out[row, k] = voxels[m, p, c]
@@ -78,9 +77,9 @@ def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, wi
             if with_distance:
                 x, y, z = voxels[m, p, 0], voxels[m, p, 1], voxels[m, p, 2]
                 out[row, k + 6] = np.sqrt(x * x + y * y + z * z)
-            # pyramid_encode's levels, level by level (column level * raw + channel). ``scales``: the
-            # levels' scales, then the residual's (1): a tuple never empty, whose length compiles
-            # into the loop count, so the loop is unrolled (with an array of scales: 3x slower)
+            # pyramid_encode's levels, level by level (column level * raw + channel). ``scales`` is
+            # a tuple never empty, whose length compiles into the loop count, so the loop is
+            # unrolled (with an array of scales: 3x slower)
             for c in range(raw):
                 v = out[row, c]
                 for i in range(bits):
@@ -90,30 +89,58 @@ def _raw_features(voxels, num_points, coords, voxel_size, range_min, use_abs, wi
                 out[row, bits * raw + c] = v
             pillar_index[row] = m
             row += 1
-    return out, pillar_index
+        if stop < valid:
+            slot = stop
+        else:
+            m, slot = m + 1, 0
+    return m, slot, row
 
 
-def _raw_rows(vfe, batch_dict, bits=0):
-    """The rows and their pillar index (tensors) of :func:`valid_point_features`, unencoded
-    (``bits`` 0) or with the pyramid encoding of ``bits`` levels laid out level by level
-    (:func:`pfn_inputs`)."""
-    if not kernel_applies(vfe):
-        raise TypeError(f'{type(vfe).__name__} has its own point features: use its valid_point_features')
-    voxels = batch_dict['voxels']
-    vfe.check_voxels(voxels)
-    rows, pillar_index = _raw_features(
-        np.ascontiguousarray(voxels.detach().cpu().numpy(), dtype=np.float32),
-        np.ascontiguousarray(batch_dict['voxel_num_points'].cpu().numpy()),
-        np.ascontiguousarray(batch_dict['voxel_coords'].cpu().numpy()),
-        vfe.voxel_size.cpu().numpy(), vfe.range_min.cpu().numpy(), bool(vfe.use_absolute_xyz),
-        bool(vfe.with_distance), tuple(np.float32(2.0 ** (bits - i)) for i in range(bits + 1)))
-    return torch.from_numpy(rows), torch.from_numpy(pillar_index)
+class PointRows:
+    """The valid points' PFN input rows of a PillarVFE-family VFE (:func:`kernel_applies`) on a
+    branch dict, unencoded (``bits`` 0) or with the pyramid encoding of ``bits`` levels laid out
+    level by level (:func:`pfn_inputs`): all at once (:meth:`whole`) or a block at a time
+    (:meth:`blocks`), the rows of a batch of many objects then never held at once."""
+
+    def __init__(self, vfe, batch_dict, bits=0):
+        if not kernel_applies(vfe):
+            raise TypeError(f'{type(vfe).__name__} has its own point features: use its valid_point_features')
+        voxels = batch_dict['voxels']
+        vfe.check_voxels(voxels)
+        self.voxels = np.ascontiguousarray(voxels.detach().cpu().numpy(), dtype=np.float32)
+        self.num_points = np.ascontiguousarray(batch_dict['voxel_num_points'].cpu().numpy())
+        self.coords = np.ascontiguousarray(batch_dict['voxel_coords'].cpu().numpy())
+        self.settings = (vfe.voxel_size.cpu().numpy(), vfe.range_min.cpu().numpy(), bool(vfe.use_absolute_xyz),
+                         bool(vfe.with_distance), tuple(np.float32(2.0 ** (bits - i)) for i in range(bits + 1)))
+        raw = self.voxels.shape[2] - (0 if vfe.use_absolute_xyz else 3) + 6 + int(bool(vfe.with_distance))
+        self.width = raw * (bits + 1)
+        self.count = int(np.clip(self.num_points, 0, self.voxels.shape[1]).sum())
+
+    def _fill(self, pillar, slot, out, pillar_index):
+        return _fill_rows(self.voxels, self.num_points, self.coords, *self.settings, pillar, slot, out, pillar_index)
+
+    def whole(self):
+        """``(rows (N, C) float32, pillar_index (N,) int64)`` tensors."""
+        out, index = np.empty((self.count, self.width), dtype=np.float32), np.empty(self.count, dtype=np.int64)
+        self._fill(0, 0, out, index)
+        return torch.from_numpy(out), torch.from_numpy(index)
+
+    def blocks(self, block_rows):
+        """``(rows (n, C), pillar_index (n,))`` tensors of ``block_rows`` rows each, the last of
+        fewer, in order; each block's buffers are overwritten by the next."""
+        out, index = np.empty((block_rows, self.width), dtype=np.float32), np.empty(block_rows, dtype=np.int64)
+        rows_t, index_t = torch.from_numpy(out), torch.from_numpy(index)
+        pillar, slot, done = 0, 0, 0
+        while done < self.count:
+            pillar, slot, rows = self._fill(pillar, slot, out, index)
+            done += rows
+            yield (rows_t, index_t) if rows == block_rows else (rows_t[:rows], index_t[:rows])
 
 
 def valid_point_features(vfe, batch_dict):
     """``vfe.valid_point_features(batch_dict)`` (CPU tensors) in one pass: ``(N, C_in)`` rows,
     ``(N,)`` pillar index. Raises for a VFE that :func:`kernel_applies` rejects."""
-    rows, pillar_index = _raw_rows(vfe, batch_dict)
+    rows, pillar_index = PointRows(vfe, batch_dict).whole()
     return vfe.encode(rows), pillar_index
 
 
@@ -127,11 +154,23 @@ def pfn_inputs(vfe, batch_dict):
     """The PFN's input rows (N, C_in), their pillar index (N,) and the order of their columns as
     a (C_in,) index into ``vfe.encode``'s columns, or None for that order itself: level by level
     for PyramidPillarVFE's own encoding (encoded by the numba pass), else ``vfe.encode``'s."""
-    if isinstance(vfe, PyramidPillarVFE) and type(vfe).encode is PyramidPillarVFE.encode:
-        rows, pillar_index = _raw_rows(vfe, batch_dict, vfe.bits)
-        return rows, pillar_index, level_major_columns(vfe.bits, rows.shape[1] // (vfe.bits + 1))
-    rows, pillar_index = _raw_rows(vfe, batch_dict)
+    final = pfn_input_rows(vfe, batch_dict)
+    if final is not None:
+        return (*final[0].whole(), final[1])
+    rows, pillar_index = PointRows(vfe, batch_dict).whole()
     return vfe.encode(rows), pillar_index, None
+
+
+def pfn_input_rows(vfe, batch_dict):
+    """``(PointRows, columns)`` when the numba pass makes the PFN's inputs themselves (``columns``
+    as :func:`pfn_inputs` returns it): for PyramidPillarVFE's own encoding and PillarVFE's (none);
+    None for a VFE with another encoding, whose rows then go through its ``encode``."""
+    if isinstance(vfe, PyramidPillarVFE) and type(vfe).encode is PyramidPillarVFE.encode:
+        point_rows = PointRows(vfe, batch_dict, vfe.bits)
+        return point_rows, level_major_columns(vfe.bits, point_rows.width // (vfe.bits + 1))
+    if type(vfe).encode is PillarVFE.encode:
+        return PointRows(vfe, batch_dict), None
+    return None
 
 
 @numba.njit(cache=True, nogil=True)

@@ -19,9 +19,9 @@ from ..utils.heap import keep_freed_memory
 from .batch_threads import BatchThreads
 from .fast_path import FastPathOptions
 from .graphs import dense_graphs
-from .pfn import pfn_points
+from .pfn import pfn_points, pfn_streamed, streams
 from .point_features import kernel_applies
-from .point_features import pfn_inputs
+from .point_features import pfn_input_rows, pfn_inputs
 from .quantize import quantize_linear_int8
 
 TEMPLATE_FEATURES = 'multi_scale_features'  # the last branch module's output (docs/architecture.md)
@@ -44,11 +44,20 @@ def sparse_vfe_forward(vfe, branch, point_kernel=False, fused_product=False):
     (M, C). ``point_kernel``: the PFN's input rows from the numba pass of
     :mod:`pcdet_sot.inference.point_features` (CPU; the VFEs of its ``kernel_applies``);
     ``fused_product``: the last PFN layer of many rows as a oneDNN-fused graph
-    (:mod:`pcdet_sot.inference.pfn_product`)."""
-    features, pillar_index, columns = (pfn_inputs(vfe, branch) if point_kernel
-                                       else (*vfe.valid_point_features(branch), None))
-    branch['pillar_features'] = pfn_points(vfe.pfn_layers, features, pillar_index, branch['voxels'].shape[0], columns,
-                                           fused_product)
+    (:mod:`pcdet_sot.inference.pfn_product`), and then, for a single-layer PFN on rows the pass
+    makes whole, those rows made a block at a time (:func:`pcdet_sot.inference.pfn.pfn_streamed`)."""
+    num_pillars = branch['voxels'].shape[0]
+    final = pfn_input_rows(vfe, branch) if point_kernel else None
+    if final is not None and fused_product and streams(vfe.pfn_layers, final[0].count):
+        branch['pillar_features'] = pfn_streamed(vfe.pfn_layers, final[0], num_pillars, final[1])
+        return branch
+    if final is not None:
+        features, pillar_index, columns = (*final[0].whole(), final[1])
+    elif point_kernel:   # a VFE with its own encoding: the pass's rows through its encode
+        features, pillar_index, columns = pfn_inputs(vfe, branch)
+    else:
+        features, pillar_index, columns = (*vfe.valid_point_features(branch), None)
+    branch['pillar_features'] = pfn_points(vfe.pfn_layers, features, pillar_index, num_pillars, columns, fused_product)
     return branch
 
 
