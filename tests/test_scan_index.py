@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from pcdet_sot.datasets.processor import crop as crop_module
-from pcdet_sot.datasets.processor.crop import (ScanIndex, ScanWindow, crop_axis_aligned, crop_search, crop_template,
-                                              search_window)
+from pcdet_sot.datasets.processor.crop import (EDGE_MARGIN, ScanIndex, ScanWindow, crop_axis_aligned, crop_search,
+                                              crop_template, search_window)
 from pcdet_sot.tracking import online_tracker
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 
@@ -106,7 +106,7 @@ def test_window_crops_are_the_whole_scan_crops_inside_the_window_and_beyond(inde
     points = dirty_scan()
     scan = ScanIndex(points) if indexed else points
     rng = np.random.default_rng(3)
-    inside = beyond = 0
+    inside = beyond = first_crops = 0
     for _ in range(40):
         lo = np.r_[rng.uniform(-25, 5, 2), -1.5]
         window = ScanWindow(scan, lo, lo + np.r_[rng.uniform(1, 20, 2), 3.0])
@@ -118,12 +118,19 @@ def test_window_crops_are_the_whole_scan_crops_inside_the_window_and_beyond(inde
             inside, beyond = inside + contained, beyond + (not contained)
             np.testing.assert_array_equal(crop_axis_aligned(window, crop_lo, crop_hi, shift),
                                           crop_axis_aligned(points, crop_lo, crop_hi, shift))
+            shift[2] = rng.uniform(-0.2, 0.2)
+            if np.all(crop_lo + shift - EDGE_MARGIN >= window.lo) and np.all(crop_hi + shift + EDGE_MARGIN <= window.hi):
+                made = ScanWindow(scan, window.lo, window.hi, (crop_lo, crop_hi, shift))   # with the rows
+                np.testing.assert_array_equal(made.rows, window.rows)
+                np.testing.assert_array_equal(made.first_crop, crop_axis_aligned(points, crop_lo, crop_hi, shift))
+                first_crops += len(made.first_crop) > 0
     assert inside > 50 and beyond > 50   # both the window's rows and the whole scan were cropped
+    assert first_crops > 50
 
 
 def test_a_tracker_step_passes_over_the_whole_scan_once(monkeypatch):
     passes = []
-    for name in ('_rows_in', '_crop_rows', '_box_rows'):
+    for name in ('_rows_in_window', '_crop_rows', '_box_rows'):
         kernel = getattr(crop_module, name)
         monkeypatch.setattr(crop_module, name, lambda points, rows, *a, k=kernel: (
             passes.append(rows is None), k(points, rows, *a))[1])
@@ -137,17 +144,29 @@ def test_a_tracker_step_passes_over_the_whole_scan_once(monkeypatch):
     for step in range(3):
         tracker.track(np.concatenate([car_scan(centre + [0.2 * step, 0, 0]), background]))
         assert tracker.last_status == 'ok' and len(tracker._later[-1][1]) > 0   # a new template was cropped
-    assert passes.count(True) == 3 and len(passes) == 9   # per step: the window, then the search and template crops
+    assert passes.count(True) == 3 and len(passes) == 6   # per step: the window with the search crop, then the template
 
 
 @pytest.mark.skipif(not SCAN.exists(), reason=f'needs the real KITTI scan {SCAN} (../shared/data)')
 def test_search_windows_of_the_real_scan_give_its_search_and_template_crops():
     points = np.fromfile(SCAN, dtype=np.float32).reshape(-1, 4)
+    index = ScanIndex(points)
     rng = np.random.default_rng(4)
     for _ in range(100):
         centre = np.r_[rng.uniform(-40, 40, 2), rng.uniform(-2, 0)]
         size = rng.uniform(0.5, 5, 3)
         window = search_window(points, centre, PCR, crop_module.precut_half(size * 1.25 + 0.1))
         np.testing.assert_array_equal(crop_search(window, centre, PCR), crop_search(points, centre, PCR))
+        np.testing.assert_array_equal(window.first_crop, crop_search(points, centre, PCR))   # made with the rows
+        indexed = search_window(index, centre, PCR, crop_module.precut_half(size * 1.25 + 0.1))
+        np.testing.assert_array_equal(indexed.rows, window.rows)
+        np.testing.assert_array_equal(indexed.first_crop, window.first_crop)
         box = np.r_[centre + np.r_[rng.uniform(-3.2, 3.2, 2), 0.0], size, rng.uniform(-np.pi, np.pi)]
         np.testing.assert_array_equal(crop_template(window, box, 1.25, 0.1), crop_template(points, box, 1.25, 0.1))
+
+
+def test_a_window_refuses_a_first_crop_outside_it():
+    points = np.zeros((10, 4), np.float32)
+    with pytest.raises(ValueError, match='first crop .* does not lie inside the window'):
+        ScanWindow(points, [0, 0, 0], [1, 1, 1], ([0, 0, 0], [2, 1, 1], [0, 0, 0]))
+    assert ScanWindow(points, [0, 0, 0], [1, 1, 1]).first_crop is None

@@ -216,7 +216,7 @@ def measure(args, device, variants):
     timer = StageTimer()
     for _, _, processor in configs.values():
         processor.crop_template = timer.wrap(processor.crop_template, 'crop')
-        processor.crop_search = timer.wrap(processor.crop_search, 'crop')
+        processor.search_window = timer.wrap(processor.search_window, 'crop')   # it makes the search crop
         processor.prepare_sample = timer.wrap(processor.prepare_sample, 'pillarize')
 
     gemm, blocks, profiles, onnx_cache = {}, {}, {}, {}

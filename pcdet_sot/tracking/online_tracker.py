@@ -208,9 +208,10 @@ class OnlineTracker:
             self.last_status = 'empty_template'
             return None
         center = self.search_center()
-        # the new template (finish) lies in the search area: it is cropped from the area's rows
+        # the new template (finish) lies in the search area: it is cropped from the area's rows,
+        # which the search crop came from in the same pass
         self._pending_points = self.processor.search_window(points, center, self.size)
-        search = self.processor.crop_search(self._pending_points, center)
+        search = self._pending_points.first_crop
         if len(search) == 0:
             self.last_status = 'empty_search'
             return None

@@ -25,6 +25,7 @@ import numpy as np
 DEFAULT_CELL = 1.0   # metres (ScanIndex); a search area of the small configs covers about 7 x 7 cells
 MAX_CELLS_PER_AXIS = 1024
 EDGE_MARGIN = 1e-3   # metres added to a crop window before its cells are chosen (float rounding at a cell edge)
+_NO_CROP = (np.ones(3), np.zeros(3), np.zeros(3))   # ScanWindow's first crop when none is asked: an empty window
 
 
 @numba.njit(cache=True, nogil=True)
@@ -109,24 +110,39 @@ def _box_rows(points, rows, lo, hi, box, half, rotation):
 
 
 @numba.njit(cache=True, nogil=True)
-def _rows_in(points, rows, lo, hi):
-    """The rows of ``points`` with ``lo <= p[:3] < hi``, in order: among ``rows``, or every row
-    when ``rows`` is None."""
+def _rows_in_window(points, rows, lo, hi, crop_lo, crop_hi, shift):
+    """The rows of ``points`` with ``lo <= p[:3] < hi``, in order (among ``rows``, or every row
+    when ``rows`` is None), and in the same pass :func:`_crop_rows` of them for the crop window
+    ``[crop_lo, crop_hi) + shift``, which lies inside (an empty window, lo > hi: no rows)."""
     n = points.shape[0] if rows is None else rows.shape[0]
-    keep = np.zeros(n, dtype=np.bool_)
-    k = 0
+    keep = np.zeros(n, dtype=np.int8)   # 1: in the window; 2: in the crop too
+    k = kc = 0
     for r in range(n):
         i = r if rows is None else rows[r]
         if lo[0] <= points[i, 0] < hi[0] and lo[1] <= points[i, 1] < hi[1] and lo[2] <= points[i, 2] < hi[2]:
-            keep[r] = True
+            keep[r] = 1
             k += 1
+            x, y, z = points[i, 0] - shift[0], points[i, 1] - shift[1], points[i, 2] - shift[2]
+            if crop_lo[0] <= x < crop_hi[0] and crop_lo[1] <= y < crop_hi[1] and crop_lo[2] <= z < crop_hi[2]:
+                keep[r] = 2
+                kc += 1
+    c = points.shape[1]
     out = np.empty(k, dtype=np.int32)
-    k = 0
+    crop = np.empty((kc, c), dtype=points.dtype)
+    k = kc = 0
     for r in range(n):
         if keep[r]:
-            out[k] = r if rows is None else rows[r]
+            i = r if rows is None else rows[r]
+            out[k] = i
             k += 1
-    return out
+            if keep[r] == 2:
+                crop[kc, 0] = points[i, 0] - shift[0]
+                crop[kc, 1] = points[i, 1] - shift[1]
+                crop[kc, 2] = points[i, 2] - shift[2]
+                for j in range(3, c):
+                    crop[kc, j] = points[i, j]
+                kc += 1
+    return out, crop
 
 
 @numba.njit(cache=True, nogil=True)
@@ -237,18 +253,30 @@ class ScanWindow:
     ``[lo, hi)``, for the crops that follow inside it. A crop whose window lies inside the box by
     :data:`EDGE_MARGIN` tests only these rows, kept in scan order, so it returns the whole-scan
     crop row for row; any other crop is one of the scan itself. The crop functions of this
-    module take it in place of the points array."""
+    module take it in place of the points array.
 
-    def __init__(self, scan, lo, hi):
+    ``first_crop``: ``(lo, hi, shift)`` of an axis-aligned crop inside the box by EDGE_MARGIN,
+    made in the same pass as the rows: :attr:`first_crop` is then
+    ``crop_axis_aligned(scan, lo, hi, shift)`` (None when not given)."""
+
+    def __init__(self, scan, lo, hi, first_crop=None):
         self.scan = scan
         self.lo, self.hi = (np.asarray(v, dtype=np.float64).reshape(3) for v in (lo, hi))
         indexed = isinstance(scan, ScanIndex)
         self.points = scan.points if indexed else _as_points(scan)
-        self.rows = _rows_in(self.points, scan.rows_near(self.lo, self.hi) if indexed else None, self.lo, self.hi)
+        crop = _NO_CROP if first_crop is None else tuple(np.asarray(v, dtype=np.float64).reshape(3) for v in first_crop)
+        if first_crop is not None and not self._holds(crop[0], crop[1], crop[2]):
+            raise ValueError(f'ScanWindow: the first crop {crop} does not lie inside the window [{self.lo}, {self.hi})')
+        self.rows, made = _rows_in_window(self.points, scan.rows_near(self.lo, self.hi) if indexed else None,
+                                           self.lo, self.hi, *crop)
+        self.first_crop = None if first_crop is None else made
+
+    def _holds(self, lo, hi, shift):
+        return np.all(lo + shift - EDGE_MARGIN >= self.lo) and np.all(hi + shift + EDGE_MARGIN <= self.hi)
 
     def source(self, lo, hi, shift):
         """:func:`crop_source` of the scan: the window's rows for a crop inside it."""
-        if np.all(lo + shift - EDGE_MARGIN >= self.lo) and np.all(hi + shift + EDGE_MARGIN <= self.hi):
+        if self._holds(lo, hi, shift):
             return self.points, self.rows
         return crop_source(self.scan, lo, hi, shift)
 
@@ -316,11 +344,12 @@ def crop_search(points, center_xyz, point_cloud_range):
 def search_window(points, center_xyz, point_cloud_range, reach=(0.0, 0.0, 0.0)):
     """A :class:`ScanWindow` of the search area of :func:`crop_search`, widened by ``reach``
     (x, y, z half extents: a template crop centred anywhere in the area then lies inside too)
-    and by twice :data:`EDGE_MARGIN` (the search crop itself lies inside)."""
+    and by twice :data:`EDGE_MARGIN` (the search crop itself lies inside), with that search crop
+    as its :attr:`~ScanWindow.first_crop`."""
     pcr = np.asarray(point_cloud_range, dtype=np.float64).reshape(6)
     widen = np.asarray(reach, dtype=np.float64).reshape(3) + 2 * EDGE_MARGIN
     shift = search_center_of(center_xyz)
-    return ScanWindow(points, pcr[:3] + shift - widen, pcr[3:] + shift + widen)
+    return ScanWindow(points, pcr[:3] + shift - widen, pcr[3:] + shift + widen, (pcr[:3], pcr[3:], shift))
 
 
 def search_center_of(center_xyz):

@@ -48,8 +48,9 @@ class PairProcessor:
 
     def search_window(self, points, center_xyz, template_size):
         """The scan rows of the search area around ``center_xyz`` and of the template crop of a
-        box of ``template_size`` centred anywhere in it (a ScanWindow: the search crop and that
-        template crop then test only those rows)."""
+        box of ``template_size`` centred anywhere in it (a ScanWindow: a template crop then tests
+        only those rows), with the search crop (:meth:`crop_search`) made in the same pass as its
+        ``first_crop``."""
         reach = precut_half(np.asarray(template_size, dtype=np.float64) * self.template_scale + self.template_offset)
         return search_window(points, center_xyz, self.point_cloud_range, reach)
 
