@@ -24,10 +24,12 @@ def _check_eval(layer):
         raise RuntimeError('the inference PFN needs the VFE in eval mode (BatchNorm with running statistics)')
 
 
-def folded_affine(layer):
-    """``(weight (C, Cin), bias (C,))`` of a PFN layer's Linear followed by its eval BatchNorm."""
+def folded_affine(layer, columns=None):
+    """``(weight (C, Cin), bias (C,))`` of a PFN layer's Linear followed by its eval BatchNorm;
+    ``columns``: (Cin,) the input column each column of the rows it multiplies holds, when they
+    come in another order (the weight's columns are then taken in that order)."""
     _check_eval(layer)
-    weight = layer.linear.weight
+    weight = layer.linear.weight if columns is None else layer.linear.weight[:, columns]
     bias = layer.linear.bias if layer.linear.bias is not None else weight.new_zeros(weight.shape[0])
     norm = layer.norm
     if norm is None:
@@ -83,9 +85,7 @@ def pfn_points(layers, x, pillar_index, num_pillars, columns=None, fused_product
     ``fused_product``: the last layer in blocks through a oneDNN-fused graph where
     :func:`pcdet_sot.inference.pfn_product.product_applies` (equal up to float rounding)."""
     for depth, layer in enumerate(layers):
-        weight, bias = folded_affine(layer)
-        if depth == 0 and columns is not None:
-            weight = weight[:, columns]
+        weight, bias = folded_affine(layer, columns if depth == 0 else None)
         if layer.last_vfe and fused_product and product_applies(layer.act, x):
             return product_max(layer.act, row_blocks(x, pillar_index), weight, bias, num_pillars)
         y = _activate_(layer.act, torch.addmm(bias, x, weight.t()))
@@ -106,11 +106,8 @@ def pfn_streamed(layers, point_rows, num_pillars, columns=None):
     """:func:`pfn_points` of a single-layer PFN (:func:`streams`) on the rows of ``point_rows``
     (a :class:`~pcdet_sot.inference.point_features.PointRows`), made a block at a time and each
     multiplied and maxed while it is in cache (the fused product): (num_pillars, C)."""
-    layer = layers[0]
-    weight, bias = folded_affine(layer)
-    if columns is not None:
-        weight = weight[:, columns]
-    return product_max(layer.act, point_rows.blocks(BLOCK_ROWS), weight, bias, num_pillars)
+    weight, bias = folded_affine(layers[0], columns)
+    return product_max(layers[0].act, point_rows.blocks(BLOCK_ROWS), weight, bias, num_pillars)
 
 
 def pfn_dense(layers, features, mask):

@@ -22,7 +22,10 @@ of the VFE), with the column order that the PFN's first Linear then takes its we
 levels are ``pyramid_encode``'s float32 operations on the same values (a division by a power of
 two is the product with its inverse, exactly), bit for bit; for the 128 objects of one scan the
 pass took 30 ms on one thread where the unencoded pass and torch's level-by-level encoding took
-40 (2026-12-19, the AMD machine of docs/benchmarks.md).
+40 (2026-12-19, the AMD machine of docs/benchmarks.md), and with the level loop compiled
+unrolled (the scales passed as a tuple) the search rows of 64 of them 9.5 ms against 13.4-16
+(2026-12-20). :class:`PointRows` makes the rows whole or a block at a time: a single-layer
+PFN then multiplies and maxes each block while it is in cache (:func:`pcdet_sot.inference.pfn.pfn_streamed`).
 
 :func:`pillar_max` is :func:`pcdet_sot.inference.pfn.pfn_points`' max over each pillar's rows
 on CPU tensors (bit-equal to the ``scatter_reduce`` form, which costs several passes).
@@ -133,6 +136,8 @@ class PointRows:
         pillar, slot, done = 0, 0, 0
         while done < self.count:
             pillar, slot, rows = self._fill(pillar, slot, out, index)
+            if rows == 0:   # the counts and the pass disagree: never loop without progress
+                raise RuntimeError(f'PointRows: {self.count - done} of {self.count} rows not found in the pillars')
             done += rows
             yield (rows_t, index_t) if rows == block_rows else (rows_t[:rows], index_t[:rows])
 

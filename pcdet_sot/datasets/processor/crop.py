@@ -21,11 +21,20 @@ import numba
 import numpy as np
 
 
-
 DEFAULT_CELL = 1.0   # metres (ScanIndex); a search area of the small configs covers about 7 x 7 cells
 MAX_CELLS_PER_AXIS = 1024
 EDGE_MARGIN = 1e-3   # metres added to a crop window before its cells are chosen (float rounding at a cell edge)
 _NO_CROP = (np.ones(3), np.zeros(3), np.zeros(3))   # ScanWindow's first crop when none is asked: an empty window
+
+
+@numba.njit(inline='always')
+def _put_shifted(out, k, points, i, shift):
+    """``out[k] = points[i]`` with xyz less ``shift`` (inlined into the crop loops)."""
+    out[k, 0] = points[i, 0] - shift[0]
+    out[k, 1] = points[i, 1] - shift[1]
+    out[k, 2] = points[i, 2] - shift[2]
+    for j in range(3, points.shape[1]):
+        out[k, j] = points[i, j]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -55,11 +64,7 @@ def _crop_rows(points, rows, lo, hi, shift):
     for r in range(n):
         if keep[r]:
             i = r if rows is None else rows[r]
-            out[k, 0] = points[i, 0] - shift[0]
-            out[k, 1] = points[i, 1] - shift[1]
-            out[k, 2] = points[i, 2] - shift[2]
-            for j in range(3, c):
-                out[k, j] = points[i, j]
+            _put_shifted(out, k, points, i, shift)
             k += 1
     return out
 
@@ -136,11 +141,7 @@ def _rows_in_window(points, rows, lo, hi, crop_lo, crop_hi, shift):
             out[k] = i
             k += 1
             if keep[r] == 2:
-                crop[kc, 0] = points[i, 0] - shift[0]
-                crop[kc, 1] = points[i, 1] - shift[1]
-                crop[kc, 2] = points[i, 2] - shift[2]
-                for j in range(3, c):
-                    crop[kc, j] = points[i, j]
+                _put_shifted(crop, kc, points, i, shift)
                 kc += 1
     return out, crop
 
