@@ -115,8 +115,7 @@ class PointRows:
         self.coords = np.ascontiguousarray(batch_dict['voxel_coords'].cpu().numpy())
         self.settings = (vfe.voxel_size.cpu().numpy(), vfe.range_min.cpu().numpy(), bool(vfe.use_absolute_xyz),
                          bool(vfe.with_distance), tuple(np.float32(2.0 ** (bits - i)) for i in range(bits + 1)))
-        raw = self.voxels.shape[2] - (0 if vfe.use_absolute_xyz else 3) + 6 + int(bool(vfe.with_distance))
-        self.width = raw * (bits + 1)
+        self.width = vfe.num_point_channels * (bits + 1)   # the kernel's columns: check_voxels fixed the input's
         self.count = int(np.clip(self.num_points, 0, self.voxels.shape[1]).sum())
 
     def _fill(self, pillar, slot, out, pillar_index):
@@ -172,7 +171,7 @@ def pfn_input_rows(vfe, batch_dict):
     None for a VFE with another encoding, whose rows then go through its ``encode``."""
     if isinstance(vfe, PyramidPillarVFE) and type(vfe).encode is PyramidPillarVFE.encode:
         point_rows = PointRows(vfe, batch_dict, vfe.bits)
-        return point_rows, level_major_columns(vfe.bits, point_rows.width // (vfe.bits + 1))
+        return point_rows, level_major_columns(vfe.bits, vfe.num_point_channels)
     if type(vfe).encode is PillarVFE.encode:
         return PointRows(vfe, batch_dict), None
     return None
