@@ -1,7 +1,8 @@
 """The inference fast path (pcdet_sot/inference): same outputs as the model's own forward."""
 import copy
+import re
 import warnings
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ import torch
 import torch.nn as nn
 from easydict import EasyDict
 
-from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
+from pcdet_sot.config import ROOT_DIR, cfg_from_list, cfg_from_yaml_file
 from pcdet_sot.datasets import KittiTrackingDataset
 from pcdet_sot.inference.parity import (box_differences, jittered_samples, randomize_untrained_layers,
                                        reference_outputs, runner_parity)
@@ -80,6 +81,30 @@ def test_options_from_config():
                                                'BF16_MODULES': ['neck']}})
     with pytest.raises(ValueError, match=r"INT8 and TEST.FAST_PATH.BF16 both apply to \['neck', 'head'\]"):
         FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'BF16': True}})
+
+
+
+MODEL_CFGS = sorted(str(p.relative_to(ROOT_DIR)) for p in (ROOT_DIR / 'cfgs').glob('*_models/*.yaml')
+                    if re.search(r'^(MODEL|_BASE_CONFIG_):', p.read_text(), re.M))   # not the section fragments
+
+
+@pytest.mark.parametrize('cfg_file', MODEL_CFGS)
+def test_every_fast_path_key_can_be_set_from_the_command_line(cfg_file):
+    """--set only changes keys a config holds: the base config lists every TEST.FAST_PATH key, with
+    the option's default (the README tells users to --set DENSE_ENGINE, ONEDNN_FUSION, ...)."""
+    cfg = cfg_from_yaml_file(ROOT_DIR / cfg_file)
+    held = cfg.TEST.FAST_PATH
+    defaults = FastPathOptions()
+    for field in fields(FastPathOptions):
+        key = field.name.upper()
+        assert key in held, f'{cfg_file}: TEST.FAST_PATH has no {key}'
+        if key != 'ONE_OBJECT_ONE_THREAD':   # the small configs set it
+            default = getattr(defaults, field.name)
+            assert (tuple(held[key]) if isinstance(default, tuple) else held[key]) == default, key
+    cfg_from_list(['TEST.FAST_PATH.DENSE_ENGINE', 'onnxruntime', 'TEST.FAST_PATH.ONEDNN_FUSION', 'False',
+                   'TEST.FAST_PATH.BATCH_THREADS', '1'], cfg)
+    opts = FastPathOptions.from_config(cfg.TEST)
+    assert (opts.dense_engine, opts.onednn_fusion, opts.batch_threads) == ('onnxruntime', False, 1)
 
 
 @pytest.fixture(scope='module')

@@ -84,3 +84,10 @@ TEST:
     INT8: False                   # int8 dynamic quantization of the Linear layers of INT8_MODULES (CPU only, a copy
                                   # of the model; the head's box / class output layers stay fp32): faster, not exact
     INT8_MODULES: [backbone_2d, neck, head]  # each measured faster in int8; with BF16 also on, no module in both lists
+    STACK_BRANCHES: True          # template and search through the branch modules as one batch (float rounding)
+    DENSE_ENGINE: torchscript     # backbone and neck + head as graphs: torchscript, onnxruntime (the onnx extra) or eager
+    ONEDNN_FUSION: True           # TorchScript graphs from 2 maps / 4 pairs built with oneDNN Graph fusion (float rounding)
+    FLUSH_DENORMAL: True          # denormal floats flushed to zero on the CPU (process-wide)
+    KEEP_HEAP: True               # freed memory kept in malloc's heap (process-wide, glibc)
+    BATCH_THREADS: 0              # chunks of a batch run at once on their own threads; 0: torch's thread count, 1: off
+    ONE_OBJECT_ONE_THREAD: False  # a single object's call on one of those threads, one intra-op thread
