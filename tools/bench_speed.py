@@ -9,9 +9,10 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
   template changes every step as in mode ``first_and_previous``): the inference path of
   commit 1bece5e (:class:`BeforeRunner`: template and search as two calls, eager modules (no
   TorchScript graphs), the VFE's point features on every padded slot, the spatial reduction
-  as a convolution, denormals not flushed) against today's default, interleaved in one process in
-  blocks of frames per path (``--block``), median ms per frame end to end, and the largest box
-  difference.
+  as a convolution, denormals not flushed) against today's default and today with ONNX Runtime
+  graphs, interleaved in one process in blocks of frames per path (``--block``), median ms per
+  frame end to end, and the largest box difference; then the same paths on the longest synthetic
+  test tracklets of each config's class (``--frame_tracklets``), one tracklet per path in turn.
 * **batch**: ``track_batch`` over 1, 2, 8, 32 and 128 objects of the real scan (its labelled
   objects, replicated), 2 threads: object-frames per second and the executed GFLOP/s as a
   share of this machine's fp32 GEMM rate (tools/gemm_peak.py) at the same thread count;
@@ -121,54 +122,102 @@ def tracker_of(cfg, model, runner):
 
 
 # -------------------------------------------------------------------- frame
+FRAME_PATHS = ('before', 'today', 'ort')
+
+
+def frame_runners(model):
+    """The frame part's paths on ``model``: *before*, today's default, today with ONNX Runtime graphs."""
+    runners = {'before': BeforeRunner(model)}
+    for path, engine in (('today', 'torchscript'), ('ort', 'onnxruntime')):
+        runners[path] = AfterRunner(model, FastPathOptions(dense_engine=engine))
+        runners[path].graphs.prepare((1,))   # as build_tracker does: no graph is built while tracking
+    return runners
+
+
+def time_real_scan(cfg, runners, points, box, args, rng):
+    """Per path the times and boxes of tracking ``box`` on ``points`` fed every frame, in blocks of
+    ``args.block`` frames per path in random order per round (after ``args.warmup`` untimed frames)."""
+    trackers = {key: tracker_of(cfg, runner.given_model, runner) for key, runner in runners.items()}
+    times, outs = {k: [] for k in trackers}, {k: [] for k in trackers}
+    for key, tracker in trackers.items():   # warm-up, untimed
+        tracker.init(points, box)
+        for _ in range(args.warmup):
+            tracker.track(points)
+    for _ in range(max(1, args.frames // args.block)):
+        order = list(trackers)
+        rng.shuffle(order)
+        for key in order:   # a block of frames per path: its own working set in cache, as one tracker has
+            for _ in range(args.block):
+                start = time.perf_counter()
+                outs[key].append(trackers[key].track(points))
+                times[key].append(time.perf_counter() - start)
+    return times, outs
+
+
+def time_tracklets(cfg, runners, tracklets, rng):
+    """Per path the times and boxes of every frame after the first of each tracklet (``(scans,
+    first box)``), tracked whole by each path in turn, in random order per tracklet."""
+    times, outs = {k: [] for k in runners}, {k: [] for k in runners}
+    for scans, box in tracklets:
+        order = list(runners)
+        rng.shuffle(order)
+        for key in order:
+            tracker = tracker_of(cfg, runners[key].given_model, runners[key])
+            tracker.init(scans[0], box)
+            for scan in scans[1:]:
+                start = time.perf_counter()
+                outs[key].append(tracker.track(scan))
+                times[key].append(time.perf_counter() - start)
+    return times, outs
+
+
+def frame_row(name, weights, scans, times, outs):
+    apart = {k: np.abs(np.stack(outs['before']) - np.stack(outs[k])).max(axis=1) for k in ('today', 'ort')}
+    diff = {k: f'{d.max():.1e} ({int((d > 0.01).sum())} > 1 cm)' for k, d in apart.items()}
+    before, today, ort = (1000 * np.median(times[k]) for k in FRAME_PATHS)
+    return (f"| {name} | {weights} | {scans} | {before:.1f} | {today:.1f} | {before / today:.2f}x | "
+            f"{1000 / today:.0f} | {ort:.1f} | {before / ort:.2f}x | {1000 / ort:.0f} | "
+            f"{diff['today']} | {diff['ort']} |")
+
+
 def frame_part(args):
     torch.set_num_threads(1)
     rows, rng = [], random.Random(0)
+    data_path = ROOT_DIR / 'data' / 'synthetic_kitti'
     for name, (cfg_file, ckpt) in SMALL.items():
         cfg = cfg_from_yaml_file(cfg_file)
         torch.manual_seed(0)
         model = build_model(cfg, ROOT_DIR / ckpt if ckpt else None, torch.device('cpu'))
+        weights = 'shipped' if ckpt else 'random'
+        runners = frame_runners(model)
         points, boxes, names = real_scan(cfg)
-        box = boxes[names.index('Van')]
-        trackers = {'before': tracker_of(cfg, model, BeforeRunner(model))}
-        for path, engine in (('today', 'torchscript'), ('ort', 'onnxruntime')):
-            runner = AfterRunner(model, FastPathOptions(dense_engine=engine))
-            runner.graphs.prepare((1,))
-            trackers[path] = tracker_of(cfg, model, runner)
-        times, outs = {k: [] for k in trackers}, {k: [] for k in trackers}
-        for t in trackers.values():
-            t.init(points, box)
-        for key, tracker in trackers.items():   # warm-up, untimed
-            outs[key] += [tracker.track(points) for _ in range(args.warmup)]
-        for _ in range(max(1, args.frames // args.block)):
-            order = list(trackers)
-            rng.shuffle(order)
-            for key in order:   # a block of frames per path: its own working set in cache, as one tracker has
-                for _ in range(args.block):
-                    start = time.perf_counter()
-                    outs[key].append(trackers[key].track(points))
-                    times[key].append(time.perf_counter() - start)
-        diff = {k: np.abs(np.stack(outs['before']) - np.stack(outs[k])).max() for k in ('today', 'ort')}
-        before, today, ort = (1000 * np.median(times[k]) for k in ('before', 'today', 'ort'))
-        rows.append(f"| {name} | {'shipped' if ckpt else 'random'} | {before:.1f} | {today:.1f} | "
-                    f"{before / today:.2f}x | {1000 / today:.0f} | {ort:.1f} | {before / ort:.2f}x | {1000 / ort:.0f} | "
-                    f"{diff['today']:.1e} | {diff['ort']:.1e} |")
-    body = (f'Batch 1, 1 torch thread, the Van of `velodyne/0000/000000.bin` fed every frame; per path '
+        rows.append(frame_row(name, weights, 'real, the Van',
+                              *time_real_scan(cfg, runners, points, boxes[names.index('Van')], args, rng)))
+        tracklets = synthetic_tracklets(args.frame_tracklets, data_path, cfg_file)
+        times, outs = time_tracklets(cfg, runners, tracklets, rng)
+        rows.append(frame_row(name, weights, f"synthetic, {len(tracklets)} tracklets ({len(times['today'])} frames)",
+                              times, outs))
+    body = (f'Batch 1, 1 torch thread. *Real*: the Van of `velodyne/0000/000000.bin` fed every frame; per path '
             f'{args.warmup} warm-up frames, then {max(1, args.frames // args.block) * args.block} timed frames in '
             f'blocks of {args.block}, the three paths\' blocks interleaved (random order per round: a path runs '
             f'with its own weights and scan in cache, as a single tracker does, while drift of the machine\'s '
-            f'speed falls on every path alike); median ms per frame end to end (crop, pillarize, network, '
-            f'decode). *Before*: the '
+            f'speed falls on every path alike). *Synthetic*: the {args.frame_tracklets} longest test tracklets '
+            f'of the config\'s class in the synthetic KITTI-format data (made by the tool when absent), each '
+            f'tracked whole by each path in turn (random order per tracklet), every frame after the first timed. '
+            f'Median ms per frame end to end (crop, pillarize, network, decode). *Before*: the '
             f'path of commit 1bece5e (`BeforeRunner` in the tool); *today*: the default `TEST.FAST_PATH`; '
             f'*ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime` (backbone and neck + head run '
             f'by ONNX Runtime). Goal: 5 ms (200 FPS). '
             f'Box difference: the largest coordinate difference between that path\'s boxes and *before*\'s over '
-            f'all frames, in closed loop (each feeds its own box back, so a rounding difference can grow; the '
-            f'per-call parity is what tests/test_inference_stacking.py, test_inference_fast_path.py and '
-            f'test_ort_graphs.py assert). {load_stamp()}.')
-    return section(body, ['config', 'weights', '>before ms', '>today ms', '>speed-up', '>today FPS',
+            f'all frames, and how many frames differ by more than 1 cm, in closed loop (each path feeds its own box '
+            f'back, so a rounding difference can grow, and where a foreground score is near the threshold, '
+            f'rounding can flip it and the tracks part from there on; the per-call parity is what '
+            f'tests/test_inference_stacking.py, test_inference_fast_path.py and test_ort_graphs.py assert). '
+            f'{load_stamp()}.')
+    return section(body, ['config', 'weights', 'scans', '>before ms', '>today ms', '>speed-up', '>today FPS',
                           '>ORT graphs ms', '>speed-up', '>ORT graphs FPS', '>box difference, today',
-                          '>box difference, ORT graphs'], rows, SCAN, f', {thread_settings()}')
+                          '>box difference, ORT graphs'], rows,
+                   f'{SCAN}; synthetic KITTI-format test split (data/synthetic_kitti)', f', {thread_settings()}')
 
 
 # -------------------------------------------------------------------- batch
@@ -292,12 +341,14 @@ def spell_checkpoints(iters=200):
              ROOT_DIR / 'checkpoints' / 'kitti_replay' / 'pillartrack_small_ped.pth')]
 
 
-def synthetic_tracklets(count, data_path):
+def synthetic_tracklets(count, data_path, cfg_file=CAR_CFG):
+    """The ``count`` longest test tracklets of ``cfg_file``'s class in the synthetic data under
+    ``data_path`` (its test sequences made when absent): ``(scans, first box)`` each."""
     from make_synthetic import ensure_sequences, split_sequences
     from pcdet_sot.utils.common_utils import create_logger
 
-    ensure_sequences(data_path, split_sequences(CAR_CFG, 'test'), 100, create_logger())
-    cfg = cfg_from_yaml_file(CAR_CFG)
+    ensure_sequences(data_path, split_sequences(cfg_file, 'test'), 100, create_logger())
+    cfg = cfg_from_yaml_file(cfg_file)
     cfg.DATA_CONFIG.DATA_PATH = str(Path(data_path) / 'training')
     test_set = build_dataloader(cfg.DATA_CONFIG, 1, False, training=False)[0]
     chosen = sorted(test_set.tracklets, key=len, reverse=True)[:count]
@@ -356,6 +407,8 @@ def main(argv=None):
     parser.add_argument('--batch_rounds', type=int, default=10)
     parser.add_argument('--batch_repeats', type=int, default=3, help='processes per path and N of the batch part')
     parser.add_argument('--tracklets', type=int, default=6, help='synthetic Car tracklets of the spells part')
+    parser.add_argument('--frame_tracklets', type=int, default=4,
+                        help="synthetic tracklets of the config's class in the frame part")
     parser.add_argument('--short_epoch', type=int, default=200,
                         help='training iterations of the spells part\'s "one short epoch" checkpoint '
                              '(tools/demo.py trains epochs of 200)')

@@ -33,6 +33,7 @@ printed, and written into docs/benchmarks.md with ``--write``.
 """
 import argparse
 import copy
+import dataclasses
 import io
 import os
 from collections import Counter
@@ -83,6 +84,12 @@ STAGE_TITLES = ('crop', 'pillarize', 'VFE', 'scatter', 'backbone', 'neck', 'head
                 'neck + head (graph) + decode', 'ORT network', 'other')
 
 
+def variant_options(cfg, overrides):
+    """A variant's fast-path settings: its overrides on top of the config's ``TEST.FAST_PATH``
+    (what a user of that config gets; the small configs set ONE_OBJECT_ONE_THREAD)."""
+    return dataclasses.replace(FastPathOptions.from_config(cfg.TEST), **overrides)
+
+
 def build_entries(configs, variants, threads, points_box_of, timer, device, onnx_cache):
     entries = []
     for cfg_file, (cfg, model, processor) in configs.items():
@@ -102,7 +109,7 @@ def build_entries(configs, variants, threads, points_box_of, timer, device, onnx
                     with torch.no_grad():
                         wrapper(*(torch.as_tensor(feeds[k]) for k in INPUT_NAMES))
             else:
-                runner = TorchRunner(model, FastPathOptions(**overrides), device=device)
+                runner = TorchRunner(model, variant_options(cfg, overrides), device=device)
                 flop_fn = None
             runner.timer = timer
             tracker = OnlineTracker(model, processor, mode, runner=runner)
@@ -129,7 +136,7 @@ def parity_table(configs, variants, points_box_of, count):
                 export_onnx(twin, cfg.DATA_CONFIG, buffer)
                 runner = OnnxRunner(buffer.getvalue())
             else:
-                runner = TorchRunner(twin, FastPathOptions(**overrides))
+                runner = TorchRunner(twin, variant_options(cfg, overrides))
             d = runner_parity(twin, runner, samples)
             lines.append(f"| {short(cfg_file)} | {name} | {d['centre']:.1e} | {d['heading']:.1e} | {d['score']:.1e} | "
                          f"{100 * d['foreground_agree']:.0f}% |")
@@ -292,7 +299,8 @@ neck + head), `fast+ort_graphs` (those graphs run by ONNX Runtime: `DENSE_ENGINE
 `fast+bf16` (+ bf16 autocast of the neck and head), `fast+int8`
 (+ int8 dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
 Runtime, fixed pillar budget, fp32, worker threads not spinning between runs); `first:*` use
-template mode `first`, where the template branch runs once per tracklet with the cache.
+template mode `first`, where the template branch runs once per tracklet with the cache. Each variant's
+settings apply on top of its config's `TEST.FAST_PATH` (the small configs' `ONE_OBJECT_ONE_THREAD`).
 GFLOP / frame: `torch.utils.flop_counter` on one frame of that variant (matmuls, convolutions,
 attention, an int8 Linear as the Linear it replaces; the ONNX graph counted on its PyTorch twin);
 % of GEMM peak: against the best square GEMM (fp32 `torch.matmul`; bf16 for bf16 variants; for
