@@ -80,3 +80,15 @@ def test_operator_filter_keeps_one_replacement_per_operator():
                'core/ReplaceUnaryOperator_USub_Invert']
     assert not [op for op in kept if excluded.match(op)]
     assert all(excluded.match(op) for op in dropped)
+
+
+def test_every_equivalent_names_a_line_of_its_module_and_its_test_files_exist():
+    """An entry whose line left the source never matches a survivor: the survivor it explained
+    would be reported as a gap, and the stale reason kept (the crop pre-cut moved to precut_half)."""
+    tool = load_tool('mutation_report')
+    sources = {key: (tool.ROOT / path).read_text().splitlines() for key, (path, _) in tool.MODULES.items()}
+    for key, (_, tests) in tool.MODULES.items():
+        assert all((tool.ROOT / t).is_file() for t in tests), key
+    stale = [(module, function, line) for module, function, _, line in tool.EQUIVALENT
+             if not any(text.strip() == line for text in sources[module])]
+    assert not stale

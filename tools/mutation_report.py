@@ -37,7 +37,7 @@ SECTION = '## Mutation score (tools/mutation_report.py)'
 MODULES = {
     'metrics': ('pcdet_sot/tracking/metrics.py', ['tests/test_metrics.py']),
     'online_tracker': ('pcdet_sot/tracking/online_tracker.py', ['tests/test_online_tracker.py', 'tests/test_evaluator.py']),
-    'crop': ('pcdet_sot/datasets/processor/crop.py', ['tests/test_crop.py']),
+    'crop': ('pcdet_sot/datasets/processor/crop.py', ['tests/test_crop.py', 'tests/test_scan_index.py']),
     'set_matching': ('pcdet_sot/models/heads/set_matching.py', ['tests/test_models_head.py']),
     'cross_fpn': ('pcdet_sot/models/necks/cross_fpn.py', ['tests/test_models_backbone_neck.py']),
     'box_utils': ('pcdet_sot/utils/box_utils.py', ['tests/test_box_utils.py']),
@@ -96,22 +96,21 @@ EQUIVALENT = {
         '(the shape[-1] mutant) offset is 1-D after reshape(-1): shape[-1] == shape[0]',
     ('box_utils', 'offset_box', 'NumberReplacer', 'if offset.shape[0] == 4:'):
         'offset is 1-D after reshape(-1): shape[-1] == shape[0]',
-    ('crop', 'crop_template', 'NumberReplacer', 'half_xy = 0.5 * np.hypot(big[3], big[4]) + 1e-3'):
+    ('crop', 'precut_half', 'NumberReplacer', 'half_xy = 0.5 * np.hypot(size[0], size[1]) + 1e-3'):
         '(the + 1.001 and 1.5 * mutants) a wider axis-aligned pre-cut keeps more candidates; the exact '
         'rotated test after it decides, so the crop is the same',
-    ('crop', 'crop_template', 'NumberReplacer', 'half = np.array([half_xy, half_xy, 0.5 * big[5] + 1e-3])'):
+    ('crop', 'precut_half', 'NumberReplacer', 'return np.array([half_xy, half_xy, 0.5 * size[2] + 1e-3])'):
         '(the + 1.001 and 1.5 * mutants) a taller pre-cut keeps more candidates; the exact test after it decides',
     ('crop', 'boxes_to_search_frame', 'NumberReplacer', 'out = np.array(boxes, dtype=np.float64).reshape(-1, 7)'):
         _NEGATIVE_RESHAPE,
-    ('crop', 'crop_template', 'NumberReplacer',
-     'near = _crop_axis_aligned(points, big[:3] - half, big[:3] + half, np.zeros(3))'):
-        'the compiled crop reads shift[0:3] only: a fourth zero is never read',
     **{('crop', function, 'NumberReplacer', 'center = np.asarray(center_xyz, dtype=np.float64).reshape(-1)'):
        _NEGATIVE_RESHAPE for function in ('search_center_of', 'crop_search')},
-    ('crop', None, 'RemoveDecorator', '@numba.njit(cache=True)'):
-        'the same loop in plain Python computes the same crop, only slower',
-    ('crop', None, 'ReplaceTrueWithFalse', '@numba.njit(cache=True)'):
-        "numba's on-disk cache of the compiled loop changes the start-up time, not the result",
+    ('crop', None, 'RemoveDecorator', '@numba.njit(cache=True, nogil=True)'):
+        'the same loop in plain Python computes the same crop, only slower (the inlined helper that the '
+        'compiled loops call is not among these: without its decorator they fail to compile)',
+    ('crop', None, 'ReplaceTrueWithFalse', '@numba.njit(cache=True, nogil=True)'):
+        "numba's on-disk cache of the compiled loop changes the start-up time, and holding the GIL while "
+        "it runs changes which threads may run meanwhile, not the result",
     ('crop', 'boxes_from_search_frame', 'NumberReplacer', 'out = np.array(boxes, dtype=np.float64).reshape(-1, 7)'):
         _NEGATIVE_RESHAPE,
     ('set_matching', 'box_to_target', 'NumberReplacer',
