@@ -134,10 +134,10 @@ def test_bench_tracker_variants_apply_on_top_of_the_configs_fast_path():
     small, paper = (cfg_from_yaml_file(REPO / c) for c in (tool.SMALL_CONFIGS[0], tool.DEFAULT_CONFIGS[0]))
     for name in ('reference', 'fast', 'fast+ort_graphs'):
         overrides = tool.VARIANTS[name][1]
-        opts = tool.variant_options(small, overrides)
-        assert opts.one_object_one_thread and not tool.variant_options(paper, overrides).one_object_one_thread
+        opts = tool.config_options(small, **overrides)
+        assert opts.one_object_one_thread and not tool.config_options(paper, **overrides).one_object_one_thread
         assert all(getattr(opts, key) == value for key, value in overrides.items())
-    assert tool.variant_options(small, tool.VARIANTS['fast+ort_graphs'][1]).dense_engine == 'onnxruntime'
+    assert tool.config_options(small, **tool.VARIANTS['fast+ort_graphs'][1]).dense_engine == 'onnxruntime'
 
 
 def test_bench_tracker_measure_runs_end_to_end_on_small_configs(kitti_root, monkeypatch):

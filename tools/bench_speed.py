@@ -48,7 +48,7 @@ from pcdet_sot.utils.threads import thread_settings
 from bench_report import add_write_flag, load_stamp, publish, section
 from gemm_peak import gemm_throughput, onednn_fp32_throughput
 from tool_utils import KITTI_TRAINING, run_main
-from tracker_timing import StageTimer, eager_modules, run_child
+from tracker_timing import StageTimer, config_options, eager_modules, run_child
 
 PARTS = ('frame', 'batch', 'spells')
 SMALL = {'PillarTrack small Car': ('cfgs/synthetic_models/pillartrack_small_car.yaml',
@@ -125,11 +125,11 @@ def tracker_of(cfg, model, runner):
 FRAME_PATHS = ('before', 'today', 'ort')
 
 
-def frame_runners(model):
-    """The frame part's paths on ``model``: *before*, today's default, today with ONNX Runtime graphs."""
+def frame_runners(cfg, model):
+    """The frame part's paths on ``model``: *before*, ``cfg``'s fast path, that with ONNX Runtime graphs."""
     runners = {'before': BeforeRunner(model)}
     for path, engine in (('today', 'torchscript'), ('ort', 'onnxruntime')):
-        runners[path] = AfterRunner(model, FastPathOptions(dense_engine=engine))
+        runners[path] = AfterRunner(model, config_options(cfg, dense_engine=engine))
         runners[path].graphs.prepare((1,))   # as build_tracker does: no graph is built while tracking
     return runners
 
@@ -189,13 +189,13 @@ def frame_part(args):
         torch.manual_seed(0)
         model = build_model(cfg, ROOT_DIR / ckpt if ckpt else None, torch.device('cpu'))
         weights = 'shipped' if ckpt else 'random'
-        runners = frame_runners(model)
+        runners = frame_runners(cfg, model)
         points, boxes, names = real_scan(cfg)
         rows.append(frame_row(name, weights, 'real, the Van',
                               *time_real_scan(cfg, runners, points, boxes[names.index('Van')], args, rng)))
         tracklets = synthetic_tracklets(args.frame_tracklets, data_path, cfg_file)
         times, outs = time_tracklets(cfg, runners, tracklets, rng)
-        rows.append(frame_row(name, weights, f"synthetic, {len(tracklets)} tracklets ({len(times['today'])} frames)",
+        rows.append(frame_row(name, weights, f"synthetic, {len(tracklets)} tracklet{'s' * (len(tracklets) != 1)} ({len(times['today'])} frames)",
                               times, outs))
     body = (f'Batch 1, 1 torch thread. *Real*: the Van of `velodyne/0000/000000.bin` fed every frame; per path '
             f'{args.warmup} warm-up frames, then {max(1, args.frames // args.block) * args.block} timed frames in '
@@ -242,7 +242,7 @@ def batch_child(path, num, rounds):
     torch.set_num_threads(2)
     cfg = cfg_from_yaml_file(CAR_CFG)
     model = build_model(cfg, ROOT_DIR / CAR_CKPT, torch.device('cpu'))
-    runner = BeforeRunner(model) if path == 'before' else TorchRunner(model, FastPathOptions(**BATCH_PATHS[path]))
+    runner = BeforeRunner(model) if path == 'before' else TorchRunner(model, config_options(cfg, **BATCH_PATHS[path]))
     points, boxes, _ = real_scan(cfg)
     processor = build_processor(cfg.DATA_CONFIG)
     trackers = [OnlineTracker(model, processor, runner=runner) for _ in range(num)]
@@ -367,7 +367,7 @@ def spells_part(args):
         model = bench_train.short_trained_model(cfg, args.short_epoch) if ckpt == SHORT_TRAINING else \
             build_model(cfg, ckpt, torch.device('cpu'))
         for flush in (False, True):
-            runner = AfterRunner(model, FastPathOptions(flush_denormal=flush))
+            runner = AfterRunner(model, config_options(cfg, flush_denormal=flush))
             runner.graphs.prepare((1,))   # as build_tracker does: no graph is built while tracking
             times = []
             for scans, box in tracklets:

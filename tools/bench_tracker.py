@@ -33,7 +33,6 @@ printed, and written into docs/benchmarks.md with ``--write``.
 """
 import argparse
 import copy
-import dataclasses
 import io
 import os
 from collections import Counter
@@ -47,14 +46,14 @@ from pcdet_sot.config import cfg_from_yaml_file
 from pcdet_sot.inference.onnx_export import INPUT_NAMES, ExportableTracker, export_onnx, onnx_feeds
 from pcdet_sot.inference.onnx_runner import OnnxRunner
 from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers, runner_parity
-from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
+from pcdet_sot.inference.runner import TorchRunner
 from pcdet_sot.tracking.builder import build_model, build_processor
 from pcdet_sot.tracking.online_tracker import OnlineTracker
 
 from bench_report import add_write_flag, cpu_flags, display_path, footer, publish
 from gemm_peak import gemm_dtype, gemm_throughput
 from tool_utils import KITTI_TRAINING, run_main
-from tracker_timing import Entry, StageTimer, executed_gflop, load_frame, run_block, sample_of, warm_up
+from tracker_timing import Entry, StageTimer, config_options, executed_gflop, load_frame, run_block, sample_of, warm_up
 
 SECTION = '## Tracker speed (tools/bench_tracker.py)'
 SMALL_SECTION = '## Tracker speed, the small configs (tools/bench_tracker.py --small)'
@@ -84,12 +83,6 @@ STAGE_TITLES = ('crop', 'pillarize', 'VFE', 'scatter', 'backbone', 'neck', 'head
                 'neck + head (graph) + decode', 'ORT network', 'other')
 
 
-def variant_options(cfg, overrides):
-    """A variant's fast-path settings: its overrides on top of the config's ``TEST.FAST_PATH``
-    (what a user of that config gets; the small configs set ONE_OBJECT_ONE_THREAD)."""
-    return dataclasses.replace(FastPathOptions.from_config(cfg.TEST), **overrides)
-
-
 def build_entries(configs, variants, threads, points_box_of, timer, device, onnx_cache):
     entries = []
     for cfg_file, (cfg, model, processor) in configs.items():
@@ -109,7 +102,7 @@ def build_entries(configs, variants, threads, points_box_of, timer, device, onnx
                     with torch.no_grad():
                         wrapper(*(torch.as_tensor(feeds[k]) for k in INPUT_NAMES))
             else:
-                runner = TorchRunner(model, variant_options(cfg, overrides), device=device)
+                runner = TorchRunner(model, config_options(cfg, **overrides), device=device)
                 flop_fn = None
             runner.timer = timer
             tracker = OnlineTracker(model, processor, mode, runner=runner)
@@ -136,7 +129,7 @@ def parity_table(configs, variants, points_box_of, count):
                 export_onnx(twin, cfg.DATA_CONFIG, buffer)
                 runner = OnnxRunner(buffer.getvalue())
             else:
-                runner = TorchRunner(twin, variant_options(cfg, overrides))
+                runner = TorchRunner(twin, config_options(cfg, **overrides))
             d = runner_parity(twin, runner, samples)
             lines.append(f"| {short(cfg_file)} | {name} | {d['centre']:.1e} | {d['heading']:.1e} | {d['score']:.1e} | "
                          f"{100 * d['foreground_agree']:.0f}% |")

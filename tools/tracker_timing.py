@@ -3,6 +3,7 @@ timers, the frame loader, the interleaved timing loop, flop counting with the To
 set aside, child processes and whole commands timed."""
 import contextlib
 import copy
+import dataclasses
 import os
 import subprocess
 import sys
@@ -15,7 +16,14 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from pcdet_sot.config import ROOT_DIR
 from pcdet_sot.datasets import KittiTrackingDataset
+from pcdet_sot.inference.fast_path import FastPathOptions
 from pcdet_sot.models.model_utils import flops as _flops  # noqa: F401  (registers the CPU attention formula)
+
+
+def config_options(cfg, **overrides):
+    """``cfg``'s ``TEST.FAST_PATH`` changed by ``overrides`` only: a benchmark path as a user of
+    that config gets it (the small configs' ONE_OBJECT_ONE_THREAD kept)."""
+    return dataclasses.replace(FastPathOptions.from_config(cfg.TEST), **overrides)
 
 
 class StageTimer:
