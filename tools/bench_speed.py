@@ -195,8 +195,8 @@ def frame_part(args):
                               *time_real_scan(cfg, runners, points, boxes[names.index('Van')], args, rng)))
         tracklets = synthetic_tracklets(args.frame_tracklets, data_path, cfg_file)
         times, outs = time_tracklets(cfg, runners, tracklets, rng)
-        rows.append(frame_row(name, weights, f"synthetic, {len(tracklets)} tracklet{'s' * (len(tracklets) != 1)} ({len(times['today'])} frames)",
-                              times, outs))
+        label = f"synthetic, {len(tracklets)} tracklet{'s' * (len(tracklets) != 1)} ({len(times['today'])} frames)"
+        rows.append(frame_row(name, weights, label, times, outs))
     body = (f'Batch 1, 1 torch thread. *Real*: the Van of `velodyne/0000/000000.bin` fed every frame; per path '
             f'{args.warmup} warm-up frames, then {max(1, args.frames // args.block) * args.block} timed frames in '
             f'blocks of {args.block}, the three paths\' blocks interleaved (random order per round: a path runs '
