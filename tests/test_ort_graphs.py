@@ -74,7 +74,7 @@ def test_ort_graph_threads_follow_torch_at_build_time(small_car_network):
 
 def test_dense_engine_values_and_the_renamed_key_are_named(small_car_network):
     model, _ = small_car_network
-    with pytest.raises(ValueError, match="DENSE_ENGINE 'ort' is not an engine; valid: torchscript, onnxruntime, eager"):
+    with pytest.raises(ValueError, match="DENSE_ENGINE 'ort' is not an engine; valid: torchscript, onnxruntime, mixed, eager"):
         FastPathOptions(dense_engine='ort')
     with pytest.raises(KeyError, match='TORCHSCRIPT is now DENSE_ENGINE'):
         FastPathOptions.from_config({'FAST_PATH': {'TORCHSCRIPT': False}})
@@ -82,8 +82,11 @@ def test_dense_engine_values_and_the_renamed_key_are_named(small_car_network):
     assert FastPathOptions.reference().dense_engine == 'eager'
     assert TorchRunner(model, FastPathOptions(dense_engine='eager')).graphs is None
     assert TorchRunner(model, FastPathOptions(dense_engine='onnxruntime', int8=True)).graphs is None
-    with pytest.raises(ValueError, match='onnxruntime runs on the CPU, the runner device is cuda'):
-        dense_graphs('onnxruntime', model, 'cuda')
+    for engine in ('onnxruntime', 'mixed'):
+        with pytest.raises(ValueError, match=f'{engine} runs on the CPU, the runner device is cuda'):
+            dense_graphs(engine, model, 'cuda')
+    with pytest.raises(ValueError, match="'eager' builds no graphs; valid: torchscript, onnxruntime, mixed$"):
+        dense_graphs('eager', model, 'cpu')
 
 
 def test_dense_engine_is_a_string_key_of_the_config_schema():
@@ -93,3 +96,46 @@ def test_dense_engine_is_a_string_key_of_the_config_schema():
     cfg.TEST.FAST_PATH.DENSE_ENGINE = True
     with pytest.raises(ValueError, match='DENSE_ENGINE'):
         check_config(cfg)
+
+
+def test_mixed_engine_runs_one_trackers_frame_in_ort_and_larger_batches_in_torchscript(small_car_network):
+    """DENSE_ENGINE mixed: the fixed-shape ONNX Runtime graphs for 1-2 maps / pairs, TorchScript
+    graphs (fused from FUSION_MIN_BATCH) for the rest; every batch agrees with the eager modules."""
+    model, processor = small_car_network
+    samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 5)
+    runner = TorchRunner(model, FastPathOptions(dense_engine='mixed', batch_threads=1))
+    eager = TorchRunner(model, FastPathOptions(dense_engine='eager'))
+    assert type(runner.graphs).__name__ == 'MixedDenseGraphs'
+    for batch in ([samples[0]], samples[:2], samples[1:4], samples):
+        fast, plain = runner.predict(batch), eager.predict(batch)
+        np.testing.assert_allclose(fast[0], plain[0], atol=1e-5)
+        np.testing.assert_allclose(fast[2], plain[2], atol=1e-6)
+        np.testing.assert_array_equal(fast[1], plain[1])
+    def batch(key):   # ONNX Runtime keys hold the batch, TorchScript keys the input shapes
+        if len(key) == 4:
+            return key[1]
+        shapes = key[1]
+        while isinstance(shapes[0], tuple):
+            shapes = shapes[0]
+        return shapes[0]
+    kinds = {(key[0], batch(key)): type(graph).__name__ for key, graph in runner.graphs.graphs.items()}
+    # batch 1: backbone on 2 maps, 1 pair; batch 2: 4 maps (TorchScript), 2 pairs; 3: 6 maps, 3 pairs; 5: 10, 5
+    assert kinds == {('backbone', 2): 'OrtGraph', ('neck_head', 1): 'OrtGraph', ('neck_head', 2): 'OrtGraph',
+                     ('backbone', 4): 'RecursiveScriptModule', ('backbone', 6): 'RecursiveScriptModule',
+                     ('neck_head', 3): 'RecursiveScriptModule', ('backbone', 10): 'RecursiveScriptModule',
+                     ('neck_head', 5): 'RecursiveScriptModule'}
+
+
+def test_ort_sessions_flush_denormals_when_the_runner_does(small_car_network):
+    """torch.set_flush_denormal sets the calling thread only: ONNX Runtime's own threads are told."""
+    model, processor = small_car_network
+    sample = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 1)
+    for flush in (True, False):
+        runner = TorchRunner(model, FastPathOptions(dense_engine='mixed', flush_denormal=flush))
+        runner.predict(sample)
+        options = next(iter(runner.graphs.graphs.values())).session.get_session_options()
+        if flush:
+            assert options.get_session_config_entry('session.set_denormal_as_zero') == '1'
+        else:
+            with pytest.raises(RuntimeError, match='set_denormal_as_zero'):   # not set
+                options.get_session_config_entry('session.set_denormal_as_zero')

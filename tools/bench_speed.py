@@ -122,14 +122,14 @@ def tracker_of(cfg, model, runner):
 
 
 # -------------------------------------------------------------------- frame
-FRAME_PATHS = ('before', 'today', 'ort')
+FRAME_PATHS = ('before', 'today', 'torchscript')
 
 
 def frame_runners(cfg, model):
-    """The frame part's paths on ``model``: *before*, ``cfg``'s fast path, that with ONNX Runtime graphs."""
+    """The frame part's paths on ``model``: *before*, ``cfg``'s fast path, that with TorchScript graphs."""
     runners = {'before': BeforeRunner(model)}
-    for path, engine in (('today', 'torchscript'), ('ort', 'onnxruntime')):
-        runners[path] = AfterRunner(model, config_options(cfg, dense_engine=engine))
+    for path, overrides in (('today', {}), ('torchscript', {'dense_engine': 'torchscript'})):
+        runners[path] = AfterRunner(model, config_options(cfg, **overrides))
         runners[path].graphs.prepare((1,))   # as build_tracker does: no graph is built while tracking
     return runners
 
@@ -172,12 +172,12 @@ def time_tracklets(cfg, runners, tracklets, rng):
 
 
 def frame_row(name, weights, scans, times, outs):
-    apart = {k: np.abs(np.stack(outs['before']) - np.stack(outs[k])).max(axis=1) for k in ('today', 'ort')}
+    apart = {k: np.abs(np.stack(outs['before']) - np.stack(outs[k])).max(axis=1) for k in FRAME_PATHS[1:]}
     diff = {k: f'{d.max():.1e} ({int((d > 0.01).sum())} > 1 cm)' for k, d in apart.items()}
-    before, today, ort = (1000 * np.median(times[k]) for k in FRAME_PATHS)
+    before, today, script = (1000 * np.median(times[k]) for k in FRAME_PATHS)
     return (f"| {name} | {weights} | {scans} | {before:.1f} | {today:.1f} | {before / today:.2f}x | "
-            f"{1000 / today:.0f} | {ort:.1f} | {before / ort:.2f}x | {1000 / ort:.0f} | "
-            f"{diff['today']} | {diff['ort']} |")
+            f"{1000 / today:.0f} | {script:.1f} | {before / script:.2f}x | {script / today:.2f}x | "
+            f"{diff['today']} | {diff['torchscript']} |")
 
 
 def frame_part(args):
@@ -205,9 +205,10 @@ def frame_part(args):
             f'of the config\'s class in the synthetic KITTI-format data (made by the tool when absent), each '
             f'tracked whole by each path in turn (random order per tracklet), every frame after the first timed. '
             f'Median ms per frame end to end (crop, pillarize, network, decode). *Before*: the '
-            f'path of commit 1bece5e (`BeforeRunner` in the tool); *today*: the default `TEST.FAST_PATH`; '
-            f'*ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime` (backbone and neck + head run '
-            f'by ONNX Runtime). Goal: 5 ms (200 FPS). '
+            f'path of commit 1bece5e (`BeforeRunner` in the tool); *today*: the config\'s `TEST.FAST_PATH` '
+            f'(the small configs\' `DENSE_ENGINE: mixed`: at batch 1 the backbone and neck + head graphs run by '
+            f'ONNX Runtime); *TorchScript graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE torchscript` (those '
+            f'graphs traced and frozen, the default of the paper-size configs). Goal: 5 ms (200 FPS). '
             f'Box difference: the largest coordinate difference between that path\'s boxes and *before*\'s over '
             f'all frames, and how many frames differ by more than 1 cm, in closed loop (each path feeds its own box '
             f'back, so a rounding difference can grow, and where a foreground score is near the threshold, '
@@ -215,8 +216,8 @@ def frame_part(args):
             f'tests/test_inference_stacking.py, test_inference_fast_path.py and test_ort_graphs.py assert). '
             f'{load_stamp()}.')
     return section(body, ['config', 'weights', 'scans', '>before ms', '>today ms', '>speed-up', '>today FPS',
-                          '>ORT graphs ms', '>speed-up', '>ORT graphs FPS', '>box difference, today',
-                          '>box difference, ORT graphs'], rows,
+                          '>TorchScript graphs ms', '>speed-up', '>TorchScript / today', '>box difference, today',
+                          '>box difference, TorchScript graphs'], rows,
                    f'{SCAN}; synthetic KITTI-format test split (data/synthetic_kitti)', f', {thread_settings()}')
 
 
@@ -306,14 +307,16 @@ def batch_part(args):
             f'{args.batch_repeats} such processes, in rounds over every N and path (the order alternates). '
             f'*Before*: the path of commit 1bece5e (`BeforeRunner`; the scan checked once per tracker; '
             f'malloc\'s default settings). *One chunk*: today\'s fast path with `BATCH_THREADS 1` (one network '
-            f'call on 2 intra-op threads). *Today*: the default `TEST.FAST_PATH` (`BATCH_THREADS` 0: the trackers '
+            f'call on 2 intra-op threads). *Today*: the config\'s `TEST.FAST_PATH` (`BATCH_THREADS` 0: the trackers '
             f'in 2 chunks that crop, run the network and update at once, one thread and one intra-op thread '
-            f'each, from 2 objects). Share of the GEMM rate: `torch.utils.flop_counter` flops of one step of '
+            f'each, from 2 objects; a single object on one of those threads; `DENSE_ENGINE: mixed`: the graphs of '
+            f'1-2 maps / pairs run by ONNX Runtime, larger ones by TorchScript). Share of the GEMM rate: `torch.utils.flop_counter` flops of one step of '
             f'that path over its time, against the fp32 GEMM rate at 2 threads, {peak:.1f} GFLOP/s (the better '
             f'of its measurements before and after the paths, as tools/bench_tracker.py). *Dense '
             f'network*: the backbone and neck + head graphs alone within the one-chunk step (their time, '
             f'their flops over it). *Unfused*: today with `TEST.FAST_PATH.ONEDNN_FUSION False` (the dense '
-            f'graphs without oneDNN fusion). *ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime`. '
+            f'graphs without oneDNN fusion). *ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime` '
+            f'(every batch size\'s graphs run by ONNX Runtime). '
             f'The GEMM rate is torch.matmul\'s (MKL); oneDNN, which runs the fused graphs\' Linear layers, '
             f'multiplies at {onednn_peak:.1f} GFLOP/s here (tools/gemm_peak.py `onednn_fp32_throughput`), and '
             f'*today, of the oneDNN rate* holds today against that. '

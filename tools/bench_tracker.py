@@ -12,8 +12,9 @@ reported. Per frame the stages are timed too (crop, pillarize, VFE, scatter, bac
 head with decode; "other" = collate, tensor conversion, tracker bookkeeping).
 
 Variants (cumulative fast-path steps, see pcdet_sot/inference/runner.py): ``reference`` (no
-fast path), ``+inference_mode``, ``+sparse_vfe``, ``+template_cache``, ``fast`` (the default:
-+ template and search stacked in one batch, + TorchScript graphs of the dense modules),
+fast path), ``+inference_mode``, ``+sparse_vfe``, ``+template_cache``, ``fast`` (the config's
+default: + template and search stacked in one batch, + graphs of the dense modules by its
+``DENSE_ENGINE``), each on top of the config's ``TEST.FAST_PATH``,
 ``fast+ort_graphs`` (those graphs run by ONNX Runtime, ``DENSE_ENGINE: onnxruntime``),
 ``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the Linear layers of backbone, neck
 and head), ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first``
@@ -287,8 +288,10 @@ crop + pillarize + network + decode; {args.warmup} warm-up frames, then {args.fr
 every (config, variant) tracks one frame in turn (random order per round): medians per frame. Variants
 are cumulative fast-path steps (`TEST.FAST_PATH`, pcdet_sot/inference/runner.py): `reference`
 (none), `+inference_mode`, `+sparse_vfe` (PFN on the valid points only), `+template_cache`, `fast`
-(the default: + template and search stacked in one batch, + TorchScript graphs of backbone and
-neck + head), `fast+ort_graphs` (those graphs run by ONNX Runtime: `DENSE_ENGINE: onnxruntime`),
+(the config's default: + template and search stacked in one batch, + graphs of backbone and
+neck + head by its `DENSE_ENGINE`: TorchScript for the paper-size configs, `mixed` for the small
+ones, whose graphs of one object run in ONNX Runtime), `fast+ort_graphs` (those graphs run by ONNX
+Runtime: `DENSE_ENGINE: onnxruntime`),
 `fast+bf16` (+ bf16 autocast of the neck and head), `fast+int8`
 (+ int8 dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
 Runtime, fixed pillar budget, fp32, worker threads not spinning between runs); `first:*` use

@@ -85,7 +85,8 @@ TEST:
                                   # of the model; the head's box / class output layers stay fp32): faster, not exact
     INT8_MODULES: [backbone_2d, neck, head]  # each measured faster in int8; with BF16 also on, no module in both lists
     STACK_BRANCHES: True          # template and search through the branch modules as one batch (float rounding)
-    DENSE_ENGINE: torchscript     # backbone and neck + head as graphs: torchscript, onnxruntime (the onnx extra) or eager
+    DENSE_ENGINE: torchscript     # backbone and neck + head as graphs: torchscript, onnxruntime or mixed (ONNX Runtime
+                                  # for one tracker's frame, TorchScript for larger batches; both need the onnx extra), eager
     ONEDNN_FUSION: True           # TorchScript graphs from 2 maps / 4 pairs built with oneDNN Graph fusion (float rounding)
     FLUSH_DENORMAL: True          # denormal floats flushed to zero on the CPU (process-wide)
     KEEP_HEAP: True               # freed memory kept in malloc's heap (process-wide, glibc)

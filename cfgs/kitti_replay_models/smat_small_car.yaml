@@ -8,5 +8,6 @@ MODEL:
 OPTIMIZATION:
   _BASE_CONFIG_: cfgs/synthetic_models/small_optimization_base.yaml
 TEST:
-  FAST_PATH:
-    ONE_OBJECT_ONE_THREAD: True   # the small network: cfgs/synthetic_models/small_test_base.yaml says why
+  FAST_PATH:   # the small network: cfgs/synthetic_models/small_test_base.yaml says why
+    ONE_OBJECT_ONE_THREAD: True
+    DENSE_ENGINE: mixed

@@ -8,3 +8,7 @@ MOTION_MODEL: constant_velocity
 # on one; docs/benchmarks.md, a busy core). track_batch of many objects still uses every thread.
 FAST_PATH:
   ONE_OBJECT_ONE_THREAD: True
+  # ONNX Runtime for one tracker's frame (its per-operation cost on these small maps is lower),
+  # TorchScript for track_batch's larger batches (docs/benchmarks.md, the small-model sections);
+  # needs the onnx extra (pip install -e ".[onnx]")
+  DENSE_ENGINE: mixed

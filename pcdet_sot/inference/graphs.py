@@ -26,7 +26,9 @@ another batch size.
 
 ``TEST.FAST_PATH.DENSE_ENGINE`` picks the engine: ``torchscript`` (this module), ``onnxruntime``
 (:mod:`pcdet_sot.inference.ort_graphs`: the same wrappers exported to ONNX and run by ONNX
-Runtime, whose per-operation cost on these small maps is lower) or ``eager`` (no graphs).
+Runtime, whose per-operation cost on these small maps is lower), ``mixed`` (ONNX Runtime for the
+graphs of one tracker's frame, this module's for the larger batches of ``track_batch``, where
+oneDNN's fused products win) or ``eager`` (no graphs).
 
 Only the built-in classes are traced (:class:`PVTv2Siamese`, :class:`CrossFPN` followed by
 :class:`SetPredictionHead`); other registered modules run eagerly. At most
@@ -223,15 +225,19 @@ class DenseGraphs:
         return batch_dict
 
 
-DENSE_ENGINES = ('torchscript', 'onnxruntime', 'eager')   # TEST.FAST_PATH.DENSE_ENGINE
+DENSE_ENGINES = ('torchscript', 'onnxruntime', 'mixed', 'eager')   # TEST.FAST_PATH.DENSE_ENGINE
 
 
-def dense_graphs(engine, model, device, fusion=False):
+def dense_graphs(engine, model, device, fusion=False, flush_denormal=False):
     """The :class:`DenseGraphs` of ``engine`` (one of :data:`DENSE_ENGINES` but ``eager``);
-    ``fusion``: oneDNN fusion of the TorchScript graphs (module docstring)."""
+    ``fusion``: oneDNN fusion of the TorchScript graphs (module docstring); ``flush_denormal``:
+    ONNX Runtime's threads flush denormal floats too."""
     if engine == 'torchscript':
         return DenseGraphs(model, device, fusion)
-    if engine == 'onnxruntime':
-        from .ort_graphs import OrtDenseGraphs
-        return OrtDenseGraphs(model, device)
-    raise ValueError(f"TEST.FAST_PATH.DENSE_ENGINE {engine!r} builds no graphs; valid: {', '.join(DENSE_ENGINES[:2])}")
+    if engine in ('onnxruntime', 'mixed'):
+        from .ort_graphs import MixedDenseGraphs, OrtDenseGraphs
+        if engine == 'mixed':
+            return MixedDenseGraphs(model, device, fusion, flush_denormal)
+        return OrtDenseGraphs(model, device, flush_denormal=flush_denormal)
+    builders = [e for e in DENSE_ENGINES if e != 'eager']
+    raise ValueError(f"TEST.FAST_PATH.DENSE_ENGINE {engine!r} builds no graphs; valid: {', '.join(builders)}")

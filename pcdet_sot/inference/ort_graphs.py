@@ -1,5 +1,6 @@
 """The dense graphs of :mod:`pcdet_sot.inference.graphs` run by ONNX Runtime
-(``TEST.FAST_PATH.DENSE_ENGINE: onnxruntime``).
+(``TEST.FAST_PATH.DENSE_ENGINE: onnxruntime``; ``mixed``: :class:`MixedDenseGraphs`, ONNX Runtime
+for one tracker's frame and TorchScript for the larger batches).
 
 The same wrappers as the TorchScript engine (the backbone on a stack of maps; the neck and the
 head's network on a batch of pairs) are exported to ONNX in memory (``torch.onnx``'s
@@ -28,23 +29,27 @@ from .onnx_export import OPSET
 STATIC_BATCHES = (1, 2)
 
 
-def _ort():
+def _ort(engine='onnxruntime'):
     try:
         import onnxruntime
     except ImportError as error:
-        raise ImportError('TEST.FAST_PATH.DENSE_ENGINE onnxruntime needs the onnxruntime package: '
-                          'pip install -e ".[onnx]", or set TEST.FAST_PATH.DENSE_ENGINE torchscript') from error
+        raise ImportError(f'TEST.FAST_PATH.DENSE_ENGINE {engine} needs the onnxruntime package: '
+                          f'pip install -e ".[onnx]", or set TEST.FAST_PATH.DENSE_ENGINE torchscript') from error
     return onnxruntime
 
 
-def ort_session(model_bytes, threads, ort=None):
+def ort_session(model_bytes, threads, ort=None, flush_denormal=False):
     """An ONNX Runtime CPU session of a serialized model, as this engine runs its graphs:
-    ``threads`` intra-op threads whose workers sleep between runs, one inter-op thread."""
+    ``threads`` intra-op threads whose workers sleep between runs, one inter-op thread;
+    ``flush_denormal``: those threads flush denormal floats to zero (``torch.set_flush_denormal``
+    sets it for the calling thread only)."""
     ort = ort or _ort()
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1
     options.add_session_config_entry('session.intra_op.allow_spinning', '0')
+    if flush_denormal:
+        options.add_session_config_entry('session.set_denormal_as_zero', '1')
     return ort.InferenceSession(model_bytes, options, providers=['CPUExecutionProvider'])
 
 
@@ -66,12 +71,15 @@ class OrtGraph:
 class OrtDenseGraphs(DenseGraphs):
     """:class:`DenseGraphs` whose graphs are ONNX Runtime sessions."""
 
-    def __init__(self, model, device):
+    engine = 'onnxruntime'
+
+    def __init__(self, model, device, fusion=False, flush_denormal=False):
         if torch.device(device).type != 'cpu':
-            raise ValueError(f'TEST.FAST_PATH.DENSE_ENGINE onnxruntime runs on the CPU, the runner device is {device}; '
-                             f'use DENSE_ENGINE torchscript there')
-        self.ort = _ort()
-        super().__init__(model, device)
+            raise ValueError(f'TEST.FAST_PATH.DENSE_ENGINE {self.engine} runs on the CPU, the runner device is '
+                             f'{device}; use DENSE_ENGINE torchscript there')
+        self.ort = _ort(self.engine)
+        self.flush_denormal = flush_denormal
+        super().__init__(model, device, fusion)
 
     def graph_key(self, name, example):
         """Batches of :data:`STATIC_BATCHES` by shape; other batch sizes share the dynamic graph;
@@ -98,4 +106,24 @@ class OrtDenseGraphs(DenseGraphs):
                               dynamic_axes={n: {0: 'batch'} for n in inputs + outputs} if dynamic else None,
                               opset_version=OPSET,
                               do_constant_folding=True, dynamo=False)
-        return OrtGraph(ort_session(buffer.getvalue(), torch.get_num_threads(), self.ort), inputs)
+        return OrtGraph(ort_session(buffer.getvalue(), torch.get_num_threads(), self.ort, self.flush_denormal), inputs)
+
+
+class MixedDenseGraphs(OrtDenseGraphs):
+    """``DENSE_ENGINE: mixed``: ONNX Runtime graphs for the batches of :data:`STATIC_BATCHES` (one
+    tracker's frame, where ONNX Runtime's lower per-operation cost wins), TorchScript graphs
+    (:class:`~pcdet_sot.inference.graphs.DenseGraphs`, oneDNN-fused from
+    :data:`~pcdet_sot.inference.graphs.FUSION_MIN_BATCH` on) for the larger batches of
+    ``track_batch``, where oneDNN's products win (docs/benchmarks.md, the small-model sections)."""
+
+    engine = 'mixed'
+
+    def _static(self, example):
+        return flat_tensors(example)[0].shape[0] in STATIC_BATCHES
+
+    def graph_key(self, name, example):
+        return super().graph_key(name, example) if self._static(example) else DenseGraphs.graph_key(self, name, example)
+
+    def build(self, key, wrapper, example):
+        return super().build(key, wrapper, example) if self._static(example) else \
+            DenseGraphs.build(self, key, wrapper, example)

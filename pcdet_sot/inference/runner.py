@@ -146,9 +146,9 @@ class TorchRunner:
         self.caches_template = self.options.cache_template and self.stepwise
         self.stacks_branches = self.options.stack_branches and self.stepwise
         graphs = self.options.dense_engine != 'eager' and self.stepwise and not (self.options.bf16 or self.options.int8)
-        self.graphs = (dense_graphs(self.options.dense_engine, self.model, self.device, self.options.onednn_fusion)
-                       if graphs else None)
         flush = self.options.flush_denormal and self.device.type == 'cpu'
+        self.graphs = (dense_graphs(self.options.dense_engine, self.model, self.device, self.options.onednn_fusion,
+                                    flush) if graphs else None)
         if flush:
             torch.set_flush_denormal(True)
         if self.options.keep_heap and self.device.type == 'cpu':
