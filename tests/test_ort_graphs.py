@@ -7,7 +7,7 @@ import torch
 
 from pcdet_sot.config import cfg_from_yaml_file
 from pcdet_sot.config_schema import check_config
-from pcdet_sot.inference.graphs import dense_graphs
+from pcdet_sot.inference.graphs import DenseGraphs, dense_graphs
 from pcdet_sot.inference.parity import jittered_samples
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
@@ -82,9 +82,9 @@ def test_dense_engine_values_and_the_renamed_key_are_named(small_car_network):
     assert FastPathOptions.reference().dense_engine == 'eager'
     assert TorchRunner(model, FastPathOptions(dense_engine='eager')).graphs is None
     assert TorchRunner(model, FastPathOptions(dense_engine='onnxruntime', int8=True)).graphs is None
-    for engine in ('onnxruntime', 'mixed'):
-        with pytest.raises(ValueError, match=f'{engine} runs on the CPU, the runner device is cuda'):
-            dense_graphs(engine, model, 'cuda')
+    with pytest.raises(ValueError, match='onnxruntime runs on the CPU, the runner device is cuda'):
+        dense_graphs('onnxruntime', model, 'cuda')
+    assert type(dense_graphs('mixed', model, 'cuda')) is DenseGraphs   # the small configs' engine on a GPU
     with pytest.raises(ValueError, match="'eager' builds no graphs; valid: torchscript, onnxruntime, mixed$"):
         dense_graphs('eager', model, 'cpu')
 

@@ -86,7 +86,7 @@ TEST:
     INT8_MODULES: [backbone_2d, neck, head]  # each measured faster in int8; with BF16 also on, no module in both lists
     STACK_BRANCHES: True          # template and search through the branch modules as one batch (float rounding)
     DENSE_ENGINE: torchscript     # backbone and neck + head as graphs: torchscript, onnxruntime or mixed (ONNX Runtime
-                                  # for one tracker's frame, TorchScript for larger batches; both need the onnx extra), eager
+                                  # for one tracker's frame, TorchScript for larger batches and on a GPU), eager
     ONEDNN_FUSION: True           # TorchScript graphs from 2 maps / 4 pairs built with oneDNN Graph fusion (float rounding)
     FLUSH_DENORMAL: True          # denormal floats flushed to zero on the CPU (process-wide)
     KEEP_HEAP: True               # freed memory kept in malloc's heap (process-wide, glibc)

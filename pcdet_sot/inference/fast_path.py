@@ -37,8 +37,8 @@ DENSE_ENGINE          (below) the backbone and the neck + head network as graphs
                               ``torchscript`` (the default: traced and frozen), ``onnxruntime`` (exported and
                               run by ONNX Runtime, CPU only, needs the ``onnx`` extra; lower
                               per-operation cost, docs/benchmarks.md), ``mixed`` (ONNX Runtime for
-                              one tracker's frame, TorchScript for larger batches; the small
-                              configs set it) or ``eager`` (no graphs);
+                              one tracker's frame, TorchScript for larger batches; on a GPU all
+                              TorchScript; the small configs set it) or ``eager`` (no graphs);
                               graphs only with BF16 and INT8 off, else eager
 ONEDNN_FUSION         True    TorchScript graphs of 2 or more maps (backbone) / 4 or more pairs (neck
                               + head) built with oneDNN Graph fusion: their Linear layers as

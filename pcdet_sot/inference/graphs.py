@@ -231,8 +231,9 @@ DENSE_ENGINES = ('torchscript', 'onnxruntime', 'mixed', 'eager')   # TEST.FAST_P
 def dense_graphs(engine, model, device, fusion=False, flush_denormal=False):
     """The :class:`DenseGraphs` of ``engine`` (one of :data:`DENSE_ENGINES` but ``eager``);
     ``fusion``: oneDNN fusion of the TorchScript graphs (module docstring); ``flush_denormal``:
-    ONNX Runtime's threads flush denormal floats too."""
-    if engine == 'torchscript':
+    ONNX Runtime's threads flush denormal floats too. ``mixed`` picks an engine per batch size on
+    the CPU; on another device (a GPU) its graphs are all TorchScript, as ONNX Runtime's run on the CPU."""
+    if engine == 'torchscript' or (engine == 'mixed' and torch.device(device).type != 'cpu'):
         return DenseGraphs(model, device, fusion)
     if engine in ('onnxruntime', 'mixed'):
         from .ort_graphs import MixedDenseGraphs, OrtDenseGraphs

@@ -69,7 +69,8 @@ class OrtGraph:
 
 
 class OrtDenseGraphs(DenseGraphs):
-    """:class:`DenseGraphs` whose graphs are ONNX Runtime sessions."""
+    """:class:`DenseGraphs` whose graphs are ONNX Runtime sessions (``fusion``: of the TorchScript
+    graphs that :class:`MixedDenseGraphs` builds; ``flush_denormal``: :func:`ort_session`'s)."""
 
     engine = 'onnxruntime'
 
