@@ -116,7 +116,7 @@ def test_bench_tracker_writes_only_what_it_measured():
             entries.append(e)
     measured = dict(gemm={(dt, 1): 100.0 for dt in ('float32', 'bfloat16', 'int8')},
                     blocks={1: dict(entries=entries, gflops={(e.config, e.variant): 2.0 for e in entries})},
-                    profiles={}, parity='', load=(0.0, 0.0), num_points=123)
+                    profiles={}, parity='', load=(0.0, 0.0), num_points=123, batches=None)
     device = torch.device('cpu')
     tables = tool.tabulate(args, device, list(args.variants), measured)
     body = tool.render(args, device, measured, tables)
@@ -149,7 +149,8 @@ def test_bench_tracker_measure_runs_end_to_end_on_small_configs(kitti_root, monk
     args = tool.parse_args(['--configs', 'cfgs/synthetic_models/pillartrack_small_car.yaml',
                             'cfgs/synthetic_models/smat_small_car.yaml', '--root', str(kitti_root),
                             '--threads', '1', '--frames', '1', '--warmup', '0', '--variants', 'reference', 'fast',
-                            '--parity_pairs', '1', '--profile', '1'])
+                            '--parity_pairs', '1', '--profile', '1', '--objects', '1', '3', '--batch_variants', 'fast',
+                            '--batch_rounds', '2'])
     device = torch.device('cpu')
     threads = torch.get_num_threads()
     try:
@@ -164,12 +165,22 @@ def test_bench_tracker_measure_runs_end_to_end_on_small_configs(kitti_root, monk
     assert set(measured['profiles']) == {'reference', 'fast'} and '| fast |' in measured['parity']
     body = tool.render(args, device, measured, tool.tabulate(args, device, list(args.variants), measured))
     assert '### 1 thread(s)' in body and 'pillartrack_small_car / smat_small_car' in body
+    batches = measured['batches']   # the multi-object table: per config and N, one step's flops, 2 timed steps
+    assert [(tool.short(e.config), e.variant, e.objects, len(e.times)) for e in batches['entries']] == [
+        ('pillartrack_small_car', 'fast', 1, 2), ('pillartrack_small_car', 'fast', 3, 2),
+        ('smat_small_car', 'fast', 1, 2), ('smat_small_car', 'fast', 3, 2)]
+    one, three = (batches['gflops'][id(e)] for e in batches['entries'][:2])
+    assert 2.5 < three / one < 3.5   # three pairs through the same network
+    assert '### Many objects per scan (1 threads)' in body and '| pillartrack_small_car | 3 | fast |' in body
 
 
 def test_bench_tracker_small_names_the_small_configs_and_refuses_configs_beside_it():
     tool = load_tool('bench_tracker')
     assert tool.parse_args([]).configs == list(tool.DEFAULT_CONFIGS)
     assert tool.parse_args(['--small']).configs == list(tool.SMALL_CONFIGS)
+    assert tool.parse_args(['--small']).objects == [1, 8, 32, 128] and tool.parse_args([]).objects == []
+    with pytest.raises(SystemExit):   # the multi-object table runs the torch runner in the paper's template mode
+        tool.parse_args(['--batch_variants', 'onnx'])
     from pcdet_sot.config import ROOT_DIR
 
     assert all((ROOT_DIR / c).is_file() for c in tool.SMALL_CONFIGS)

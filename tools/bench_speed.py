@@ -25,7 +25,6 @@ Beside a busy core (goal 4): tools/bench_contention.py.
 """
 import argparse
 import contextlib
-import copy
 import os
 import random
 import time
@@ -37,7 +36,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
-from pcdet_sot.datasets import KittiTrackingDataset, build_dataloader
+from pcdet_sot.datasets import build_dataloader
 from pcdet_sot.inference.pfn import pfn_valid_points
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, run_branch_modules
 from pcdet_sot.models.backbones_2d import pvt_v2
@@ -48,7 +47,7 @@ from pcdet_sot.utils.threads import thread_settings
 from bench_report import add_write_flag, load_stamp, publish, section
 from gemm_peak import gemm_throughput, onednn_fp32_throughput
 from tool_utils import KITTI_TRAINING, run_main
-from tracker_timing import StageTimer, config_options, eager_modules, run_child
+from tracker_timing import StageTimer, config_options, eager_modules, frame_objects, run_child
 
 PARTS = ('frame', 'batch', 'spells')
 SMALL = {'PillarTrack small Car': ('cfgs/synthetic_models/pillartrack_small_car.yaml',
@@ -109,12 +108,8 @@ class AfterRunner(TorchRunner):
 
 
 def real_scan(cfg):
-    data_cfg = copy.deepcopy(cfg.DATA_CONFIG)
-    data_cfg.SPLITS = {'test': [0]}
-    frames = KittiTrackingDataset(data_cfg, 'test', root_path=KITTI_TRAINING)
-    ann = frames.get_frame('0000', 0)
-    keep = [i for i, n in enumerate(ann['names']) if n != 'DontCare']
-    return frames.get_points('0000', 0), ann['boxes'][keep], [ann['names'][i] for i in keep]
+    """The real scan 0000/000000, its labelled objects' boxes and class names."""
+    return frame_objects(KITTI_TRAINING, cfg.DATA_CONFIG, '0000', 0)
 
 
 def tracker_of(cfg, model, runner):

@@ -22,6 +22,10 @@ and head), ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``
 template branch is then computed once per tracklet); not by default: ``fast+bf16_all`` (bf16 autocast of every module, the
 backbone included).
 
+With ``--objects`` (default 1 8 32 128 with ``--small``): the multi-object table, ``track_batch``
+of N trackers on the scan at the largest thread count, per config and ``--batch_variants``
+(tools/tracker_batch.py), interleaved in one process as the per-frame blocks.
+
 Also measured: GEMM throughput (torch.matmul fp32 / bf16, and an int8 dynamic-quantized
 nn.Linear, 1024 and 2048 square) at each thread count, so that each variant's executed FLOP/s
 (``torch.utils.flop_counter`` on one frame, as tools/count_flops.py counts; an int8 Linear
@@ -54,6 +58,7 @@ from pcdet_sot.tracking.online_tracker import OnlineTracker
 from bench_report import add_write_flag, cpu_flags, display_path, footer, publish
 from gemm_peak import gemm_dtype, gemm_throughput
 from tool_utils import KITTI_TRAINING, run_main
+from tracker_batch import batch_part, measure_batches
 from tracker_timing import Entry, StageTimer, config_options, executed_gflop, load_frame, run_block, sample_of, warm_up
 
 SECTION = '## Tracker speed (tools/bench_tracker.py)'
@@ -79,6 +84,7 @@ VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     'fast+bf16_all': ('torch', dict(bf16=True, bf16_modules=('vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head')), FP),
 }
 DEFAULT_VARIANTS = [v for v in VARIANTS if v != 'fast+bf16_all']
+BATCH_VARIANTS = ('fast', 'fast+ort_graphs')   # the multi-object table's
 STAGES = ('crop', 'pillarize', 'vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head', 'neck_head', 'network', 'other')
 STAGE_TITLES = ('crop', 'pillarize', 'VFE', 'scatter', 'backbone', 'neck', 'head + decode',
                 'neck + head (graph) + decode', 'ORT network', 'other')
@@ -235,10 +241,13 @@ def measure(args, device, variants):
         if args.profile and threads == args.threads[0]:
             profiles = {e.variant: profile_table(e, points_of[e.config], args.profile) for e in entries
                         if e.config == args.configs[0] and e.variant in ('reference', 'fast')}
+    batches = measure_batches(args, device, configs, {v: VARIANTS[v][1] for v in args.batch_variants}) \
+        if args.objects else None
     load_end = os.getloadavg()[0]
     parity = parity_table(configs, variants, points_box_of, args.parity_pairs) if args.parity_pairs else ''
     return dict(gemm=gemm, blocks=blocks, profiles=profiles, parity=parity, load=(load_start, load_end),
-                num_points=len(points_of[args.configs[0]]))
+                num_points=len(points_of[args.configs[0]]), batches=batches)
+
 
 
 # ---------------------------------------------------------------------------------- tabulate
@@ -334,6 +343,8 @@ output layers filled with noise (`pcdet_sot.inference.parity`) so that upstream 
 
 {measured['parity']}
 """)
+    if measured['batches']:
+        parts.append(batch_part(args, measured['batches'], measured['gemm'][('float32', max(args.threads))], short))
     parts.append(f"""Goals (KITTI Car, batch 1, {device.type.upper()}):
 
 {tables['goals']}
@@ -361,11 +372,20 @@ def parse_args(argv=None):
     parser.add_argument('--parity_pairs', type=int, default=8, help='pairs for the output-difference table (0: none)')
     parser.add_argument('--profile', type=int, default=3,
                         help='frames of torch.profiler on the first config, reference and fast (0: none)')
+    parser.add_argument('--objects', type=int, nargs='*', default=None,
+                        help='trackers per track_batch step of the multi-object table, at the largest thread count '
+                             '(default: 1 8 32 128 with --small, none otherwise)')
+    parser.add_argument('--batch_variants', nargs='+', default=list(BATCH_VARIANTS), choices=list(VARIANTS))
+    parser.add_argument('--batch_rounds', type=int, default=5, help='timed steps per entry of the multi-object table')
     add_write_flag(parser)
     args = parser.parse_args(argv)
     if args.small and args.configs is not None:
         parser.error('--small names its configs: give --configs or --small, not both')
     args.configs = list(SMALL_CONFIGS if args.small else args.configs or DEFAULT_CONFIGS)
+    if args.objects is None:
+        args.objects = [1, 8, 32, 128] if args.small else []
+    if any(VARIANTS[v][0] != 'torch' or VARIANTS[v][2] != FP for v in args.batch_variants):
+        parser.error('--batch_variants: the torch runner variants of template mode first_and_previous only')
     return args
 
 

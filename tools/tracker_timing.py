@@ -47,16 +47,23 @@ class StageTimer:
         return timed
 
 
-def load_frame(root, data_config, seq, frame, obj):
-    """The scan and the box of the first ``obj`` object (a class name) of one KITTI-layout frame."""
+def frame_objects(root, data_config, seq, frame):
+    """The scan, the boxes (M, 7) and the class names of the labelled objects (not DontCare) of one
+    KITTI-layout frame."""
     cfg = copy.deepcopy(data_config)
     cfg.SPLITS = {'test': [int(seq)]}
     frames = KittiTrackingDataset(cfg, 'test', root_path=root)
     ann = frames.get_frame(seq, frame)
-    names = list(ann['names'])
+    keep = [i for i, name in enumerate(ann['names']) if name != 'DontCare']
+    return frames.get_points(seq, frame), ann['boxes'][keep], [ann['names'][i] for i in keep]
+
+
+def load_frame(root, data_config, seq, frame, obj):
+    """The scan and the box of the first ``obj`` object (a class name) of one KITTI-layout frame."""
+    points, boxes, names = frame_objects(root, data_config, seq, frame)
     if obj not in names:
         raise ValueError(f'no {obj} in frame {frame} of sequence {seq} under {root}; there are {sorted(set(names))}')
-    return frames.get_points(seq, frame), ann['boxes'][names.index(obj)]
+    return points, boxes[names.index(obj)]
 
 
 class Entry:
