@@ -83,11 +83,8 @@ def test_options_from_config():
         FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'BF16': True}})
 
 
-
 MODEL_CFGS = sorted(str(p.relative_to(ROOT_DIR)) for p in (ROOT_DIR / 'cfgs').glob('*_models/*.yaml')
                     if re.search(r'^(MODEL|_BASE_CONFIG_):', p.read_text(), re.M))   # not the section fragments
-
-
 SMALL_FAST_PATH = {'ONE_OBJECT_ONE_THREAD': True, 'DENSE_ENGINE': 'mixed'}   # what the small configs change
 
 

@@ -38,7 +38,7 @@ torch.set_num_threads(int(sys.argv[1]))
 cfg = b.cfg_from_yaml_file(b.CAR_CFG)
 model = b.build_model(cfg, b.ROOT_DIR / b.CAR_CKPT, torch.device('cpu'))
 points, boxes, names = b.real_scan(cfg)
-options = b.config_options(cfg, one_object_one_thread=sys.argv[3] == 'on')   # the config's fast path else
+options = b.config_options(cfg, one_object_one_thread=sys.argv[3] == 'on')   # otherwise the config's TEST.FAST_PATH
 tracker = b.tracker_of(cfg, model, b.TorchRunner(model, options))
 tracker.init(points, boxes[names.index('Van')])
 for _ in range(3):
