@@ -59,7 +59,8 @@ def test_pfn_inputs_reorder_only_the_pyramid_encoding_they_know():
 
 @pytest.mark.parametrize('cls, filters, activation', [(PyramidPillarVFE, [32], 'LeakyReLU'),
                                                       (PyramidPillarVFE, [16, 32], 'LeakyReLU'),
-                                                      (PillarVFE, [32], 'ReLU'), (PillarVFE, [16, 32], 'LeakyReLU')])
+                                                      (PillarVFE, [32], 'ReLU'), (PillarVFE, [16, 32], 'LeakyReLU'),
+                                                      (OwnEncoding, [32], 'LeakyReLU')])
 def test_the_sparse_vfe_on_reordered_rows_and_folded_norms_is_the_vfe(cls, filters, activation):
     torch.manual_seed(0)
     vfe = cls(EasyDict(NUM_FILTERS=filters, ACTIVATION=activation), *ARGS)

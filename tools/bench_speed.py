@@ -125,7 +125,7 @@ def frame_runners(cfg, model):
     runners = {'before': BeforeRunner(model)}
     for path, overrides in (('today', {}), ('torchscript', {'dense_engine': 'torchscript'})):
         runners[path] = AfterRunner(model, config_options(cfg, **overrides))
-        runners[path].graphs.prepare((1,))   # as build_tracker does: no graph is built while tracking
+        runners[path].prepare((1,))   # as build_tracker does: no graph is built while tracking
     return runners
 
 
@@ -366,7 +366,7 @@ def spells_part(args):
             build_model(cfg, ckpt, torch.device('cpu'))
         for flush in (False, True):
             runner = AfterRunner(model, config_options(cfg, flush_denormal=flush))
-            runner.graphs.prepare((1,))   # as build_tracker does: no graph is built while tracking
+            runner.prepare((1,))   # as build_tracker does: no graph is built while tracking
             times = []
             for scans, box in tracklets:
                 tracker = tracker_of(cfg, model, runner)

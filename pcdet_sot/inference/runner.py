@@ -20,8 +20,7 @@ from .batch_threads import BatchThreads
 from .fast_path import FastPathOptions
 from .graphs import dense_graphs
 from .pfn import pfn_points, pfn_streamed, streams
-from .point_features import kernel_applies
-from .point_features import pfn_input_rows, pfn_inputs
+from .point_features import kernel_applies, pfn_input_rows, valid_point_features
 from .quantize import quantize_linear_int8
 
 TEMPLATE_FEATURES = 'multi_scale_features'  # the last branch module's output (docs/architecture.md)
@@ -54,7 +53,7 @@ def sparse_vfe_forward(vfe, branch, point_kernel=False, fused_product=False):
     if final is not None:
         features, pillar_index, columns = (*final[0].whole(), final[1])
     elif point_kernel:   # a VFE with its own encoding: the pass's rows through its encode
-        features, pillar_index, columns = pfn_inputs(vfe, branch)
+        features, pillar_index, columns = (*valid_point_features(vfe, branch), None)
     else:
         features, pillar_index, columns = (*vfe.valid_point_features(branch), None)
     branch['pillar_features'] = pfn_points(vfe.pfn_layers, features, pillar_index, num_pillars, columns, fused_product)
