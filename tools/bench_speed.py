@@ -9,8 +9,8 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
   template changes every step as in mode ``first_and_previous``): the inference path of
   commit 1bece5e (:class:`BeforeRunner`: template and search as two calls, eager modules (no
   TorchScript graphs), the VFE's point features on every padded slot, the spatial reduction
-  as a convolution, denormals not flushed) against today's default and today with ONNX Runtime
-  graphs, interleaved in one process in blocks of frames per path (``--block``), median ms per
+  as a convolution, denormals not flushed) against the config's fast path (the small configs'
+  ``DENSE_ENGINE: mixed``) and that with TorchScript graphs, interleaved in one process in blocks of frames per path (``--block``), median ms per
   frame end to end, and the largest box difference; then the same paths on the longest synthetic
   test tracklets of each config's class (``--frame_tracklets``), one tracklet per path in turn.
 * **batch**: ``track_batch`` over 1, 2, 8, 32 and 128 objects of the real scan (its labelled
