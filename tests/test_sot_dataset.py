@@ -46,7 +46,7 @@ def test_training_pair_from_the_real_frame(frame0_root, category):
         sample = ds[0]
         gt = sample['gt_boxes']
         assert np.all(gt[:3] > pcr[:3]) and np.all(gt[:3] < pcr[3:]), gt  # centre inside the search range
-        assert np.all(np.abs(gt[:2]) <= np.abs(ds.search_offset) * np.sqrt(2) * 1.05 + 1e-4)
+        assert np.all(np.abs(gt[:2]) <= np.abs(ds.search_offset[:2]) * np.sqrt(2) * 1.05 + 1e-4)
         np.testing.assert_allclose(gt[3:6], box[3:6], rtol=0.051)  # only scaling touches the size
         np.testing.assert_allclose(sample['template_size'], box[3:6], rtol=1e-6)
         assert sample['search_center'][2] == 0 and sample['search_heading'] == gt[6]

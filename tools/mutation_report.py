@@ -36,8 +36,10 @@ SECTION = '## Mutation score (tools/mutation_report.py)'
 # module key -> (source file, the fast test files that cover it)
 MODULES = {
     'metrics': ('pcdet_sot/tracking/metrics.py', ['tests/test_metrics.py']),
-    'online_tracker': ('pcdet_sot/tracking/online_tracker.py', ['tests/test_online_tracker.py', 'tests/test_evaluator.py']),
-    'crop': ('pcdet_sot/datasets/processor/crop.py', ['tests/test_crop.py', 'tests/test_scan_index.py']),
+    'online_tracker': ('pcdet_sot/tracking/online_tracker.py', ['tests/test_online_tracker.py', 'tests/test_evaluator.py',
+                                                                'tests/test_search_frame_z.py']),
+    'crop': ('pcdet_sot/datasets/processor/crop.py', ['tests/test_crop.py', 'tests/test_scan_index.py',
+                                                      'tests/test_search_frame_z.py']),
     'set_matching': ('pcdet_sot/models/heads/set_matching.py', ['tests/test_models_head.py']),
     'cross_fpn': ('pcdet_sot/models/necks/cross_fpn.py', ['tests/test_models_backbone_neck.py']),
     'box_utils': ('pcdet_sot/utils/box_utils.py', ['tests/test_box_utils.py']),
@@ -127,9 +129,6 @@ EQUIVALENT = {
         'the result is the same empty index',
     ('online_tracker', 'track', 'NumberReplacer', 'return track_batch([self], [points])[0]'):
         'track_batch of one tracker returns a list of one box: [-1] is [0]',
-    ('online_tracker', 'search_center', 'NumberReplacer',
-     'return search_center_of(self.motion.predict(self.prev_box)[:3])'):
-        'search_center_of reads x and y only: a slice that keeps them ([:2], [:4]) gives the same search centre',
     ('online_tracker', '_template_parts', 'NumberReplacer', 'parts = list(self._later)[-1:] or [first]'):
         "(the [-2:] and [-0:] mutants) in mode 'previous' the later crops are a deque of at most one: every "
         "slice of it is [-1:]",

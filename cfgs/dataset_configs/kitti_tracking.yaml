@@ -11,13 +11,15 @@ SPLITS:                                     # split -> sequence numbers
 DATA_SPLIT: {train: train, test: test}      # which split build_dataloader uses per mode
 EVAL_MIN_FIRST_BOX_POINTS: 0                # 0: every test tracklet (KITTI protocol); nuScenes uses 1
 
-# Search area: x, y relative to the search centre, z absolute (LiDAR frame). The template
-# (box-canonical frame) is pillarized on the same grid.
+# Search area: x, y relative to the search centre; z absolute (LiDAR frame) with SEARCH_FRAME_Z
+# absolute, or relative to the reference box's z (the previous box when tracking) with reference.
+# The template (box-canonical frame) is pillarized on the same grid.
 POINT_CLOUD_RANGE: [-3.2, -3.2, -3.0, 3.2, 3.2, 1.0]
+SEARCH_FRAME_Z: absolute
 NUM_POINT_FEATURES: 4
 
 # Training pairs
-SEARCH_OFFSET: [1.6, 1.6]       # search centre = GT centre + U(+-offset) in x, y (range / 4)
+SEARCH_OFFSET: [1.6, 1.6]       # search centre = GT centre + U(+-offset) in x, y (range / 4)[, z]
 TEMPLATE_FRAME_RANGE: 5         # template frame drawn within +-5 frames of the search frame
 TEMPLATE_SCALE: 1.0             # template crop box = size * scale + offset
 TEMPLATE_OFFSET: 0.0

@@ -11,17 +11,30 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from pcdet_sot.datasets.processor import (AUGMENTOR_KEYS, PILLARIZE_KEYS, CropCache, SearchAugmentor,
-                                          boxes_to_search_frame, crop_axis_aligned, enlarge_box, search_center_of)
+                                          boxes_to_search_frame, crop_axis_aligned, enlarge_box)
 from pcdet_sot.datasets.processor.pair import BRANCHES, PairProcessor, load_data_to_device  # noqa: F401
 from pcdet_sot.datasets.tracklets import Tracklet, build_tracklets
+
+
+def search_offset(dataset_cfg, pcr, reference_z):
+    """``SEARCH_OFFSET`` as ``(3,)`` half-widths of the search centre's jitter (x, y, z)."""
+    offset = np.asarray(dataset_cfg.get('SEARCH_OFFSET', (pcr[3:5] - pcr[0:2]) / 4), dtype=np.float64).reshape(-1)
+    if offset.size not in (2, 3):
+        raise ValueError(f'DATA_CONFIG.SEARCH_OFFSET: {offset.tolist()} has {offset.size} values, not 2 (x, y) '
+                         f'or 3 (x, y, z)')
+    if offset.size == 3 and offset[2] != 0 and not reference_z:
+        raise ValueError(f'DATA_CONFIG.SEARCH_OFFSET: a z jitter ({offset[2]}) needs SEARCH_FRAME_Z: reference '
+                         f'(with absolute z the search frame ignores the centre\'s z)')
+    return np.r_[offset, 0.0][:3]
 
 
 class SOTDatasetTemplate(Dataset):
     """Siamese adapter over a :class:`FrameDataset`.
 
     Config keys (beyond those of :class:`PairProcessor`, its ``processor``): ``CATEGORY``;
-    training only: ``SEARCH_OFFSET`` [ox, oy] (uniform +-jitter of the search centre, default a
-    quarter of the range's extent), ``TEMPLATE_FRAME_RANGE`` (template frame within +-this many
+    training only: ``SEARCH_OFFSET`` [ox, oy] or [ox, oy, oz] (uniform +-jitter of the search centre,
+    default a quarter of the range's x, y extent and no z jitter; oz needs ``SEARCH_FRAME_Z:
+    reference``, where the search frame's z follows the centre), ``TEMPLATE_FRAME_RANGE`` (template frame within +-this many
     frames, 5), ``RESAMPLE_POINTS_THRESHOLD`` (pairs whose template or
     search has <= this many points or pillars are redrawn, 20), ``DATA_AUGMENTOR``
     (search only, see ``processor/augment.py``).
@@ -32,7 +45,7 @@ class SOTDatasetTemplate(Dataset):
     MAX_DRAWS = 100
     CONFIG_KEYS = {**PILLARIZE_KEYS, 'DATA_SPLIT': {'train': str, 'test': str}, 'CATEGORY': str,
                    'SEARCH_OFFSET': [float], 'TEMPLATE_FRAME_RANGE': int, 'TEMPLATE_SCALE': float,
-                   'TEMPLATE_OFFSET': float, 'RESAMPLE_POINTS_THRESHOLD': int,
+                   'TEMPLATE_OFFSET': float, 'SEARCH_FRAME_Z': str, 'RESAMPLE_POINTS_THRESHOLD': int,
                    'CROP_CACHE': {'ENABLED': bool, 'PATH': str}, 'DATA_AUGMENTOR': AUGMENTOR_KEYS}
 
     def __init__(self, dataset_cfg, frame_dataset, training, logger=None, seed=None):
@@ -47,8 +60,7 @@ class SOTDatasetTemplate(Dataset):
         self.processor = PairProcessor(dataset_cfg, training)
 
         pcr = self.processor.point_cloud_range.astype(np.float64)
-        self.search_offset = np.asarray(dataset_cfg.get('SEARCH_OFFSET', (pcr[3:5] - pcr[0:2]) / 4),
-                                        dtype=np.float64).reshape(2)
+        self.search_offset = search_offset(dataset_cfg, pcr, self.processor.reference_z)
         self.template_frame_range = int(dataset_cfg.get('TEMPLATE_FRAME_RANGE', 5))
         self.resample_threshold = int(dataset_cfg.get('RESAMPLE_POINTS_THRESHOLD', 20))
         self.augmentor = SearchAugmentor(dataset_cfg.get('DATA_AUGMENTOR')) if training else None
@@ -113,7 +125,7 @@ class SOTDatasetTemplate(Dataset):
 
         template_points = self.processor.crop_template(template_scan, template_box)
         jitter = self.rng.uniform(-self.search_offset, self.search_offset)
-        search_center = search_center_of(gt_box[:3] + np.r_[jitter, 0.0])
+        search_center = self.processor.search_center(gt_box[:3] + jitter)
         gt_search = boxes_to_search_frame(gt_box, search_center)[0]
         if self.augmentor is not None and self.augmentor.ops:
             search_points, gt_search = self._augmented_search(search_scan, search_center, gt_search)

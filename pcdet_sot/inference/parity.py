@@ -80,13 +80,11 @@ def jittered_samples(processor, points, box, count, seed=0, jitter=1.0):
     """``count`` test-mode pairs from one scan: template = the points in ``box``, search centre =
     the box centre moved by up to ``jitter`` metres in x and y (``processor``: a
     :class:`~pcdet_sot.datasets.processor.pair.PairProcessor`)."""
-    from ..datasets.processor import search_center_of
-
     rng = np.random.default_rng(seed)
     template = processor.crop_template(points, box)
     samples = []
     for _ in range(count):
-        center = search_center_of(np.asarray(box[:3]) + np.r_[rng.uniform(-jitter, jitter, 2), 0.0])
+        center = processor.search_center(np.asarray(box[:3]) + np.r_[rng.uniform(-jitter, jitter, 2), 0.0])
         samples.append(processor.prepare_sample(template, processor.crop_search(points, center), box[3:6], center,
                                                 search_heading=box[6]))
     return samples

@@ -3,7 +3,7 @@ object frames drawn from test tracklets, search areas around a centre, their pil
 batch branch dict, and the branch modules (VFE, scatter, backbone) run on it.
 
 A *search sample* here is what the network sees in one tracking step: the points of the
-axis-aligned ``POINT_CLOUD_RANGE`` around a centre (x, y relative to it, z absolute), the
+axis-aligned ``POINT_CLOUD_RANGE`` around a centre (in the search frame of ``processor.search_center``), the
 centre being the object's ground-truth centre (foreground) or a place away from every
 labelled object (background).
 """
@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from ..config import cfg_from_list, cfg_from_yaml_file
-from ..datasets.processor import crop_axis_aligned, search_center_of
+from ..datasets.processor import crop_axis_aligned
 from ..datasets.processor.pair import PairProcessor, load_data_to_device
 from ..utils.box_utils import points_in_box
 
@@ -40,7 +40,7 @@ def search_area(processor, scan, center, margin=1.0):
     """Points of ``scan`` within ``margin`` x the range's x/y half extent around ``center``
     (all heights), in the search frame of ``center``; ``margin`` 1 keeps the range's z limits."""
     pcr = np.asarray(processor.point_cloud_range, dtype=np.float64)
-    shift = search_center_of(center)
+    shift = processor.search_center(center)
     if margin == 1.0:
         return crop_axis_aligned(scan, pcr[:3], pcr[3:], shift)
     half = _range_half(processor) * margin

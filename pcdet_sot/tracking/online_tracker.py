@@ -48,7 +48,7 @@ from collections import Counter, deque
 
 import numpy as np
 
-from ..datasets.processor.crop import ScanIndex, boxes_from_search_frame, search_center_of
+from ..datasets.processor.crop import ScanIndex, boxes_from_search_frame
 from ..inference.runner import TorchRunner
 from ..utils.box_utils import check_box
 from .motion import build_motion_model
@@ -190,8 +190,8 @@ class OnlineTracker:
         return tuple(i for i, _ in self._template_parts())
 
     def search_center(self):
-        """World offset of the search frame: the motion model's guess of (x, y), z kept absolute."""
-        return search_center_of(self.motion.predict(self.prev_box)[:3])
+        """World offset of the search frame around the motion model's guess (PairProcessor.search_center)."""
+        return self.processor.search_center(self.motion.predict(self.prev_box)[:3])
 
     def prepare(self, points, dropped=0):
         """The network sample for ``points`` (cleaned by :func:`clean_points`, ``dropped`` rows

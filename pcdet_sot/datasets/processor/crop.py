@@ -2,7 +2,9 @@
 
 Template: points inside the (enlarged) reference box, in the box-canonical frame.
 Search: points inside the axis-aligned ``POINT_CLOUD_RANGE`` around a centre; x, y are shifted
-by the centre, z stays absolute (the range's z bounds are LiDAR heights).
+by the centre. z stays absolute (the range's z bounds are LiDAR heights) or, with
+``reference_z`` (DATA_CONFIG ``SEARCH_FRAME_Z: reference``), is shifted by the centre's z too (the
+range's z bounds are then heights relative to the reference box, as in Open3DSOT's search area).
 
 :class:`ScanWindow`: the rows of one scan inside a world box, for the crops that follow inside
 it. A tracker step crops the search area, then the new template, which lies within it: with the
@@ -335,28 +337,29 @@ def crop_template(points, box, scale=1.0, offset=0.0):
     return _box_rows(*crop_source(points, lo, hi, np.zeros(3)), lo, hi, big, big[3:6] / 2, rotation)
 
 
-def crop_search(points, center_xyz, point_cloud_range):
-    """Points of the search area: ``x, y`` shifted by ``center_xyz[:2]``, ``z`` kept absolute,
-    filtered to ``point_cloud_range`` ``[x0, y0, z0, x1, y1, z1]`` (x, y relative to the centre)."""
+def crop_search(points, center_xyz, point_cloud_range, reference_z=False):
+    """Points of the search area: shifted by :func:`search_center_of` ``(center_xyz, reference_z)``,
+    filtered to ``point_cloud_range`` ``[x0, y0, z0, x1, y1, z1]`` (in the search frame)."""
     pcr = np.asarray(point_cloud_range, dtype=np.float64).reshape(6)
-    return crop_axis_aligned(points, pcr[:3], pcr[3:], search_center_of(center_xyz))
+    return crop_axis_aligned(points, pcr[:3], pcr[3:], search_center_of(center_xyz, reference_z))
 
 
-def search_window(points, center_xyz, point_cloud_range, reach=(0.0, 0.0, 0.0)):
+def search_window(points, center_xyz, point_cloud_range, reach=(0.0, 0.0, 0.0), reference_z=False):
     """A :class:`ScanWindow` of the search area of :func:`crop_search`, widened by ``reach``
     (x, y, z half extents: a template crop centred anywhere in the area then lies inside too)
     and by twice :data:`EDGE_MARGIN` (the search crop itself lies inside), with that search crop
     as its :attr:`~ScanWindow.first_crop`."""
     pcr = np.asarray(point_cloud_range, dtype=np.float64).reshape(6)
     widen = np.asarray(reach, dtype=np.float64).reshape(3) + 2 * EDGE_MARGIN
-    shift = search_center_of(center_xyz)
+    shift = search_center_of(center_xyz, reference_z)
     return ScanWindow(points, pcr[:3] + shift - widen, pcr[3:] + shift + widen, (pcr[:3], pcr[3:], shift))
 
 
-def search_center_of(center_xyz):
-    """The world offset of a search frame centred at ``center_xyz``: ``(x, y, 0)``."""
+def search_center_of(center_xyz, reference_z=False):
+    """The world offset of a search frame centred at ``center_xyz``: ``(x, y, 0)``, or ``(x, y, z)``
+    with ``reference_z``. Idempotent: an offset maps to itself."""
     center = np.asarray(center_xyz, dtype=np.float64).reshape(-1)
-    return np.array([center[0], center[1], 0.0])
+    return np.array([center[0], center[1], center[2] if reference_z else 0.0])
 
 
 def boxes_to_search_frame(boxes, search_center):

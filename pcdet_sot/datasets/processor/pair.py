@@ -6,7 +6,8 @@ One sample (:meth:`PairProcessor.prepare_sample`) is::
     template / search   dict  voxels (M, P, C) float32, voxel_coords (M, 3) int32 (z, y, x),
                               voxel_num_points (M,) int32
     template_size       (3,)  float32  dx, dy, dz of the reference box
-    search_center       (3,)  float32  world offset (x, y, 0) of the search frame
+    search_center       (3,)  float32  world offset of the search frame: (x, y, 0), or (x, y, z) of the
+                                       reference box with ``SEARCH_FRAME_Z: reference``
     search_heading      ()    float32  heading of the reference box in the search frame
     gt_boxes            (7,)  float32  ground truth in the search frame (training only)
 
@@ -15,17 +16,22 @@ One sample (:meth:`PairProcessor.prepare_sample`) is::
 import numpy as np
 import torch
 
-from pcdet_sot.datasets.processor.crop import crop_search, crop_template, precut_half, search_window
+from pcdet_sot.datasets.processor.crop import (crop_search, crop_template, precut_half, search_center_of,
+                                               search_window)
 from pcdet_sot.datasets.processor.pillarize import Pillarizer, data_info_from_config
 
 BRANCHES = ('template', 'search')  # the two branch dicts of a sample and of the batch_dict
 PAIR_KEYS = ('template_size', 'search_center', 'search_heading', 'gt_boxes')
+SEARCH_FRAME_Z = ('absolute', 'reference')   # DATA_CONFIG.SEARCH_FRAME_Z: the search frame's z origin
 
 
 class PairProcessor:
     """The pair settings of a DATA_CONFIG: ``POINT_CLOUD_RANGE``, ``DATA_PROCESSOR`` (grid,
     pillar limits of ``training`` or test mode), ``NUM_POINT_FEATURES``, ``TEMPLATE_SCALE`` /
-    ``TEMPLATE_OFFSET`` (template crop box ``size * scale + offset``, 1 / 0). No data on disk."""
+    ``TEMPLATE_OFFSET`` (template crop box ``size * scale + offset``, 1 / 0), ``SEARCH_FRAME_Z``
+    (``absolute``, the default: the search frame keeps LiDAR heights and the range's z bounds are
+    heights; ``reference``: its origin is at the reference box's z, the previous box when tracking,
+    and the z bounds are relative to it, so the range moves with the object). No data on disk."""
 
     def __init__(self, data_config, training=False):
         info = data_info_from_config(data_config)
@@ -37,14 +43,22 @@ class PairProcessor:
         self.pillarizer = Pillarizer.from_config(data_config, training)
         self.template_scale = float(data_config.get('TEMPLATE_SCALE', 1.0))
         self.template_offset = float(data_config.get('TEMPLATE_OFFSET', 0.0))
+        frame_z = data_config.get('SEARCH_FRAME_Z', 'absolute')
+        if frame_z not in SEARCH_FRAME_Z:
+            raise ValueError(f"DATA_CONFIG.SEARCH_FRAME_Z: {frame_z!r} is not one of {', '.join(SEARCH_FRAME_Z)}")
+        self.reference_z = frame_z == 'reference'
+
+    def search_center(self, center_xyz):
+        """The world offset of the search frame around ``center_xyz`` (:func:`search_center_of`)."""
+        return search_center_of(center_xyz, self.reference_z)
 
     def crop_template(self, points, box):
         """Points in ``box`` (with ``TEMPLATE_SCALE`` / ``TEMPLATE_OFFSET``), canonical frame."""
         return crop_template(points, box, self.template_scale, self.template_offset)
 
     def crop_search(self, points, center_xyz):
-        """Points of the search area around ``center_xyz`` (x, y shifted, z kept absolute)."""
-        return crop_search(points, center_xyz, self.point_cloud_range)
+        """Points of the search area around ``center_xyz``, in the frame of :meth:`search_center`."""
+        return crop_search(points, center_xyz, self.point_cloud_range, self.reference_z)
 
     def search_window(self, points, center_xyz, template_size):
         """The scan rows of the search area around ``center_xyz`` and of the template crop of a
@@ -52,7 +66,7 @@ class PairProcessor:
         only those rows), with the search crop (:meth:`crop_search`) made in the same pass as its
         ``first_crop``."""
         reach = precut_half(np.asarray(template_size, dtype=np.float64) * self.template_scale + self.template_offset)
-        return search_window(points, center_xyz, self.point_cloud_range, reach)
+        return search_window(points, center_xyz, self.point_cloud_range, reach, self.reference_z)
 
     def prepare_sample(self, template_points, search_points, template_size, search_center, gt_box=None,
                        search_heading=0.0, rng=None):
