@@ -238,3 +238,13 @@ def test_sections_show_paths_relative_to_the_repository_and_its_neighbours(tmp_p
     assert display_path(REPO / 'cfgs' / '..' / 'docs') == 'docs'
     outside = Path('/') / 'opt' / 'elsewhere'
     assert display_path(outside) == str(outside) or REPO.parent == Path('/')
+
+
+def test_a_footer_writes_the_paths_of_this_machine_relative_to_the_repository(monkeypatch):
+    """A tool handed absolute paths (its data, its command line) writes none into docs/benchmarks.md."""
+    kitti = REPO.parent / 'shared' / 'data' / 'kitti_tracking' / 'training'
+    monkeypatch.setattr('sys.argv', [str(REPO / 'tools' / 'bench_replay.py'), '--kitti', str(kitti), '--write'])
+    text = footer(f'`{REPO / "data" / "kitti_replay"}`, the labels of {kitti}; the repository {REPO}')
+    assert str(REPO.parent) not in text or REPO.parent == Path('/'), text
+    assert 'Data: `data/kitti_replay`, the labels of ../shared/data/kitti_tracking/training; the repository ..' in text
+    assert 'python tools/bench_replay.py --kitti ../shared/data/kitti_tracking/training --write`' in text

@@ -126,7 +126,11 @@ def test_evaluator_runs_on_the_wrapper_and_the_motion_model_is_equivariant(world
         np.testing.assert_allclose([r['gt_box'] for r in records],
                                    np.concatenate([t.boxes for t in perturbed.tracklets]), atol=1e-9)
         if kind != 'scale':
-            assert summary['mean_by_frame'] == pytest.approx(clean_summary['mean_by_frame'], abs=1e-6)
+            # key by key: pytest.approx refuses a dict holding lists (the 95% intervals) since pytest 9.2
+            got, want = summary['mean_by_frame'], clean_summary['mean_by_frame']
+            assert set(got) == set(want) >= {'success', 'precision', 'success_interval', 'precision_interval'}
+            for key in want:
+                assert got[key] == pytest.approx(want[key], abs=1e-6), (kind, key)
     # records name the tracklet keys of the wrapper
     perturbed = PerturbedTracklets(frames, tracklets, 'scale', seed=11)
     records = evaluator.track_tracklets(PreviousBoxTracker, perturbed, perturbed.tracklets, show_pbar=False)

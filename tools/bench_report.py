@@ -98,9 +98,10 @@ def command(argv=None):
 
 
 def footer(data, machine_note=''):
-    """The closing lines of a section: machine, environment, data, command and date."""
+    """The closing lines of a section: machine, environment, data, command and date (paths in the
+    repository or beside it written relative to it: :func:`relative_paths`)."""
     return (f'Machine: {cpu_model()}, {os.cpu_count()} cores{machine_note}. Environment: {environment()}.\n'
-            f'Data: {data}.\nCommand: `{command()}`. Date: {DATE}.')
+            f'Data: {relative_paths(data)}.\nCommand: `{relative_paths(command())}`. Date: {DATE}.')
 
 
 def add_write_flag(parser):
@@ -117,6 +118,18 @@ def display_path(path):
         if path.is_relative_to(base):
             return prefix + str(path.relative_to(base))
     return str(path)
+
+
+def relative_paths(text):
+    """``text`` with the absolute paths in the repository or beside it written as
+    :func:`display_path` writes them (``data/x``, ``../shared/x``; the repository itself ``.``)."""
+    for base, prefix in ((ROOT_DIR, ''), (ROOT_DIR.parent, '../')):
+        if base == Path(base.anchor):
+            continue
+        start = rf'(?<![\w./-]){re.escape(str(base))}'
+        text = re.sub(start + '/', prefix, text)                                  # a path in it
+        text = re.sub(start + r'(?![\w./-])', prefix.rstrip('/') or '.', text)   # the folder itself
+    return text
 
 
 def publish(heading, body, write=False, bench_file=BENCH_FILE):
