@@ -154,6 +154,23 @@ def test_pedestrian_checkpoint_with_the_car_config_warns(caplog):
     assert "in use is 'pillartrack_small_car' (class Car" in warning and 'different class' in warning
 
 
+@pytest.mark.fault('fallback')
+def test_a_checkpoint_under_another_search_frame_warns(caplog):
+    """The same MODEL section with the search frame's z relative to the reference box: the weights
+    load, but they read LiDAR heights, so the warning names the network input."""
+    cfg = _cfg(CAR_CFG)
+    cfg.DATA_CONFIG.SEARCH_FRAME_Z, cfg.DATA_CONFIG.POINT_CLOUD_RANGE = 'reference', [-3.2, -3.2, -2.0, 3.2, 3.2, 2.0]
+    with caplog.at_level(logging.WARNING):
+        build_model(cfg, SHIPPED / 'pillartrack_small_car.pth', device=torch.device('cpu'))
+    warning = next(r.getMessage() for r in caplog.records if 'CHECKPOINT MISMATCH' in r.getMessage())
+    assert 'different network input (DATA_CONFIG search frame and grid)' in warning and 'MODEL section' not in \
+        warning.split('different ')[1]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):   # its own config: no warning
+        build_model(_cfg(CAR_CFG), SHIPPED / 'pillartrack_small_car.pth', device=torch.device('cpu'))
+    assert 'CHECKPOINT MISMATCH' not in caplog.text
+
+
 @pytest.mark.fault('error')
 def test_smat_config_with_the_small_pillartrack_checkpoint_is_a_short_error():
     """A shape mismatch is summarised (counts, first names, likely cause), not a 79 KB line."""

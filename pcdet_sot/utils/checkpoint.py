@@ -45,7 +45,9 @@ from ..version import __version__
 
 CKPT_PATTERN = re.compile(r'^checkpoint_epoch_(\d+)\.pth$')
 TEMP_PATTERN = re.compile(r'^\.checkpoint_epoch_\d+\.pth\..+\.tmp$')  # what save_checkpoint's mkstemp makes
-IDENTITY_FIELDS = ('cfg_name', 'category', 'model_hash')
+IDENTITY_FIELDS = ('cfg_name', 'category', 'model_hash', 'input_hash')
+FIELD_NAMES = {'category': 'class', 'model_hash': 'MODEL section',
+               'input_hash': 'network input (DATA_CONFIG search frame and grid)'}
 _log = logging.getLogger(__name__)  # tools' loggers ('pcdet_sot') show its warnings
 
 
@@ -63,12 +65,23 @@ def unwrap_model(model):
                                               torch.nn.DataParallel)) else model
 
 
+def _digest(obj):
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
 def model_identity(cfg):
-    """``{'cfg_name', 'category', 'model_hash'}`` of a full config: its ``TAG`` (file stem),
-    ``DATA_CONFIG.CATEGORY`` and the sha256 of its MODEL section as sorted JSON."""
-    model_json = json.dumps(cfg.MODEL, sort_keys=True, default=str)
-    return {'cfg_name': cfg.get('TAG'), 'category': cfg.DATA_CONFIG.get('CATEGORY'),
-            'model_hash': hashlib.sha256(model_json.encode()).hexdigest()[:16]}
+    """``{'cfg_name', 'category', 'model_hash', 'input_hash'}`` of a full config: its ``TAG`` (file
+    stem), ``DATA_CONFIG.CATEGORY``, the sha256 of its MODEL section as sorted JSON, and that of
+    what the network's input means: the search frame (``POINT_CLOUD_RANGE``, ``SEARCH_FRAME_Z``)
+    and the pillar grid (a network trained on LiDAR heights reads relative ones as garbage)."""
+    data = cfg.DATA_CONFIG
+    processor = data.get('DATA_PROCESSOR', {})
+    network_input = dict(POINT_CLOUD_RANGE=data.get('POINT_CLOUD_RANGE'),
+                         SEARCH_FRAME_Z=data.get('SEARCH_FRAME_Z', 'absolute'),
+                         NUM_POINT_FEATURES=data.get('NUM_POINT_FEATURES'), VOXEL_SIZE=processor.get('VOXEL_SIZE'),
+                         MAX_POINTS_PER_VOXEL=processor.get('MAX_POINTS_PER_VOXEL'))
+    return {'cfg_name': cfg.get('TAG'), 'category': data.get('CATEGORY'), 'model_hash': _digest(cfg.MODEL),
+            'input_hash': _digest(network_input)}
 
 
 def checkpoint_state(model=None, optimizer=None, epoch=None, it=None, scheduler=None, scaler=None,
@@ -187,7 +200,7 @@ def load_checkpoint(filename, map_location='cpu'):
 
 def check_identity(state, identity, filename):
     """Warn (logger ``pcdet_sot.utils.checkpoint``) when the checkpoint's ``model_identity``
-    differs from ``identity`` (the config in use) in class or MODEL hash; returns the
+    differs from ``identity`` (the config in use) in class, MODEL hash or input hash; returns the
     differing fields (a differing config name alone is only logged at INFO level)."""
     stored = state.get('model_identity')
     if identity is None:
@@ -196,17 +209,20 @@ def check_identity(state, identity, filename):
         _log.warning(f'{filename} does not record which config it was trained with (written by an older '
                        f'pcdet_sot): cannot check it matches {identity.get("cfg_name")}')
         return []
-    differing = [k for k in IDENTITY_FIELDS if identity.get(k) is not None and stored.get(k) != identity[k]]
+    # checkpoints of older versions record no input_hash: that field is checked only where recorded
+    differing = [k for k in IDENTITY_FIELDS if identity.get(k) is not None and stored.get(k) != identity[k]
+                 and (k != 'input_hash' or stored.get(k) is not None)]
     if not differing:
         return []
     text = (f"{filename} was trained with config '{stored.get('cfg_name')}' (class {stored.get('category')}, "
-            f"MODEL hash {stored.get('model_hash')}); the config in use is '{identity.get('cfg_name')}' "
-            f"(class {identity.get('category')}, MODEL hash {identity.get('model_hash')})")
+            f"MODEL hash {stored.get('model_hash')}, input hash {stored.get('input_hash')}); the config in use "
+            f"is '{identity.get('cfg_name')}' (class {identity.get('category')}, MODEL hash "
+            f"{identity.get('model_hash')}, input hash {identity.get('input_hash')})")
     if differing == ['cfg_name']:
         _log.info(text)
         return []
     serious = [k for k in differing if k != 'cfg_name']
-    what = ' and '.join({'category': 'class', 'model_hash': 'MODEL section'}[k] for k in serious)
+    what = ' and '.join(FIELD_NAMES[k] for k in serious)
     _log.warning(f'CHECKPOINT MISMATCH: {text}: different {what}; the results are those of this checkpoint, '
                  f'not of a model trained for this config')
     return serious
