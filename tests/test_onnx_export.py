@@ -113,3 +113,47 @@ def test_export_to_a_file_object_and_metadata(exported):
     meta = {p.key: p.value for p in proto.metadata_props}
     assert budget == 300 and meta['pcdet_sot.pillar_budget'] == '300' and meta['pcdet_sot.grid_size'] == '32,32,1'
     assert [d.dim_value for d in proto.graph.input[3].type.tensor_type.shape.dim] == [300, 32, 4]
+
+
+def test_the_readme_flow_export_then_test_py_on_the_onnx_file(tmp_path, monkeypatch):
+    """README: tools/export_onnx.py (here without the KITTI scan: random pillars) writes under
+    output/onnx/ of the current folder, then tools/test.py --set TEST.BACKEND onnx TEST.ONNX_FILE
+    <that relative path> tracks with it (the graph takes the config's 32 points per pillar)."""
+    from tiny_synthetic import make_tiny_dataset
+
+    _, cfg_file = make_tiny_dataset(tmp_path / 'data')
+    ckpt = Path('checkpoints/synthetic/pillartrack_small_car.pth').resolve()
+    work = tmp_path / 'clone'
+    work.mkdir()
+    monkeypatch.chdir(work)
+    result = _tool().main(['--cfg_file', str(cfg_file), '--ckpt', str(ckpt), '--samples', '2',
+                           '--root', str(tmp_path / 'no_kitti_here')])
+    assert result['source'] == 'random pillars' and result['parity']['centre'] < 1e-3
+    onnx_file = Path('output') / 'onnx' / 'tiny_models' / 'tiny_car.onnx'
+    assert (work / onnx_file).is_file() and Path(result['output']) == onnx_file   # here, not in the package's tree
+    results = load_tool('test').main(['--cfg_file', str(cfg_file), '--ckpt', str(ckpt), '--max_tracklets', '2',
+                                      '--output_root', str(tmp_path / 'out'),
+                                      '--set', 'TEST.BACKEND', 'onnx', 'TEST.ONNX_FILE', str(onnx_file)])
+    (summary,) = results.values()
+    assert summary['tracklets'] == 2 and summary['summary']['mean_by_frame']['frames'] > 0
+
+
+def test_a_sample_or_a_file_of_another_pillar_shape_is_refused(tmp_path):
+    """The graph's input shape is the traced sample's: one of 8 points per pillar where the config
+    has 32 is refused at export, and such a file is refused when the tracker is built."""
+    cfg = cfg_from_yaml_file(SMALL)
+    torch.manual_seed(0)
+    model = build_model(cfg, None, torch.device('cpu'))
+    sample = _tool().random_samples(cfg, 1)[0]
+    assert sample['template']['voxels'].shape[1:] == (32, 4)   # MAX_POINTS_PER_VOXEL, NUM_POINT_FEATURES
+    for branch in ('template', 'search'):
+        sample[branch]['voxels'] = sample[branch]['voxels'][:, :8]
+    with pytest.raises(ValueError, match=r'pillars are \(8, 4\).*the config feeds \(32, 4\)'):
+        export_onnx(model, cfg.DATA_CONFIG, io.BytesIO(), sample=sample)
+    cfg.DATA_CONFIG.DATA_PROCESSOR.MAX_POINTS_PER_VOXEL = 8   # a file exported for 8 points, then the config's 32
+    path = tmp_path / 'eight.onnx'
+    export_onnx(model, cfg.DATA_CONFIG, path, sample=sample)
+    ours = cfg_from_yaml_file(SMALL)
+    ours.TEST.BACKEND, ours.TEST.ONNX_FILE = 'onnx', str(path)
+    with pytest.raises(ValueError, match=r'takes pillars of \(8, 4\).*config feeds \(32, 4\).*export it again'):
+        build_runner(ours, None)

@@ -76,3 +76,24 @@ def test_make_synthetic_for_a_config_makes_only_its_split(tmp_path):
     assert made['sequences'] == tool.split_sequences('cfgs/synthetic_models/pillartrack_small_car.yaml', 'test')
     written = sorted(p.name for p in (tmp_path / 'training' / 'label_02').iterdir())
     assert written == [f'{s:04d}.txt' for s in made['sequences']]
+
+
+def test_test_py_on_an_absent_split_names_the_command_that_makes_that_split(tmp_path, capsys):
+    """--split train of tools/test.py reads the train sequences: the hint is --modes train (--modes
+    test makes the test split, the user loops); a split no mode makes gets the command that makes
+    every sequence."""
+    from pcdet_sot.config import cfg_from_yaml_file
+    from tool_utils import missing_data_hint
+
+    data = tmp_path / 'synthetic_kitti' / 'training'
+    cfg_file = 'cfgs/synthetic_models/pillartrack_small_car.yaml'
+    with pytest.raises(FileNotFoundError) as err:
+        load_tool('test').main(['--cfg_file', cfg_file, '--tracker', 'previous', '--split', 'train',
+                                '--output_root', str(tmp_path / 'out'), '--set', 'DATA_CONFIG.DATA_PATH', str(data)])
+    assert str(err.value).endswith(f'python tools/make_synthetic.py --out {data.parent} --cfg_file {cfg_file} '
+                                   f'--modes train'), err.value
+    data_config = cfg_from_yaml_file(cfg_file).DATA_CONFIG
+    data_config.DATA_PATH = str(data)
+    assert missing_data_hint(cfg_file, data_config, 'test').endswith('--modes test')
+    val = missing_data_hint(cfg_file, data_config, 'test', split='val')
+    assert "split 'val' (sequences [17, 18])" in val and '--sequences 21 --frames 100' in val

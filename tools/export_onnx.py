@@ -1,7 +1,11 @@
 """Export a tracker network to ONNX (batch 1, fixed pillar budget) and check it against PyTorch.
 
     python tools/export_onnx.py --cfg_file cfgs/kitti_models/pillartrack_car.yaml --ckpt CKPT
-    python tools/export_onnx.py --cfg_file ... --output output/onnx/model.onnx --pillar_budget 4096
+    python tools/export_onnx.py --cfg_file ... --out output/onnx/model.onnx --pillar_budget 4096
+
+The file goes to ``--out`` (``--output``), by default ``output/onnx/<config folder>/<config name>.onnx``
+under the current folder (the clone you run it from, as the README's next command,
+``tools/test.py --set TEST.ONNX_FILE output/onnx/...``, reads it), never into the installed package.
 
 Needs the ``onnx`` extra (onnx, onnxruntime). The graph's inputs and outputs are described in
 ``pcdet_sot/inference/onnx_export.py``; track with it through ``--set TEST.BACKEND onnx
@@ -13,7 +17,8 @@ through the model's own forward; the max abs differences of box centre, heading 
 printed, and the command fails when the centre differs by more than ``--tol`` metres. Without
 ``--ckpt`` the weights are random, with the zero-initialised output layers filled with noise
 (:func:`pcdet_sot.inference.parity.randomize_untrained_layers`) so that the check sees the whole
-network. Without the KITTI scan, random pillars are used.
+network. Without the KITTI scan, random pillars of the config's shapes are used (up to
+``DATA_PROCESSOR.MAX_POINTS_PER_VOXEL`` points per pillar: the graph takes what the tracker feeds it).
 """
 import argparse
 import copy
@@ -25,7 +30,7 @@ import numpy as np
 import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads, pcdet_sot/utils/threads.py)
 import torch
 
-from pcdet_sot.config import ROOT_DIR, cfg_from_list, cfg_from_yaml_file, set_experiment_names
+from pcdet_sot.config import cfg_from_list, cfg_from_yaml_file, set_experiment_names
 from pcdet_sot.datasets import KittiTrackingDataset
 from pcdet_sot.inference.onnx_export import default_pillar_budget, export_onnx
 from pcdet_sot.inference.onnx_runner import OnnxRunner
@@ -50,13 +55,15 @@ def kitti_samples(cfg, root, count, seed=0):
 
 
 def random_samples(cfg, count, seed=0):
-    """Samples of random pillars, for machines without the KITTI scan."""
+    """Samples of random pillars, for machines without the KITTI scan: the config's pillar shape
+    (``MAX_POINTS_PER_VOXEL`` points of ``NUM_POINT_FEATURES``), as the tracker's samples."""
     from pcdet_sot.datasets.processor.pillarize import data_info_from_config
 
     info = data_info_from_config(cfg.DATA_CONFIG)
+    max_points = int(cfg.DATA_CONFIG.DATA_PROCESSOR.MAX_POINTS_PER_VOXEL)
     samples = []
     for k in range(count):
-        batch = random_pair_batch(info, num_pillars=64, max_points=8, seed=seed + k)
+        batch = random_pair_batch(info, num_pillars=64, max_points=max_points, seed=seed + k)
         sample = {b: {'voxels': batch[b]['voxels'].numpy(), 'voxel_num_points': batch[b]['voxel_num_points'].numpy(),
                       'voxel_coords': batch[b]['voxel_coords'][:, 1:].numpy()} for b in BRANCHES}
         sample.update(template_size=batch['template_size'][0].numpy(), search_center=np.zeros(3, np.float32),
@@ -69,7 +76,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--cfg_file', required=True)
     parser.add_argument('--ckpt', default=None, help='checkpoint (default: random weights, see above)')
-    parser.add_argument('--output', default=None, help='default: output/onnx/<EXP_GROUP_PATH>/<TAG>.onnx')
+    parser.add_argument('--out', '--output', dest='output', default=None,
+                        help='the .onnx file (default: output/onnx/<EXP_GROUP_PATH>/<TAG>.onnx under the current folder)')
     parser.add_argument('--pillar_budget', type=int, default=None,
                         help='pillars per branch (default: min(MAX_NUMBER_OF_VOXELS test, nx * ny))')
     parser.add_argument('--samples', type=int, default=8, help='pairs for the parity check (0: skip it)')
@@ -90,7 +98,7 @@ def main(argv=None):
     model = build_model(cfg, args.ckpt, device=torch.device('cpu'))
     if args.ckpt is None:
         randomize_untrained_layers(model, seed=args.seed)
-    output = Path(args.output) if args.output else ROOT_DIR / 'output' / 'onnx' / cfg.EXP_GROUP_PATH / f'{cfg.TAG}.onnx'
+    output = Path(args.output) if args.output else Path('output') / 'onnx' / cfg.EXP_GROUP_PATH / f'{cfg.TAG}.onnx'
     output.parent.mkdir(parents=True, exist_ok=True)
     samples = kitti_samples(cfg, args.root, max(args.samples, 1), args.seed) if args.samples else None
     source = 'KITTI scan 0000/000000' if samples is not None else 'random pillars'

@@ -57,13 +57,22 @@ def load_tool(name):
     return module
 
 
-def missing_data_hint(cfg_file, data_config, mode):
-    """What to run when the data that ``cfg_file`` reads in ``mode`` ('train' / 'test') is absent."""
+def missing_data_hint(cfg_file, data_config, mode, split=None):
+    """What to run when the data that ``cfg_file`` reads in ``mode`` ('train' / 'test') is absent:
+    the split ``split`` (a name of ``DATA_CONFIG.SPLITS``; default the mode's ``DATA_SPLIT``)."""
     path = Path(str(data_config.get('DATA_PATH', '')))
     if 'synthetic' in path.as_posix():
         out = path.parent if path.name == 'training' else path
-        return (f'the synthetic data is made by: python tools/make_synthetic.py --out {out} '
-                f'--cfg_file {cfg_file} --modes {mode}')
+        split = split or data_config.get('DATA_SPLIT', {}).get(mode, mode)
+        # make_synthetic.py --modes M makes the split DATA_SPLIT[M]: the one that holds `split`
+        modes = [m for m in ('train', 'test') if data_config.get('DATA_SPLIT', {}).get(m) == split]
+        if modes:
+            return (f'the synthetic data is made by: python tools/make_synthetic.py --out {out} '
+                    f'--cfg_file {cfg_file} --modes {modes[0]}')
+        sequences = list(data_config.get('SPLITS', {}).get(split, []))
+        return (f"split '{split}' (sequences {sequences}) is neither the config's train nor its test split, so "
+                f"make_synthetic.py --modes makes none of it; every sequence is made by: python "
+                f"tools/make_synthetic.py --out {out} --sequences 21 --frames 100 (add --overwrite where some exist)")
     return (f'DATA_CONFIG.DATA_PATH is {path}: put the dataset there or pass --set DATA_CONFIG.DATA_PATH DIR')
 
 
@@ -74,4 +83,5 @@ def build_dataloader_or_hint(cfg_file, data_config, mode, **kwargs):
     try:
         return build_dataloader(data_config, training=mode == 'train', **kwargs)
     except FileNotFoundError as err:
-        raise FileNotFoundError(f'{error_message(err)}; {missing_data_hint(cfg_file, data_config, mode)}') from err
+        hint = missing_data_hint(cfg_file, data_config, mode, kwargs.get('split'))
+        raise FileNotFoundError(f'{error_message(err)}; {hint}') from err

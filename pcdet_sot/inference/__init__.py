@@ -28,7 +28,7 @@ def build_runner(cfg, model, device=None, backend=None):
     import io
 
     from ..datasets.processor.pillarize import data_info_from_config
-    from .onnx_export import export_onnx
+    from .onnx_export import export_onnx, voxel_shape
     from .onnx_runner import OnnxRunner
 
     source = test_cfg.get('ONNX_FILE', None)
@@ -43,4 +43,9 @@ def build_runner(cfg, model, device=None, backend=None):
     if runner.metadata.get('pcdet_sot.grid_size') != grid:
         raise ValueError(f"ONNX model {test_cfg.get('ONNX_FILE')} was exported for grid "
                          f"{runner.metadata.get('pcdet_sot.grid_size')}, the config's grid is {grid}")
+    shape = voxel_shape(cfg.DATA_CONFIG, runner.pillar_budget)
+    if runner.voxel_shape != shape:
+        raise ValueError(f"ONNX model {test_cfg.get('ONNX_FILE')} takes pillars of {runner.voxel_shape[1:]} (points, "
+                         f"features), the config feeds {shape[1:]} (DATA_PROCESSOR.MAX_POINTS_PER_VOXEL, "
+                         f"NUM_POINT_FEATURES): export it again with tools/export_onnx.py")
     return runner

@@ -46,6 +46,12 @@ def default_pillar_budget(data_config):
     return min(pillarizer.max_number_of_voxels, nx * ny)
 
 
+def voxel_shape(data_config, budget):
+    """``(budget, MAX_POINTS_PER_VOXEL, NUM_POINT_FEATURES)``: the ``*_voxels`` inputs of the graph."""
+    info = data_info_from_config(data_config)
+    return (int(budget), int(data_config.DATA_PROCESSOR.MAX_POINTS_PER_VOXEL), int(info['num_point_features']))
+
+
 def pad_branch(branch, budget, where='branch'):
     """A ``prepare_sample`` branch (``voxels`` (M, P, C), ``voxel_coords`` (M, 3),
     ``voxel_num_points`` (M,)) padded to ``budget`` pillars: ``(voxels, num_points, coords)``."""
@@ -147,6 +153,12 @@ def export_onnx(model, data_config, f, pillar_budget=None, sample=None, opset=OP
 
     budget = int(pillar_budget or default_pillar_budget(data_config))
     feeds = onnx_feeds(sample, budget) if sample is not None else example_inputs(data_config, budget)
+    shape = voxel_shape(data_config, budget)
+    for branch in BRANCHES:   # the graph's input shapes are the traced sample's: they must be the tracker's
+        if feeds[f'{branch}_voxels'].shape != shape:
+            raise ValueError(f"the sample's {branch} pillars are {feeds[f'{branch}_voxels'].shape[1:]} (points, "
+                             f"features), the config feeds {shape[1:]} (DATA_PROCESSOR.MAX_POINTS_PER_VOXEL, "
+                             f"NUM_POINT_FEATURES): an ONNX file traced from it would refuse the tracker's input")
     device = next(model.parameters()).device
     args = tuple(torch.as_tensor(feeds[k], device=device) for k in INPUT_NAMES)
     wrapper = ExportableTracker(model).eval()

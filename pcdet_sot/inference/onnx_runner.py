@@ -36,6 +36,8 @@ class OnnxRunner:
             raise ValueError(f"{'the ONNX model' if isinstance(model, bytes) else model} has no '{META_BUDGET}' "
                              f"metadata: export it with pcdet_sot.inference.onnx_export.export_onnx")
         self.pillar_budget = int(meta[META_BUDGET])
+        inputs = {i.name: i.shape for i in self.session.get_inputs()}
+        self.voxel_shape = tuple(inputs.get('template_voxels', ()))   # (budget, points per pillar, features)
         self.metadata = dict(meta)
         self.device = torch.device('cpu')
         self.timer = None
