@@ -130,8 +130,13 @@ def test_unreadable_file_is_a_named_error(content, tmp_path):
         path.write_bytes((SHIPPED / 'pillartrack_small_car.pth').read_bytes()[:100_000])
     else:
         path.write_bytes(b'')
-    with pytest.raises(ck.CheckpointError, match=f'cannot read checkpoint {path}'):
+    with pytest.raises(ck.CheckpointError, match=f'cannot read checkpoint {path}') as err:
         ck.load_checkpoint(path)
+    # what the file is not, not torch's unpickler error (a text file read as a pickle: 'KeyError: 101')
+    says = {'text': "not a PyTorch checkpoint, it is neither the zip archive torch.save writes nor a pickle: it is "
+                    "a text file (it begins 'this is not a checkpoint')",
+            'empty': 'not a PyTorch checkpoint, the file is empty (0 bytes)'}.get(content)
+    assert says is None or says in str(err.value), err.value
 
 
 @pytest.mark.fault('fallback')

@@ -169,6 +169,25 @@ def _weights_only_refusal(filename, err):
                            f"reader stopped at: {detail.group(1) if detail else 'an unknown record'})")
 
 
+CHECKPOINT_MAGIC = (b'PK\x03\x04', b'\x80')   # torch.save's zip archive; the legacy format's first pickle
+
+
+def _not_a_checkpoint(filename):
+    """Why ``filename`` cannot be a torch checkpoint from its first bytes (None when it may be one)."""
+    with open(filename, 'rb') as f:
+        head = f.read(80)
+    if not head:
+        return 'the file is empty (0 bytes)'
+    if head.startswith(CHECKPOINT_MAGIC):
+        return None
+    what = "it is neither the zip archive torch.save writes nor a pickle"
+    text = head.decode('utf-8', errors='replace')[:len(head) - 3 if len(head) == 80 else None]  # a cut character
+    if text.strip() and all(c.isprintable() or c in '\n\r\t' for c in text):
+        return (f"{what}: it is a text file (it begins {text.strip().splitlines()[0][:60]!r}), e.g. a config or a "
+                f"log given as --ckpt")
+    return f"{what}: it begins with the bytes {head[:8].hex(' ')}"
+
+
 def load_checkpoint(filename, map_location='cpu'):
     """Read a checkpoint dict without running code, and check its digest.
 
@@ -180,6 +199,9 @@ def load_checkpoint(filename, map_location='cpu'):
     filename = Path(filename)
     if not filename.is_file():
         raise FileNotFoundError(f"checkpoint not found: {filename}")
+    reason = _not_a_checkpoint(filename)
+    if reason is not None:
+        raise CheckpointError(f"cannot read checkpoint {filename}: not a PyTorch checkpoint, {reason}")
     try:
         state = torch.load(filename, map_location=map_location, weights_only=True)
     except Exception as err:  # torch.load raises KeyError, IndexError, EOFError, ... on garbage
