@@ -3,11 +3,13 @@
     python tools/test.py --cfg_file cfgs/synthetic_models/pillartrack_small_car.yaml --ckpt CKPT
     python tools/test.py --cfg_file ... --eval_all                      # every ckpt of the run
     python tools/test.py --cfg_file ... --tracker constant_velocity     # a baseline, no network
+    python tools/test.py --cfg_file ... --ckpt CKPT --oracle search_at_gt template_from_gt   # given the ground truth
     torchrun --nproc_per_node 2 tools/test.py --launcher pytorch --cfg_file ... --ckpt CKPT
 
 Prints Success/Precision per class and the means; writes ``results.json`` (one record per
 frame, see ``pcdet_sot/tracking/evaluator.py``) and ``summary.json`` under
 ``output/<EXP_GROUP_PATH>/<TAG>/<extra_tag>/eval/<epoch_N | ckpt name | baseline>/<split>/``.
+``--oracle`` runs (``pcdet_sot/tracking/oracle.py``) go to ``<run>_oracle_<names>/``.
 ``--eval_all`` reports an unusable checkpoint (unreadable, damaged, not matching the model),
 goes on with the others and exits with status 1 at the end.
 """
@@ -28,6 +30,7 @@ from pcdet_sot.tracking.bootstrap import format_intervals
 from pcdet_sot.tracking.builder import build_model, tracker_factory
 from pcdet_sot.tracking.metrics import format_table
 from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES
+from pcdet_sot.tracking.oracle import ORACLES
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils import common_utils
 from bench_report import environment
@@ -45,6 +48,8 @@ def parse_config(argv=None):
                         help='the network (needs --ckpt) or a baseline')
     parser.add_argument('--template_mode', choices=TEMPLATE_MODES, default=None,
                         help='default: TEST.TEMPLATE_MODE of the config')
+    parser.add_argument('--oracle', nargs='+', choices=ORACLES, default=(),
+                        help='give the tracker the ground truth: search at the frame\'s box / template cut by it')
     parser.add_argument('--batch_size', type=int, default=1,
                         help='tracklets advanced together per network call (1 = strictly one by one)')
     parser.add_argument('--split', type=str, default=None, help='default: DATA_SPLIT.test of the config')
@@ -62,6 +67,8 @@ def parse_config(argv=None):
         parser.error('--ckpt is required to evaluate the network (or use --eval_all, or --tracker <baseline>)')
     if args.tracker != 'model' and (args.ckpt or args.eval_all):
         parser.error(f'--tracker {args.tracker} is a baseline: it takes no --ckpt / --eval_all')
+    if args.tracker != 'model' and args.oracle:
+        parser.error(f'--oracle runs the network: --tracker {args.tracker} takes none')
     cfg_from_yaml_file(args.cfg_file, cfg)
     set_experiment_names(cfg, args.cfg_file)
     if args.set_cfgs is not None:
@@ -78,7 +85,7 @@ def evaluate_one(args, cfg, test_set, tracklets, split, eval_dir, logger, ckpt=N
     rank, world_size = common_utils.get_dist_info()
     if args.tracker == 'model':
         model = build_model(cfg, ckpt, logger=logger)
-        make = tracker_factory(cfg, model, test_set.processor, args.template_mode)
+        make = tracker_factory(cfg, model, test_set.processor, args.template_mode, oracles=args.oracle)
         mode = args.template_mode or cfg.get('TEST', {}).get('TEMPLATE_MODE', 'first_and_previous')
     else:
         make, mode = tracker_factory(cfg, baseline=args.tracker), None
@@ -87,7 +94,8 @@ def evaluate_one(args, cfg, test_set, tracklets, split, eval_dir, logger, ckpt=N
                                                   batch_size=args.batch_size, logger=logger,
                                                   tracker_name=cfg.MODEL.NAME if args.tracker == 'model' else args.tracker)
     counts = evaluator.fallback_counts(records)
-    logger.info(f"{args.tracker}{' ' + str(ckpt) if ckpt else ''} on {test_set.category} "
+    oracle = f" oracle {'+'.join(args.oracle)}" if args.oracle else ''
+    logger.info(f"{args.tracker}{' ' + str(ckpt) if ckpt else ''}{oracle} on {test_set.category} "
                 f"({len(tracklets)} tracklets):\n{format_table(summary)}\n{format_intervals(summary)}")
     logger.info(f'frame status counts: {counts}')
     if args.infer_time and timing.get('fps'):
@@ -96,7 +104,7 @@ def evaluate_one(args, cfg, test_set, tracklets, split, eval_dir, logger, ckpt=N
                     f"batch size {args.batch_size}, device {'cuda' if torch.cuda.is_available() else 'cpu'})")
     out = {'summary': summary, 'tracker': args.tracker, 'cfg_file': args.cfg_file,
            'ckpt': str(ckpt) if ckpt else None, 'template_mode': mode, 'category': test_set.category,
-           'split': split, 'tracklets': len(tracklets), 'status_counts': counts,
+           'oracle': list(args.oracle), 'split': split, 'tracklets': len(tracklets), 'status_counts': counts,
            'world_size': world_size, 'batch_size': args.batch_size,
            'fps_rank0': timing.get('fps') if args.infer_time else None, 'environment': environment()}
     if rank == 0:
@@ -119,6 +127,7 @@ def main(argv=None):
     output_dir, logger = common_utils.open_run_dir(cfg, args.extra_tag, 'eval/log_eval_{}.txt', args.output_root,
                                                    rank=rank)
     eval_root = output_dir / 'eval'
+    oracle_tag = f"_oracle_{'+'.join(args.oracle)}" if args.oracle else ''   # oracle runs: a folder of their own
     log_config_to_file(cfg, logger=logger)
 
     test_set, _, _ = build_dataloader_or_hint(args.cfg_file, cfg.DATA_CONFIG, 'test', batch_size=1, dist=False,
@@ -133,8 +142,8 @@ def main(argv=None):
     elif not args.eval_all:
         name = f'epoch_{ckpt_utils.checkpoint_epoch(args.ckpt)}' if ckpt_utils.checkpoint_epoch(args.ckpt) \
             is not None else Path(args.ckpt).stem
-        results[name] = evaluate_one(args, cfg, test_set, tracklets, split, eval_root / name / split / args.eval_tag,
-                                     logger, ckpt=args.ckpt)
+        results[name] = evaluate_one(args, cfg, test_set, tracklets, split, eval_root / (name + oracle_tag) / split /
+                                     args.eval_tag, logger, ckpt=args.ckpt)
     else:
         ckpt_dir = Path(args.ckpt_dir) if args.ckpt_dir else output_dir / 'ckpt'
         ckpts = ckpt_utils.list_checkpoints(ckpt_dir)
@@ -144,7 +153,8 @@ def main(argv=None):
             name = f'epoch_{ckpt_utils.checkpoint_epoch(ckpt)}'
             try:
                 results[name] = evaluate_one(args, cfg, test_set, tracklets, split,
-                                             eval_root / name / split / args.eval_tag, logger, ckpt=ckpt)
+                                             eval_root / (name + oracle_tag) / split / args.eval_tag, logger,
+                                             ckpt=ckpt)
             except ckpt_utils.CheckpointError as err:  # one bad file does not stop the others
                 logger.error(f'--eval_all: skipping {ckpt}: {err}')
                 results[name] = {'error': str(err), 'ckpt': str(ckpt)}

@@ -7,6 +7,8 @@ another repository only needs a model config and a checkpoint, no dataset on dis
     tracker.init(points, box)
     box = tracker.track(next_points)
 """
+from functools import partial
+
 import torch
 
 from ..config import cfg_from_list, cfg_from_yaml_file, set_experiment_names
@@ -18,6 +20,7 @@ from ..utils.checkpoint import model_identity
 from .baselines import build_baseline
 from .motion import build_motion_model
 from .online_tracker import DEFAULT_MAX_TEMPLATES, OnlineTracker
+from .oracle import OracleTracker, check_oracles
 
 
 #: every key of the TEST section (pcdet_sot.config_schema): the tracker's, and the runner's
@@ -48,7 +51,7 @@ def build_model(cfg, ckpt=None, device=None, logger=None):
     return model.to(device or default_device()).eval()
 
 
-def tracker_factory(cfg, model=None, processor=None, template_mode=None, baseline=None, backend=None):
+def tracker_factory(cfg, model=None, processor=None, template_mode=None, baseline=None, backend=None, oracles=()):
     """A function returning a fresh tracker per tracklet, for the evaluator.
 
     ``baseline``: a name of :data:`~pcdet_sot.tracking.baselines.BASELINES` (then no model is
@@ -57,8 +60,12 @@ def tracker_factory(cfg, model=None, processor=None, template_mode=None, baselin
     trackers share one network runner: ``backend`` (default ``cfg.TEST.BACKEND``, else
     ``torch``) and the ``TEST.FAST_PATH`` options (see :func:`pcdet_sot.inference.build_runner`).
     Their motion model is ``cfg.TEST.MOTION_MODEL`` (default ``none``, the paper's protocol);
-    template mode ``all`` stacks at most ``cfg.TEST.MAX_TEMPLATES`` crops.
+    template mode ``all`` stacks at most ``cfg.TEST.MAX_TEMPLATES`` crops. ``oracles``: names of
+    :data:`~pcdet_sot.tracking.oracle.ORACLES`: :class:`~pcdet_sot.tracking.oracle.OracleTracker`
+    objects instead, which the evaluator gives each frame's ground truth.
     """
+    if baseline is not None and oracles:
+        raise ValueError(f"the oracles {', '.join(oracles)} run the network's tracker, not the baseline {baseline}")
     if baseline is not None:
         build_baseline(baseline)  # an unknown name fails here, not at the first tracklet
         return lambda: build_baseline(baseline)
@@ -68,9 +75,10 @@ def tracker_factory(cfg, model=None, processor=None, template_mode=None, baselin
     build_motion_model(motion)  # an unknown name fails here, not at the first tracklet
     runner = build_runner(cfg, model, backend=backend)
     max_templates = test_cfg.get('MAX_TEMPLATES', DEFAULT_MAX_TEMPLATES)
+    tracker_class = partial(OracleTracker, oracles=check_oracles(oracles)) if oracles else OnlineTracker
 
     def make():
-        return OnlineTracker(model, processor, mode, runner=runner, motion_model=motion, max_templates=max_templates)
+        return tracker_class(model, processor, mode, runner=runner, motion_model=motion, max_templates=max_templates)
 
     make()  # a bad TEST setting fails here, not at the first tracklet
     return make

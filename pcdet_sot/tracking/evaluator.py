@@ -21,7 +21,9 @@ equals the single-process one whatever the world size.
 ``make_tracker()`` returns a fresh tracker (``init(points, box)``, ``track(points)``). When
 it returns :class:`~pcdet_sot.tracking.online_tracker.OnlineTracker` objects and
 ``batch_size > 1``, up to ``batch_size`` tracklets advance together through one network
-call per frame (:func:`~pcdet_sot.tracking.online_tracker.track_batch`).
+call per frame (:func:`~pcdet_sot.tracking.online_tracker.track_batch`). An
+:class:`~pcdet_sot.tracking.oracle.OracleTracker` is given each frame's ground-truth box before
+the step (oracle runs).
 """
 import time
 from collections import deque
@@ -33,6 +35,7 @@ from ..utils.common_utils import get_dist_info, merge_results_dist, shard_indice
 from .bootstrap import add_intervals
 from .metrics import TrackingMetrics, frame_errors
 from .online_tracker import OnlineTracker, track_batch
+from .oracle import OracleTracker
 
 
 class _Run:
@@ -101,6 +104,9 @@ def track_tracklets(make_tracker, frame_dataset, tracklets, indices=None, batch_
         if not active:
             continue
         points_list = [frame_dataset.get_points(r.tracklet.seq, r.tracklet.frames[r.pos]) for r in active]
+        for run in active:   # oracle runs (tracking/oracle.py) get the frame's ground truth first
+            if isinstance(run.tracker, OracleTracker):
+                run.tracker.see_ground_truth(run.tracklet.boxes[run.pos])
         batched = batch_size > 1 and all(isinstance(r.tracker, OnlineTracker) for r in active)
         t0 = time.perf_counter()
         boxes = _step(active, points_list, batched)
