@@ -300,3 +300,38 @@ def test_track_batch_refuses_trackers_with_another_processor(processor):
         t.init(scans[0], car_box(centres[0]))
     with pytest.raises(ValueError, match='share one model and processor'):
         track_batch([a, b], [scans[1], scans[1]])
+
+
+def test_integer_points_are_refused_naming_the_dtype(processor):
+    """int32 coordinates (whole metres, or a float file read as integers) gave a heading of 0.02
+    instead of -3.10; they are refused, at init and at track, as float64 points are converted."""
+    from pcdet_sot.tracking.online_tracker import clean_points
+
+    scan = car_scan(np.array([10.0, 5.0, -0.8]))
+    with pytest.raises(ValueError, match=r'points must be floating-point \[x, y, z, intensity\].*got dtype int32'):
+        clean_points(scan.astype(np.int32), 4)
+    kept, _ = clean_points(scan.astype(np.float64), 4)
+    assert kept.dtype == np.float32
+    tracker = OnlineTracker(CentroidNet(), processor, 'first')
+    with pytest.raises(ValueError, match='got dtype int64'):
+        tracker.init(scan.astype(np.int64), car_box(np.array([10.0, 5.0, -0.8])))
+    tracker.init(scan, car_box(np.array([10.0, 5.0, -0.8])))
+    with pytest.raises(ValueError, match='got dtype int32'):
+        tracker.track(scan.astype(np.int32))
+
+
+def test_an_init_box_without_points_is_logged_once_with_the_box_and_the_point_count(processor, caplog):
+    start = np.array([10.0, 5.0, -0.8])
+    far = car_scan(start + [30.0, 0.0, 0.0])   # every point 30 m from the box
+    tracker = OnlineTracker(CentroidNet(), processor, 'first')
+    with caplog.at_level('WARNING', logger='pcdet_sot.tracking.online_tracker'):
+        tracker.init(far, car_box(start))
+        for _ in range(3):
+            tracker.track(far)
+    warnings = [r.getMessage() for r in caplog.records if 'tracker.init' in r.getMessage()]
+    assert len(warnings) == 1 and tracker.last_status == 'empty_template'
+    assert f'the box {np.round(car_box(start), 2).tolist()} holds 0 of the scan\'s {len(far)} points' in warnings[0]
+    caplog.clear()
+    with caplog.at_level('WARNING', logger='pcdet_sot.tracking.online_tracker'):
+        OnlineTracker(CentroidNet(), processor, 'first').init(car_scan(start), car_box(start))
+    assert 'tracker.init' not in caplog.text   # a box with points: nothing logged

@@ -17,11 +17,13 @@ Per step (docs/architecture.md, SPEC "Tracker step"):
 3. the network predicts a box in the search frame; it is shifted back by the search centre
    and given the first frame's size.
 
-Scans must have the config's ``DATA_CONFIG.NUM_POINT_FEATURES`` columns. Points with a NaN or
+Scans must have the config's ``DATA_CONFIG.NUM_POINT_FEATURES`` columns, of a floating-point
+dtype (an integer array is refused, naming its dtype). Points with a NaN or
 inf in any column are dropped before anything else (init and track alike); how many is in
 :attr:`OnlineTracker.last_dropped_points` (the latest scan) and
 :attr:`OnlineTracker.dropped_points` (since ``init``), and the first scan of a tracklet with
-such points logs a warning. A failed ``init`` leaves the tracker as it was.
+such points logs a warning, as does an ``init`` box that holds no point. A failed ``init`` leaves
+the tracker as it was.
 
 The head's foreground score of the chosen query is kept in :attr:`OnlineTracker.last_score`
 (None when the network was not run). Fallbacks, each recorded in :attr:`OnlineTracker.last_status`: the previous box is kept when
@@ -71,8 +73,14 @@ def point_columns(num_features):
 
 def clean_points(points, num_features):
     """``points`` as float32 (N, num_features) with the rows holding a NaN or inf (any column)
-    dropped; returns ``(points, number of rows dropped)``. Raises on a wrong shape."""
-    points = np.asarray(points, dtype=np.float32)
+    dropped; returns ``(points, number of rows dropped)``. Raises on a wrong shape or a dtype that
+    is not floating-point (integer coordinates have lost the centimetres the network reads)."""
+    points = np.asarray(points)
+    if not np.issubdtype(points.dtype, np.floating):
+        raise ValueError(f"points must be floating-point [{point_columns(num_features)}] in metres (float32), got "
+                         f"dtype {points.dtype}: integer coordinates are whole metres, or the file was read with the "
+                         f"wrong dtype; if they are metres, pass points.astype(np.float32)")
+    points = points.astype(np.float32, copy=False)
     if points.ndim != 2 or points.shape[1] != num_features:
         raise ValueError(f"points must be (N, {num_features}): [{point_columns(num_features)}] as the config's "
                          f"DATA_CONFIG.NUM_POINT_FEATURES = {num_features} says, got shape {points.shape}")
@@ -136,6 +144,10 @@ class OnlineTracker:
         box = check_box(box)
         points, dropped = self._clean(points)
         first_template = self._crop_template(points, box)
+        if len(first_template) == 0:
+            LOGGER.warning(f'tracker.init: the box {np.round(box, 2).tolist()} holds 0 of the scan\'s {len(points)} '
+                           f'points: no template, so the box is kept (last_status \'empty_template\') until a later '
+                           f'box holds points')
         self.dropped_points = 0
         self._count_dropped(dropped)
         self.size = box[3:6].copy()
