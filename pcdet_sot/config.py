@@ -167,6 +167,10 @@ def _coerce(key, old, new_text):
 def cfg_from_list(cfg_list, config, check=True):
     """Apply ``--set KEY.SUB value KEY2 value2 ...`` to ``config`` in place, then check the whole
     config as :func:`cfg_from_yaml_file` does (``check``)."""
+    flags = [item for item in cfg_list if isinstance(item, str) and item.startswith('--')]
+    if flags:   # a tool whose --set takes the rest of the command line swallowed its later flags
+        raise ConfigError(f"--set {' '.join(map(str, cfg_list))}: {flags[0]} is a command-line flag, not a config key "
+                          f"or value: put --set last, after the other flags")
     if len(cfg_list) % 2 != 0:
         raise ConfigError(f"--set takes KEY VALUE pairs, got an odd number of items: {cfg_list}")
     for key, value in zip(cfg_list[0::2], cfg_list[1::2]):

@@ -97,3 +97,22 @@ def test_test_py_on_an_absent_split_names_the_command_that_makes_that_split(tmp_
     assert missing_data_hint(cfg_file, data_config, 'test').endswith('--modes test')
     val = missing_data_hint(cfg_file, data_config, 'test', split='val')
     assert "split 'val' (sequences [17, 18])" in val and '--sequences 21 --frames 100' in val
+
+
+def test_set_stops_at_the_next_flag_and_a_swallowed_flag_is_named(tmp_path):
+    """`--set A b --max_tracklets 2` read --max_tracklets as a key (argparse.REMAINDER): the tools
+    move the --set pairs last; a tool that does not (train.py) gets an error saying --set goes last."""
+    from pcdet_sot.config import ConfigError, cfg_from_list, cfg_from_yaml_file
+    from tool_utils import set_last
+
+    assert set_last(['--a', '1', '--set', 'K', '-1', 'L', 'x', '--b', '2']) == ['--a', '1', '--b', '2', '--set', 'K',
+                                                                              '-1', 'L', 'x']
+    assert set_last(['--set', 'K', 'v']) == ['--set', 'K', 'v'] and set_last(['--b']) == ['--b']
+    args, cfg = load_tool('test').parse_config(['--cfg_file', 'cfgs/synthetic_models/pillartrack_small_car.yaml',
+                                               '--tracker', 'previous', '--set', 'TEST.MAX_TEMPLATES', '3',
+                                               'TEST.MOTION_MODEL', 'none', '--max_tracklets', '2', '--batch_size', '4'])
+    assert args.max_tracklets == 2 and args.batch_size == 4
+    assert cfg.TEST.MAX_TEMPLATES == 3 and cfg.TEST.MOTION_MODEL == 'none'
+    cfg = cfg_from_yaml_file('cfgs/synthetic_models/pillartrack_small_car.yaml')
+    with pytest.raises(ConfigError, match='--max_tracklets is a command-line flag.*put --set last'):
+        cfg_from_list(['TEST.MAX_TEMPLATES', '3', '--max_tracklets', '2'], cfg)

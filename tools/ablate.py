@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pcdet_sot.config import ROOT_DIR, cfg_from_list, cfg_from_yaml_file, set_experiment_names  # noqa: E402
 from pcdet_sot.utils import checkpoint as ckpt_utils  # noqa: E402
 from pcdet_sot.utils.common_utils import run_dir_of  # noqa: E402
-from tool_utils import load_tool, run_main  # noqa: E402
+from tool_utils import load_tool, parse_tool_args, run_main  # noqa: E402
 
 VFE_NAMES = {'PFE': 'PillarVFE', 'PE-PFE': 'PyramidPillarVFE'}
 PAPER_VARIANTS = ('1111:PFE', '2111:PFE', '3111:PFE', '4111:PFE', '3463:PFE', '3463:PE-PFE', '3111:PE-PFE')
@@ -70,8 +70,8 @@ def parse_args(argv=None):
     parser.add_argument('--output_root', default=None, help='runs go here (default: <repo>/output)')
     parser.add_argument('--output_dir', default=None, help='table folder (default: <output_root>/ablation/<cfg name>)')
     parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None,
-                        help='overrides for every variant: KEY VALUE ...')
-    args = parser.parse_args(argv)
+                        help='overrides for every variant: KEY VALUE ... (up to the next --flag)')
+    args = parse_tool_args(parser, argv)
     try:
         args.variant_specs = [parse_variant(v) for v in args.variants]
     except ValueError as err:

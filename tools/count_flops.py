@@ -19,7 +19,7 @@ from pcdet_sot.datasets.processor.pillarize import data_info_from_config  # noqa
 from pcdet_sot.models import build_network  # noqa: E402
 from pcdet_sot.models.model_utils.dummy_inputs import random_pair_batch  # noqa: E402
 from pcdet_sot.models.model_utils.flops import count_module_macs  # noqa: E402
-from tool_utils import run_main  # noqa: E402
+from tool_utils import parse_tool_args, run_main  # noqa: E402
 
 PARTS = ('vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head')
 
@@ -45,10 +45,10 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--cfg_file', required=True)
     parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None,
-                        help='config overrides: KEY VALUE ...')
+                        help='config overrides: KEY VALUE ... (up to the next --flag)')
     parser.add_argument('--num_pillars', type=int, default=512, help='non-empty pillars per branch (default 512)')
     parser.add_argument('--markdown', action='store_true', help='print one markdown table row')
-    args = parser.parse_args(argv)
+    args = parse_tool_args(parser, argv)
     cfg = cfg_from_yaml_file(args.cfg_file)
     if args.set_cfgs:
         cfg_from_list(args.set_cfgs, cfg)

@@ -28,7 +28,7 @@ from pcdet_sot.tracking.analysis import check_checkpoint_args, checkpoint_labels
 from pcdet_sot.tracking.builder import build_model, tracker_factory  # noqa: E402
 from pcdet_sot.tracking.perturbation import PERTURBATIONS, PerturbedTracklets  # noqa: E402
 from pcdet_sot.utils import common_utils  # noqa: E402
-from tool_utils import run_main  # noqa: E402
+from tool_utils import parse_tool_args, run_main  # noqa: E402
 
 TITLES = {'none': 'Baseline', 'scale': 'Scale', 'translation': 'Translation', 'rotation': 'Rotation'}
 
@@ -50,8 +50,9 @@ def parse_args(argv=None):
     parser.add_argument('--template_mode', default=None, help='default: TEST.TEMPLATE_MODE of the config')
     parser.add_argument('--output_dir', default=None, help='default: <repo>/output/robustness')
     parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None,
-                        help='config overrides applied to every config: KEY VALUE ...')
-    args = parser.parse_args(argv)
+                        help='config overrides applied to every config: KEY VALUE ... (up to the next '
+                             '--flag)')
+    args = parse_tool_args(parser, argv)
     check_checkpoint_args(parser, args)
     return args
 

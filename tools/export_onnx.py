@@ -39,7 +39,7 @@ from pcdet_sot.models.model_utils.dummy_inputs import random_pair_batch
 from pcdet_sot.datasets.processor.pair import BRANCHES
 from pcdet_sot.tracking.builder import build_model, build_processor
 
-from tool_utils import KITTI_TRAINING, run_main
+from tool_utils import KITTI_TRAINING, parse_tool_args, run_main
 
 
 def kitti_samples(cfg, root, count, seed=0):
@@ -77,7 +77,8 @@ def main(argv=None):
     parser.add_argument('--cfg_file', required=True)
     parser.add_argument('--ckpt', default=None, help='checkpoint (default: random weights, see above)')
     parser.add_argument('--out', '--output', dest='output', default=None,
-                        help='the .onnx file (default: output/onnx/<EXP_GROUP_PATH>/<TAG>.onnx under the current folder)')
+                        help='the .onnx file (default: output/onnx/<EXP_GROUP_PATH>/<TAG>.onnx under the '
+                             'current folder)')
     parser.add_argument('--pillar_budget', type=int, default=None,
                         help='pillars per branch (default: min(MAX_NUMBER_OF_VOXELS test, nx * ny))')
     parser.add_argument('--samples', type=int, default=8, help='pairs for the parity check (0: skip it)')
@@ -85,8 +86,9 @@ def main(argv=None):
     parser.add_argument('--threads', type=int, default=None, help='ONNX Runtime / torch threads')
     parser.add_argument('--root', type=Path, default=KITTI_TRAINING, help='KITTI tracking training folder')
     parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None)
-    args = parser.parse_args(argv)
+    parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None,
+                        help='config overrides: KEY VALUE ... (up to the next --flag)')
+    args = parse_tool_args(parser, argv)
 
     cfg = cfg_from_yaml_file(args.cfg_file)
     set_experiment_names(cfg, args.cfg_file)

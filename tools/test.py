@@ -34,7 +34,7 @@ from pcdet_sot.tracking.oracle import ORACLES
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils import common_utils
 from bench_report import environment
-from tool_utils import build_dataloader_or_hint, run_main
+from tool_utils import build_dataloader_or_hint, parse_tool_args, run_main
 
 
 def parse_config(argv=None):
@@ -60,8 +60,9 @@ def parse_config(argv=None):
     parser.add_argument('--infer_time', action='store_true', help='report frames per second of tracking')
     parser.add_argument('--output_root', type=str, default=None, help='default: <repo>/output')
     parser.add_argument('--set', dest='set_cfgs', default=None, nargs=argparse.REMAINDER,
-                        help='override config keys: --set DATA_CONFIG.DATA_PATH /data/...')
-    args = parser.parse_args(argv)
+                        help='override config keys: --set DATA_CONFIG.DATA_PATH /data/... (KEY VALUE pairs '
+                             'up to the next --flag)')
+    args = parse_tool_args(parser, argv)
     cfg = copy.deepcopy(default_cfg)  # a fresh config per call: main() may run twice in one process
     if args.tracker == 'model' and not args.eval_all and args.ckpt is None:
         parser.error('--ckpt is required to evaluate the network (or use --eval_all, or --tracker <baseline>)')

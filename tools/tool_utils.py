@@ -49,6 +49,28 @@ def run_main(main, argv=None):
         sys.exit(1)
 
 
+def set_last(argv, flag='--set'):
+    """``argv`` with its ``--set KEY VALUE ...`` pairs moved to the end, so that a flag after them
+    (``--set A b --max_tracklets 2``) is the tool's again: the pairs end at the first key that is a
+    ``--flag`` (a value may start with '-': ``--set X -1``). For the tools whose ``--set`` takes the
+    rest of the command line (``nargs=argparse.REMAINDER``)."""
+    argv = list(argv)
+    if flag not in argv:
+        return argv
+    start = argv.index(flag)
+    end = start + 1
+    while end < len(argv) and not argv[end].startswith('--'):
+        end += 2
+    end = min(end, len(argv))
+    return argv[:start] + argv[end:] + argv[start:end]
+
+
+def parse_tool_args(parser, argv=None):
+    """``parser.parse_args`` of ``argv`` (default ``sys.argv[1:]``), its ``--set`` pairs first
+    moved last (:func:`set_last`)."""
+    return parser.parse_args(set_last(sys.argv[1:] if argv is None else argv))
+
+
 def load_tool(name):
     """The module of ``tools/<name>.py`` (a fresh one per call; its ``main`` is not run)."""
     spec = importlib.util.spec_from_file_location(f'pcdet_sot_tools_{name}', TOOLS_DIR / f'{name}.py')

@@ -37,7 +37,7 @@ from pcdet_sot.datasets import build_dataloader  # noqa: E402
 from pcdet_sot.tracking.analysis import (background_samples, check_checkpoint_args, load_cfg, checkpoint_labels, object_samples,  # noqa: E402
                                          pillar_branch, run_branch, search_area)
 from pcdet_sot.tracking.builder import build_model  # noqa: E402
-from tool_utils import run_main  # noqa: E402
+from tool_utils import parse_tool_args, run_main  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -57,8 +57,9 @@ def parse_args(argv=None):
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--output', required=True, help='PNG path; the scores go to the same path with .json')
     parser.add_argument('--dpi', type=int, default=70)
-    parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None)
-    args = parser.parse_args(argv)
+    parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None,
+                        help='config overrides: KEY VALUE ... (up to the next --flag)')
+    args = parse_tool_args(parser, argv)
     check_checkpoint_args(parser, args)
     return args
 

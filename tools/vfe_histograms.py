@@ -45,7 +45,7 @@ from pcdet_sot.tracking.analysis import object_samples, pillar_branch, run_branc
 from pcdet_sot.tracking.builder import build_model  # noqa: E402
 from pcdet_sot.tracking.perturbation import SimilarityTransform  # noqa: E402
 from pcdet_sot.utils.box_utils import points_in_box  # noqa: E402
-from tool_utils import run_main  # noqa: E402
+from tool_utils import parse_tool_args, run_main  # noqa: E402
 
 COLORS = {'original': 'black', 'scale': 'tab:orange', 'translation': 'tab:green', 'rotation': 'tab:purple'}
 NUM_BINS = 50
@@ -66,8 +66,9 @@ def parse_args(argv=None):
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--max_values', type=int, default=200000, help='points kept per condition (random subset)')
     parser.add_argument('--dpi', type=int, default=60)
-    parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None)
-    return parser.parse_args(argv)
+    parser.add_argument('--set', dest='set_cfgs', nargs=argparse.REMAINDER, default=None,
+                        help='config overrides: KEY VALUE ... (up to the next --flag)')
+    return parse_tool_args(parser, argv)
 
 
 def channel_names(vfe):
