@@ -16,6 +16,7 @@ spec                accepts
 ``{KEY: spec}``     a section with (some of) these keys; ``dict``: any mapping
 ``(spec, spec)``    one of them (``(int, None)``: an int or null)
 ``MapOf(spec)``     a mapping with free keys whose values match ``spec``
+``OneOf(a, b, ...)`` one of these values (a name the code looks up: ``TEST.MOTION_MODEL``)
 ``Module(family)``  a section whose ``NAME`` picks a registered class; its keys are that
                     class's ``CONFIG_KEYS``
 ``ANY``             anything
@@ -43,6 +44,14 @@ class MapOf:
 
     def __init__(self, value):
         self.value = value
+
+
+class OneOf:
+    """One of ``choices`` (the names a value selects from, checked when the config loads rather
+    than when the code first uses it)."""
+
+    def __init__(self, *choices):
+        self.choices = tuple(choices)
 
 
 class Module:
@@ -85,12 +94,16 @@ def _describe(spec):
         return f'a list of {_describe(spec[0])} values'
     if isinstance(spec, (dict, MapOf, Module)):
         return 'a section (mapping)'
+    if isinstance(spec, OneOf):
+        return 'one of ' + ', '.join(map(repr, spec.choices))
     return names.get(spec, 'anything')
 
 
 def _matches_scalar(value, spec):
     if spec is None:
         return value is None
+    if isinstance(spec, OneOf):
+        return isinstance(value, str) and value in spec.choices
     if spec is bool or spec is str or spec is list or spec is dict:
         return isinstance(value, spec)
     if spec is int:
@@ -154,7 +167,10 @@ class _Check:
 
     def type_error(self, value, spec, path):
         hint = ''
-        if isinstance(value, str) and spec in (float, int):
+        if isinstance(spec, OneOf) and isinstance(value, str):
+            close = difflib.get_close_matches(value, spec.choices, n=1)
+            hint = f' (did you mean {close[0]!r}?)' if close else ''
+        elif isinstance(value, str) and spec in (float, int):
             try:
                 float(value)
                 hint = ' (YAML reads a number without a dot, like 1e-4, as a string: write 1.0e-4)'

@@ -177,3 +177,22 @@ def test_plugin_modules_declare_their_keys(tmp_path, plugin_vfes, caplog):
         cfg_from_yaml_file(vfe('UndeclaredVFE', '    ANYTHING: 1\n'))
     assert any('VFE UndeclaredVFE declares no CONFIG_KEYS' in r.message for r in caplog.records)
 
+
+
+@pytest.mark.fault('error')
+def test_an_unknown_motion_model_is_refused_when_the_config_loads(tmp_path):
+    """Bad input: TEST.MOTION_MODEL constant_velocty (a typo), in a file or by --set.
+    Expected: ConfigError naming the file, the key, the valid names and the closest, before
+    tools/test.py loads any data or checkpoint (it was refused only after both had loaded)."""
+    from tool_utils import load_tool
+
+    f = child_of(tmp_path, 'TEST:\n  MOTION_MODEL: constant_velocty\n')
+    with pytest.raises(ConfigError, match=rf"{f}: TEST.MOTION_MODEL: expected one of 'none', 'constant_velocity', got "
+                                          r"'constant_velocty' .*did you mean 'constant_velocity'"):
+        cfg_from_yaml_file(f)
+    for key, value in (('TEST.MOTION_MODEL', 'kalman'), ('TEST.TEMPLATE_MODE', 'last'), ('TEST.BACKEND', 'tensorrt')):
+        with pytest.raises(ConfigError, match=rf"--set: {key}: expected one of .* got '{value}'"):
+            # no data at DATA_PATH and no checkpoint file: the config is refused before either is read
+            load_tool('test').main(['--cfg_file', str(CAR), '--ckpt', str(tmp_path / 'absent.pth'), '--output_root',
+                                    str(tmp_path / 'out'), '--set', 'DATA_CONFIG.DATA_PATH', str(tmp_path / 'none'),
+                                    key, value])

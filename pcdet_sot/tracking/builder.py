@@ -12,20 +12,22 @@ from functools import partial
 import torch
 
 from ..config import cfg_from_list, cfg_from_yaml_file, set_experiment_names
+from ..config_schema import OneOf
 from ..datasets.processor import data_info_from_config
 from ..datasets.processor.pair import PairProcessor
-from ..inference import build_runner
+from ..inference import BACKENDS, build_runner
 from ..inference.fast_path import FAST_PATH_KEYS
 from ..utils.checkpoint import model_identity
 from .baselines import build_baseline
-from .motion import build_motion_model
-from .online_tracker import DEFAULT_MAX_TEMPLATES, OnlineTracker
+from .motion import MOTION_MODELS, build_motion_model
+from .online_tracker import DEFAULT_MAX_TEMPLATES, TEMPLATE_MODES, OnlineTracker
 from .oracle import OracleTracker, check_oracles
 
 
 #: every key of the TEST section (pcdet_sot.config_schema): the tracker's, and the runner's
 #: (BACKEND, ONNX_FILE, ONNX_THREADS, FAST_PATH: pcdet_sot.inference)
-TEST_KEYS = {'TEMPLATE_MODE': str, 'MOTION_MODEL': str, 'MAX_TEMPLATES': int, 'BACKEND': str,
+TEST_KEYS = {'TEMPLATE_MODE': OneOf(*TEMPLATE_MODES), 'MOTION_MODEL': OneOf(*MOTION_MODELS), 'MAX_TEMPLATES': int,
+             'BACKEND': OneOf(*BACKENDS),
              'ONNX_FILE': (str, None), 'ONNX_THREADS': (int, None), 'FAST_PATH': FAST_PATH_KEYS}
 
 
