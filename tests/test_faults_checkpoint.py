@@ -4,6 +4,7 @@ Every test here is one fault (or one per parameter) with ``@pytest.mark.fault(ou
 ``'error'`` (a named error) or ``'fallback'`` (the documented fallback, e.g. a warning and
 going on); tools/bench_reliability.py counts them by area (the file name's ``<area>``).
 """
+import json
 import logging
 import shutil
 import zipfile
@@ -174,6 +175,27 @@ def test_a_checkpoint_under_another_search_frame_warns(caplog):
     with caplog.at_level(logging.WARNING):   # its own config: no warning
         build_model(_cfg(CAR_CFG), SHIPPED / 'pillartrack_small_car.pth', device=torch.device('cpu'))
     assert 'CHECKPOINT MISMATCH' not in caplog.text
+
+
+@pytest.mark.fault('fallback')
+def test_test_py_repeats_a_mismatch_under_the_results_and_stores_it(tiny):
+    """A CHECKPOINT MISMATCH logged while the checkpoint loads scrolls away before the progress
+    bar: tools/test.py says it again after the results table and keeps it in summary.json."""
+    out = tiny['out'] / 'mismatch'
+    results = load_tool('test').main(['--cfg_file', str(tiny['cfg_file']), '--output_root', str(out), '--ckpt',
+                                      str(SHIPPED / 'pillartrack_small_ped.pth'), '--max_tracklets', '1'])
+    (result,) = results.values()
+    assert result['checkpoint_mismatch'].startswith('CHECKPOINT MISMATCH') and 'different class' in \
+        result['checkpoint_mismatch']
+    (summary_file,) = out.rglob('summary.json')
+    assert json.loads(summary_file.read_text())['checkpoint_mismatch'] == result['checkpoint_mismatch']
+    (log,) = out.rglob('log_eval_*.txt')
+    text = log.read_text()
+    table = text.index('mean by frame')   # the results table's last row
+    assert text.count('CHECKPOINT MISMATCH') == 2 and text.rindex('CHECKPOINT MISMATCH') > table
+    own = load_tool('test').main(['--cfg_file', str(tiny['cfg_file']), '--output_root', str(tiny['out'] / 'own'),
+                                  '--ckpt', str(SHIPPED / 'pillartrack_small_car.pth'), '--max_tracklets', '1'])
+    assert list(own.values())[0]['checkpoint_mismatch'] is None
 
 
 @pytest.mark.fault('error')

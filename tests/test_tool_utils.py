@@ -116,3 +116,34 @@ def test_set_stops_at_the_next_flag_and_a_swallowed_flag_is_named(tmp_path):
     cfg = cfg_from_yaml_file('cfgs/synthetic_models/pillartrack_small_car.yaml')
     with pytest.raises(ConfigError, match='--max_tracklets is a command-line flag.*put --set last'):
         cfg_from_list(['TEST.MAX_TEMPLATES', '3', '--max_tracklets', '2'], cfg)
+
+
+RUN_MAIN_TOOLS = sorted(p.stem for p in TOOLS_DIR.glob('*.py')
+                        if p.stem != 'tool_utils' and 'run_main(main)' in p.read_text())
+
+
+@pytest.mark.parametrize('tool', RUN_MAIN_TOOLS)
+def test_every_tool_help_lists_debug_and_cites_nothing_absent(tool, capsys, monkeypatch):
+    """Every error message says 'run with --debug': --help says it too; no help cites a document
+    the repository does not hold (test.py's cited a SPEC)."""
+    try:
+        module = load_tool(tool)   # imports resolve; main() is not run
+    except ImportError as err:     # an optional extra (nuscenes-devkit) that is not installed
+        pytest.skip(f'{tool}: {err}')
+    monkeypatch.setattr(sys, 'argv', [f'{tool}.py', '--help'])
+    with pytest.raises(SystemExit) as done:
+        run_main(module.main)
+    out = capsys.readouterr().out
+    assert done.value.code == 0 and out.startswith('usage:')
+    assert f'{DEBUG_FLAG}  ' in out and f'{DEBUG_ENV}=1' in out and 'traceback' in out
+    assert 'SPEC' not in out
+
+
+def test_train_help_states_the_workers_default_of_a_2_core_machine(monkeypatch, capsys):
+    from pcdet_sot.utils import threads
+
+    monkeypatch.setattr(threads, 'available_cores', lambda: 2)
+    with pytest.raises(SystemExit):
+        load_tool('train').parse_config(['--help'])
+    text = ' '.join(capsys.readouterr().out.split())
+    assert f'{threads.default_workers()} on a 2-core machine, here {threads.default_workers()}' in text

@@ -1,4 +1,5 @@
-"""One-pass tracking evaluation (SPEC "Metrics") of a checkpoint, a checkpoint folder or a baseline.
+"""One-pass tracking evaluation (Success / Precision: pcdet_sot/tracking/metrics.py) of a checkpoint,
+a checkpoint folder or a baseline.
 
     python tools/test.py --cfg_file cfgs/synthetic_models/pillartrack_small_car.yaml --ckpt CKPT
     python tools/test.py --cfg_file ... --eval_all                      # every ckpt of the run
@@ -10,12 +11,15 @@ Prints Success/Precision per class and the means; writes ``results.json`` (one r
 frame, see ``pcdet_sot/tracking/evaluator.py``) and ``summary.json`` under
 ``output/<EXP_GROUP_PATH>/<TAG>/<extra_tag>/eval/<epoch_N | ckpt name | baseline>/<split>/``.
 ``--oracle`` runs (``pcdet_sot/tracking/oracle.py``) go to ``<run>_oracle_<names>/``.
+A ``CHECKPOINT MISMATCH`` warning of the checkpoint's load (trained for another class or config)
+is repeated under the results table and stored in ``summary.json`` (``checkpoint_mismatch``).
 ``--eval_all`` reports an unusable checkpoint (unreadable, damaged, not matching the model),
 goes on with the others and exits with status 1 at the end.
 """
 import argparse
 import copy
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -81,11 +85,35 @@ def class_names_of(test_set):
     return list(test_set.frame_dataset.category_names(test_set.category))
 
 
+class MismatchRecorder(logging.Handler):
+    """Keeps the ``CHECKPOINT MISMATCH`` warnings that :mod:`pcdet_sot.utils.checkpoint` logs
+    while it is attached (``with MismatchRecorder() as found: build_model(...)``)."""
+
+    LOGGER = 'pcdet_sot.utils.checkpoint'
+
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages = []
+
+    def emit(self, record):
+        if record.getMessage().startswith('CHECKPOINT MISMATCH'):
+            self.messages.append(record.getMessage())
+
+    def __enter__(self):
+        logging.getLogger(self.LOGGER).addHandler(self)
+        return self.messages
+
+    def __exit__(self, *exc):
+        logging.getLogger(self.LOGGER).removeHandler(self)
+
+
 def evaluate_one(args, cfg, test_set, tracklets, split, eval_dir, logger, ckpt=None):
     """Evaluate the network (``ckpt``) or the baseline of ``args.tracker``; returns the summary dict."""
     rank, world_size = common_utils.get_dist_info()
+    mismatch = []
     if args.tracker == 'model':
-        model = build_model(cfg, ckpt, logger=logger)
+        with MismatchRecorder() as mismatch:
+            model = build_model(cfg, ckpt, logger=logger)
         make = tracker_factory(cfg, model, test_set.processor, args.template_mode, oracles=args.oracle)
         mode = args.template_mode or cfg.get('TEST', {}).get('TEMPLATE_MODE', 'first_and_previous')
     else:
@@ -99,6 +127,8 @@ def evaluate_one(args, cfg, test_set, tracklets, split, eval_dir, logger, ckpt=N
     logger.info(f"{args.tracker}{' ' + str(ckpt) if ckpt else ''}{oracle} on {test_set.category} "
                 f"({len(tracklets)} tracklets):\n{format_table(summary)}\n{format_intervals(summary)}")
     logger.info(f'frame status counts: {counts}')
+    for text in mismatch:   # logged before the progress bar: said again where the numbers are
+        logger.warning(f'these results are of a mismatched checkpoint: {text}')
     if args.infer_time and timing.get('fps'):
         logger.info(f"tracking speed: {timing['fps']:.1f} frames/s on rank {rank} "
                     f"({timing['track_frames']} frames in {timing['track_seconds']:.1f} s, "
@@ -107,7 +137,8 @@ def evaluate_one(args, cfg, test_set, tracklets, split, eval_dir, logger, ckpt=N
            'ckpt': str(ckpt) if ckpt else None, 'template_mode': mode, 'category': test_set.category,
            'oracle': list(args.oracle), 'split': split, 'tracklets': len(tracklets), 'status_counts': counts,
            'world_size': world_size, 'batch_size': args.batch_size,
-           'fps_rank0': timing.get('fps') if args.infer_time else None, 'environment': environment()}
+           'fps_rank0': timing.get('fps') if args.infer_time else None, 'environment': environment(),
+           'checkpoint_mismatch': mismatch[0] if mismatch else None}
     if rank == 0:
         eval_dir.mkdir(parents=True, exist_ok=True)
         with open(eval_dir / 'results.json', 'w') as f:

@@ -19,6 +19,10 @@ SHARED_DATA = Path(os.environ.get('PCDET_SOT_SHARED_DATA', ROOT_DIR.parent / 'sh
 KITTI_TRAINING = SHARED_DATA / 'kitti_tracking' / 'training'
 
 DEBUG_FLAG, DEBUG_ENV = '--debug', 'PCDET_SOT_DEBUG'
+HELP_FLAGS = ('-h', '--help')
+# what run_main adds under every tool's --help (the flag is handled here, before the tool parses)
+DEBUG_HELP = (f'\noptions of every tool (tools/tool_utils.py):\n  {DEBUG_FLAG:<22}on an error, show its traceback '
+              f'instead of one line (or set {DEBUG_ENV}=1)')
 # what a bad path, config key or value raises; anything else is a bug and keeps its traceback
 USER_ERRORS = (OSError, KeyError, ValueError, RuntimeError)
 
@@ -33,7 +37,8 @@ def error_message(err):
 def run_main(main, argv=None):
     """Run ``main()``; a :data:`USER_ERRORS` exception prints ``error: <message>`` to stderr
     and exits with status 1. With ``--debug`` on the command line (removed before ``main``
-    parses it) or ``PCDET_SOT_DEBUG=1`` the exception propagates with its traceback."""
+    parses it) or ``PCDET_SOT_DEBUG=1`` the exception propagates with its traceback. ``--help``
+    lists ``--debug`` under the tool's own options (:data:`DEBUG_HELP`)."""
     argv = sys.argv if argv is None else argv
     debug = os.environ.get(DEBUG_ENV, '') not in ('', '0')
     if DEBUG_FLAG in argv[1:]:
@@ -41,6 +46,10 @@ def run_main(main, argv=None):
         debug = True
     try:
         return main()
+    except SystemExit as done:   # argparse exits 0 after printing --help
+        if done.code in (0, None) and any(a in HELP_FLAGS for a in argv[1:]):
+            print(DEBUG_HELP)
+        raise
     except USER_ERRORS as err:
         if debug:
             raise

@@ -39,8 +39,8 @@ def parse_config(argv=None):
                         help='total batch size over all processes (default: BATCH_SIZE_PER_GPU x processes)')
     parser.add_argument('--epochs', type=int, default=None, help='default: OPTIMIZATION.NUM_EPOCHS')
     parser.add_argument('--workers', type=int, default=default_workers(),
-                        help='dataloader workers per process (default: cores - 2, at most 4; 0 on a 2-core '
-                             'machine; docs/benchmarks.md "Training speed" times it against one more)')
+                        help='dataloader workers per process (default: cores - 2, 1 to 4, 0 on one core: 1 on a '
+                             '2-core machine, here %(default)s; docs/benchmarks.md "Training speed" times it)')
     parser.add_argument('--extra_tag', type=str, default='default', help='sub-folder of the run')
     parser.add_argument('--ckpt', type=str, default=None, help='resume from this checkpoint')
     parser.add_argument('--pretrained_model', type=str, default=None,

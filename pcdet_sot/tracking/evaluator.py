@@ -1,4 +1,4 @@
-"""The one evaluation loop: one-pass tracking of whole tracklets (SPEC "Metrics").
+"""The one evaluation loop: one-pass tracking of whole tracklets (metrics: :mod:`.metrics`).
 
 Each tracklet is tracked once from its first frame with a fresh tracker, never
 re-initialised; the first frame is the given box and counts (IoU 1, distance 0). Every frame
