@@ -46,3 +46,36 @@ def test_a_stuck_baseline_does_not_push_the_truth_off_the_panel(tmp_path, monkey
     assert lo <= truth[99, 0] - 2.0 and hi >= truth[99, 0] + 2.0 and hi - lo < 30.0
     with pytest.raises(KeyError, match='keep_in_view'):
         plot_tracklet_bev(tmp_path / 'x.png', scans, truth, {'PillarTrack': model}, [0], keep_in_view=['SMAT'])
+
+
+def test_panels_have_metre_axes_the_sensor_and_each_trackers_iou(tmp_path, monkeypatch):
+    pytest.importorskip('matplotlib')
+    import matplotlib.figure
+
+    from pcdet_sot.utils.iou3d import boxes_iou3d
+
+    frames = 10
+    truth = np.zeros((frames, 7))
+    truth[:, 0] = np.linspace(2.0, 40.0, frames)   # near the sensor first, 40 m away at the end
+    truth[:, 3:6] = [4.0, 1.8, 1.5]
+    model = truth.copy()
+    model[:, 0] += 0.6
+    stuck = np.repeat(truth[:1], frames, axis=0)
+    figures = []
+    real_savefig = matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(matplotlib.figure.Figure, 'savefig',
+                        lambda self, *a, **k: (figures.append(self), real_savefig(self, *a, **k))[1])
+    plot_tracklet_bev(tmp_path / 'bev.png', [np.zeros((1, 4), np.float32)] * frames, truth,
+                      {'PillarTrack': model, 'previous': stuck}, [0, 9])
+    (fig,) = figures
+    for ax, pos in zip(fig.axes, [0, 9]):
+        assert '(m' in ax.get_xlabel() and '(m)' in ax.get_ylabel()
+        labels = [t.get_text() for t in ax.get_legend().get_texts()]
+        for name, boxes in (('PillarTrack', model), ('previous', stuck)):
+            iou = float(boxes_iou3d(boxes[pos:pos + 1], truth[pos:pos + 1])[0])
+            assert any(text.startswith(f'{name} (IoU {iou:.2f}') for text in labels), (labels, iou)
+        sensor = [text for text in labels if text.startswith('sensor')]
+        assert len(sensor) == 1
+    first, last = ([t.get_text() for t in ax.get_legend().get_texts()] for ax in fig.axes)
+    assert 'sensor (origin)' in first                              # 2 m from it: on the panel
+    assert any(t.startswith('sensor (origin): 40 m this way') for t in last)   # off the panel: pointed at

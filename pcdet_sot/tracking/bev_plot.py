@@ -1,10 +1,15 @@
 """Bird's-eye-view pictures of a tracked object: points, ground truth and predictions.
 
+Each panel is one frame in the LiDAR frame, x and y in metres, with the sensor at the origin
+(a marker, or one on the panel's edge pointing to it when it lies outside) and each tracker's 3D
+IoU with the ground truth of that frame in the legend.
+
 Needs matplotlib (``pip install -e ".[viz]"``); imported only by the code that draws.
 """
 import numpy as np
 
 from ..utils.box_utils import boxes_to_corners_3d
+from ..utils.iou3d import boxes_iou3d
 
 GT_STYLE = dict(color='tab:green', lw=2.0, ls='-')
 PRED_STYLES = [dict(color='tab:red', lw=1.6, ls='-'), dict(color='tab:blue', lw=1.2, ls='--'),
@@ -18,6 +23,18 @@ def _box_outline(ax, box, label=None, **style):
     # heading tick: centre -> front edge
     front = corners[[0, 1]].mean(axis=0)
     ax.plot([box[0], front[0]], [box[1], front[1]], color=style.get('color'), lw=style.get('lw', 1.0))
+
+
+def _sensor_marker(ax, cx, cy, half):
+    """The sensor at the LiDAR origin, or on the panel's edge in its direction when off the panel."""
+    if max(abs(cx), abs(cy)) <= half:
+        ax.plot(0.0, 0.0, marker='^', color='k', ms=6, ls='none', label='sensor (origin)')
+        return
+    away = -np.array([cx, cy])
+    edge = np.array([cx, cy]) + away * (0.94 * half / np.abs(away).max())
+    angle = np.degrees(np.arctan2(away[1], away[0])) - 90.0   # the marker's tip points at the sensor
+    ax.plot(*edge, marker=(3, 0, angle), color='k', ms=7, ls='none',
+            label=f'sensor (origin): {np.hypot(cx, cy):.0f} m this way')
 
 
 def panel_window(boxes, min_half):
@@ -72,12 +89,17 @@ def plot_tracklet_bev(out_path, scans, gt_boxes, predictions, frame_positions, t
         for (name, boxes), style in zip(predictions.items(), PRED_STYLES):
             ax.plot(boxes[:pos + 1, 0], boxes[:pos + 1, 1], color=style['color'], lw=0.8, alpha=0.6)
             outside = max(abs(boxes[pos, 0] - cx), abs(boxes[pos, 1] - cy)) > half
-            label = name if not outside else \
-                f'{name} (off panel, {np.hypot(*(boxes[pos, :2] - gt_boxes[pos, :2])):.1f} m from the truth)'
+            iou = float(boxes_iou3d(boxes[pos:pos + 1], gt_boxes[pos:pos + 1])[0])
+            off = np.hypot(*(boxes[pos, :2] - gt_boxes[pos, :2]))
+            label = f'{name} (IoU {iou:.2f})' if not outside else \
+                f'{name} (IoU {iou:.2f}, off panel, {off:.1f} m from the truth)'
             _box_outline(ax, boxes[pos], label=label, **style)
+        _sensor_marker(ax, cx, cy, half)
         ax.set_xlim(cx - half, cx + half)
         ax.set_ylim(cy - half, cy + half)
         ax.set_aspect('equal')
+        ax.set_xlabel('x (m, LiDAR frame)', fontsize=7)
+        ax.set_ylabel('y (m)', fontsize=7)
         ax.set_title(f'frame {pos}', fontsize=9)
         ax.tick_params(labelsize=7)
         ax.legend(fontsize=6, loc='upper left')
