@@ -47,3 +47,15 @@ def test_demo_with_shipped_weights_makes_only_the_test_split_and_refuses_stale_d
         demo.main(args)
     with pytest.raises(RuntimeError, match=r'0019: .*num_frames 4 \(wanted 5\)'):
         demo.main(args[:2] + ['--frames', '5'] + args[4:])
+
+
+def test_classes_take_any_case_and_have_help(capsys):
+    demo = load_tool('demo')
+    assert demo.parse_args(['--classes', 'car', 'PEDESTRIAN']).classes == ['Car', 'Pedestrian']
+    with pytest.raises(SystemExit):
+        demo.parse_args(['--classes', 'truck'])
+    assert "invalid choice: 'truck'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        demo.parse_args(['--help'])
+    text = ' '.join(capsys.readouterr().out.split())
+    assert '--classes CLASS [CLASS ...] the classes to track, any case (default: Car Pedestrian)' in text

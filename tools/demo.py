@@ -38,11 +38,17 @@ SHIPPED = ROOT_DIR / 'checkpoints' / 'synthetic'
 TRACKERS = ('PillarTrack', 'previous', 'constant_velocity')
 
 
+def class_name(text):
+    """``--classes`` in any case (``car``, ``PEDESTRIAN``) as the class name of :data:`CLASS_CFGS`."""
+    return {name.lower(): name for name in CLASS_CFGS}.get(text.lower(), text)
+
+
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--data_path', default='data/synthetic_kitti', help='holds training/ (the sequences used are made when absent)')
     parser.add_argument('--frames', type=int, default=100, help='frames per sequence when making the data')
-    parser.add_argument('--classes', nargs='+', default=list(CLASS_CFGS), choices=list(CLASS_CFGS))
+    parser.add_argument('--classes', nargs='+', default=list(CLASS_CFGS), choices=list(CLASS_CFGS), type=class_name,
+                        metavar='CLASS', help=f"the classes to track, any case (default: {' '.join(CLASS_CFGS)})")
     parser.add_argument('--train', action='store_true', help='train even when a shipped checkpoint exists')
     parser.add_argument('--epochs', type=int, default=4, help='short training budget (no shipped checkpoint)')
     parser.add_argument('--max_iters_per_epoch', type=int, default=200,
