@@ -139,3 +139,62 @@ def test_ort_sessions_flush_denormals_when_the_runner_does(small_car_network):
         else:
             with pytest.raises(RuntimeError, match='set_denormal_as_zero'):   # not set
                 options.get_session_config_entry('session.set_denormal_as_zero')
+
+
+class _Hold(torch.nn.Module):
+    """Traced while another thread builds a graph: waits inside its trace for ``release``."""
+
+    def __init__(self, entered, release):
+        super().__init__()
+        self.entered, self.release = entered, release
+
+    def forward(self, x):
+        self.entered.set()
+        self.release.wait(10)
+        return x + 1
+
+
+class _WarnsWhenTraced(torch.nn.Module):
+    """A Python branch on a tensor: the tracer warns (TracerWarning), after ``go``."""
+
+    def __init__(self, inside, go):
+        super().__init__()
+        self.inside, self.go = inside, go
+
+    def forward(self, x):
+        if torch.jit.is_tracing():   # the build also runs it eagerly first, to count the outputs
+            self.inside.set()
+            self.go.wait(10)
+        return x * 2 if x.sum() > 0 else x
+
+
+def test_two_threads_building_graphs_print_no_tracer_warning(small_car_network):
+    """A TorchScript build (frozen_trace: a PFN product or a dense graph) and an ONNX Runtime build on
+    two chunk threads (BATCH_THREADS): each silenced the tracer with warnings.catch_warnings, whose
+    filters are process-wide, so the first to finish put the filters back while the other traced
+    and its TracerWarnings were printed (tools/test.py --batch_size 8). Traces take turns now."""
+    import threading
+    import warnings
+
+    from pcdet_sot.inference.graphs import frozen_trace
+    from pcdet_sot.inference.ort_graphs import OrtDenseGraphs
+
+    model, _ = small_car_network
+    ort = OrtDenseGraphs(model, 'cpu')
+    entered, release, inside, go = (threading.Event() for _ in range(4))
+    x = torch.ones(2, 3)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter('always')
+        first = threading.Thread(target=frozen_trace, args=(_Hold(entered, release).eval(), x))
+        first.start()
+        assert entered.wait(10)
+        second = threading.Thread(target=ort.build, args=(('probe', 2, None, 1), _WarnsWhenTraced(inside, go).eval(),
+                                                          (x,)))
+        second.start()
+        inside.wait(2)   # the ONNX Runtime export is tracing (before: at once; now: after the first build)
+        release.set()
+        first.join(10)
+        go.set()
+        second.join(10)
+    tracer = [w for w in seen if issubclass(w.category, torch.jit.TracerWarning)]
+    assert not tracer, [str(w.message)[:120] for w in tracer]

@@ -37,6 +37,7 @@ different batch sizes traces again rather than holding a copy of the weights per
 The graphs do not run inside a ``TorchDispatchMode`` such as ``FlopCounterMode``: count the
 operations with ``DENSE_ENGINE: eager`` (tools/bench_tracker.py ``eager_modules``).
 """
+import contextlib
 import copy
 import itertools
 import threading
@@ -54,6 +55,7 @@ MAX_GRAPHS = 12
 FUSION_MIN_BATCH = {'backbone': 2, 'neck_head': 4}   # maps / pairs (tools/bench_fusion.py)
 FUSION_WARMUP_RUNS = 3   # TorchScript's profiling executor optimizes (and fuses) a graph on its second run
 _FUSION_SWITCH = threading.Lock()   # torch's fusion switch is global: one graph built at a time
+_TRACE_LOCK = threading.RLock()     # quiet_trace: the warnings filters are process-wide
 HEAD_KEYS = ('enc_coords', 'enc_logits', 'dec_coords', 'dec_logits', 'proposal_index')
 
 
@@ -104,6 +106,20 @@ def _shapes(example, batch=True):
     return tuple(example.shape[0 if batch else 1:]), example.dtype
 
 
+@contextlib.contextmanager
+def quiet_trace():
+    """Trace or export a fixed-shape graph without its expected warnings (the tracer's
+    TracerWarning on shape-derived Python values, the exporters' DeprecationWarning), one trace at
+    a time in the process: ``warnings.catch_warnings`` sets and restores the process-wide filters,
+    so two threads' traces (the chunk threads of BATCH_THREADS: a PFN product and an ONNX Runtime
+    graph) restored each other's and a trace ran on unfiltered warnings. Every tracing site of
+    pcdet_sot.inference goes through it (:func:`frozen_trace`, the ONNX Runtime graphs, the ONNX export)."""
+    with _TRACE_LOCK, warnings.catch_warnings():
+        warnings.simplefilter('ignore', torch.jit.TracerWarning)
+        warnings.simplefilter('ignore', DeprecationWarning)   # torch 2.13 points to torch.compile: see the module docstring
+        yield
+
+
 def frozen_trace(module, example, fuse=False, name='graph'):
     """``module`` traced on ``example``, frozen and run until TorchScript has optimized it, with
     torch's oneDNN fusion switch set to ``fuse`` meanwhile and then put back. The switch is global
@@ -111,9 +127,7 @@ def frozen_trace(module, example, fuse=False, name='graph'):
     here, one graph at a time: an unfused graph is not fused by a fused build on another thread.
     ``fuse``: raise unless the optimized graph holds oneDNN fusion groups."""
     args = example if isinstance(example, tuple) else (example,)
-    with _FUSION_SWITCH, warnings.catch_warnings():
-        warnings.simplefilter('ignore', torch.jit.TracerWarning)
-        warnings.simplefilter('ignore', DeprecationWarning)   # torch 2.13 points to torch.compile: see the module docstring
+    with _FUSION_SWITCH, quiet_trace():
         previous = torch.jit.onednn_fusion_enabled()
         torch.jit.enable_onednn_fusion(fuse)
         try:

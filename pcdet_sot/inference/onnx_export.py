@@ -30,6 +30,7 @@ import torch.nn as nn
 
 from ..datasets.processor.pair import BRANCHES
 from ..datasets.processor.pillarize import Pillarizer, data_info_from_config
+from .graphs import quiet_trace
 from .pfn import pfn_dense
 from .runner import pillar_vfe_family, run_branch_modules, run_pair_modules
 
@@ -163,13 +164,11 @@ def export_onnx(model, data_config, f, pillar_budget=None, sample=None, opset=OP
     args = tuple(torch.as_tensor(feeds[k], device=device) for k in INPUT_NAMES)
     wrapper = ExportableTracker(model).eval()
     buffer = io.BytesIO()
-    with torch.no_grad(), warnings.catch_warnings():
+    with torch.no_grad(), quiet_trace():
         # torch.onnx's TorchScript exporter (the dynamo one needs onnxscript, not a dependency)
         # warns that it is deprecated; the tracer warns about shape-derived Python ints (the
         # shapes are fixed by the budget, so those are constants of the graph) and about
         # advanced indexing with negative indices (there are none).
-        warnings.filterwarnings('ignore', category=DeprecationWarning)
-        warnings.filterwarnings('ignore', category=torch.jit.TracerWarning)
         warnings.filterwarnings('ignore', message='Exporting aten::index operator')  # indices are >= 0
         torch.onnx.export(wrapper, args, buffer, input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
                           opset_version=opset, do_constant_folding=True, dynamo=False)

@@ -18,12 +18,11 @@ a dense VFE, pair by pair), this engine keeps every other fast-path step: the sp
 template cache and the stacked branches.
 """
 import io
-import warnings
 
 import numpy as np
 import torch
 
-from .graphs import DenseGraphs, _shapes, flat_tensors
+from .graphs import DenseGraphs, _shapes, flat_tensors, quiet_trace
 from .onnx_export import OPSET
 
 STATIC_BATCHES = (1, 2)
@@ -98,11 +97,9 @@ class OrtDenseGraphs(DenseGraphs):
             num_outputs = len(flat_tensors(wrapper(*args)))
         outputs = [f'output_{i}' for i in range(num_outputs)]
         buffer = io.BytesIO()
-        with torch.no_grad(), warnings.catch_warnings():
-            # the exporter's deprecation notice and the tracer's shape-to-int warnings (the map
-            # shapes are fixed per graph; the batch axis is dynamic and checked in the tests)
-            warnings.simplefilter('ignore', DeprecationWarning)
-            warnings.simplefilter('ignore', torch.jit.TracerWarning)
+        # quiet_trace: the exporter's deprecation notice and the tracer's shape-to-int warnings (the
+        # map shapes are fixed per graph; the batch axis is dynamic and checked in the tests)
+        with torch.no_grad(), quiet_trace():
             torch.onnx.export(wrapper.eval(), args, buffer, input_names=inputs, output_names=outputs,
                               dynamic_axes={n: {0: 'batch'} for n in inputs + outputs} if dynamic else None,
                               opset_version=OPSET,
