@@ -53,7 +53,8 @@ def test_the_zoo_copies_the_sections_numbers_and_says_when_one_is_absent():
     zoo = load_tool('model_zoo')
     doc = zoo.BENCH_FILE.read_text()
     heading, body = zoo.find_section(doc, zoo.SYNTHETIC_ACCURACY)
-    car = next(r for h, rows in zoo.tables(body) for r in rows if r[0] == 'Car' and r[1].startswith('PillarTrack, paper'))
+    car = next(r for _, rows in zoo.tables(body) for r in rows
+               if r[0] == 'Car' and r[1].startswith('PillarTrack, paper'))
     rows = {r['file']: r for r in zoo.zoo_rows(doc)}
     synthetic_car = rows['checkpoints/synthetic/pillartrack_small_car.pth']
     assert synthetic_car['accuracy'].text == f'{car[4]} {car[5]} / {car[6]} {car[7]}'   # as written, intervals too
@@ -68,9 +69,16 @@ def test_the_zoo_copies_the_sections_numbers_and_says_when_one_is_absent():
     # a row that is not there
     no_row = doc.replace('| Pedestrian | constant velocity (baseline', '| Pedestrian | another baseline (')
     cells = {r['file']: r for r in zoo.zoo_rows(no_row)}['checkpoints/synthetic/pillartrack_small_ped.pth']
-    assert cells['baseline'].text == zoo.NOT_MEASURED and "row 'constant velocity (baseline*'" in cells['baseline'].why
+    assert cells['baseline'].text == zoo.NOT_MEASURED and 'no row with class /Pedestrian/' in cells['baseline'].why
+    # the replay section as tools/bench_replay.py writes it per render: the first part of the class, its bold row
+    per_render = doc.replace('### Car\n', '### Car, render seed 0\n').replace('| **PillarTrack** |',
+                                                                           '| **PillarTrack** (the shipped file) |')
+    assert per_render != doc
+    block = zoo.zoo_block(per_render)
+    assert zoo.zoo_block(doc).split('\n1. ')[0] == block.split('\n1. ')[0]   # the same numbers
+    assert "/ `### Car, render seed 0`:" in block
     # a table whose columns changed is an error, not a guess
-    renamed = doc.replace('| class | row | tracklets | frames | Success |', '| class | row | tracklets | frames | AUC |')
+    renamed = doc.replace('| frames | Success | 95% interval |', '| frames | AUC | 95% interval |', 1)
     with pytest.raises(zoo.ZooError, match="no column 'Success'.*update tools/model_zoo.py"):
         zoo.zoo_rows(renamed)
 

@@ -42,7 +42,7 @@ SPELLS_SPEED = '## Small-model speed: slow spells (tools/bench_speed.py'
 # checkpoints/<folder>/: the config folder its weights were trained with, and what that data is
 FOLDERS = {'synthetic': ('cfgs/synthetic_models', 'synthetic KITTI-format (built-in generator)'),
            'kitti_replay': ('cfgs/kitti_replay_models', 'KITTI replay (real KITTI labels, rendered scans)')}
-SHORT_CLASS = {'Car': 'Car', 'Pedestrian': 'Ped'}
+SHORT_CLASS = {'Pedestrian': 'Ped', 'Cyclist': 'Cyc'}   # bench_speed's row names ('PillarTrack small Ped')
 # what each section's numbers are, for the footnotes
 ABOUT = {SYNTHETIC_ACCURACY: 'the synthetic test split',
          REPLAY_TABLE: "the KITTI replay of the paper's test split",
@@ -60,6 +60,7 @@ class Cell:
     text: str           # the number(s) as the section writes them, or NOT_MEASURED
     source: str = ''    # the section heading it came from
     why: str = ''       # NOT_MEASURED: what is missing
+    part: str = ''      # the section's '### ' part it came from, if any
 
 
 # ------------------------------------------------------------------ reading docs/benchmarks.md
@@ -122,33 +123,39 @@ def _number(header, row, name, heading):
     return text
 
 
-def _matches(cell, wanted):
-    cell = cell.strip('* ')   # bold rows
-    return cell.startswith(wanted[:-1]) if wanted.endswith('*') else cell == wanted
+def class_part(body, category):
+    """``(heading, body)`` of the first ``### <category>`` part of a section (``### Car`` or
+    ``### Car, render seed 0``), or None."""
+    for heading, part in sections(body, '### ').items():
+        if re.fullmatch(rf'### {re.escape(category)}(,.*)?', heading.strip()):
+            return heading, part
+    return None
 
 
-def pick_row(doc, prefix, sub, match, what):
-    """``(heading, header, row)`` of the first row whose cells are ``match`` (``{column: text}``; a
-    text ending in ``*`` matches the cells that start with the rest) in the first table of section
-    ``prefix`` (its ``### sub`` part when given) that has those columns, or a ``Cell`` saying
-    what is missing."""
+def pick_row(doc, prefix, category_part, match, what):
+    """``(heading, part, header, row)`` of the first row whose cells fully match the regular
+    expressions of ``match`` (``{column: pattern}``) in the first table of section ``prefix`` (its
+    first ``### <category_part>`` part when given, :func:`class_part`) that has those columns, or
+    a ``Cell`` saying what is missing."""
     found = find_section(doc, prefix)
     if found is None:
         return Cell(NOT_MEASURED, why=f'{what}: docs/benchmarks.md has no section {prefix!r}')
     heading, body = found
-    if sub is not None:
-        body = sections(body, '### ').get(f'### {sub}')
-        if body is None:
-            return Cell(NOT_MEASURED, why=f"{what}: section '{heading}' has no '### {sub}' part")
+    part = ''
+    if category_part is not None:
+        found = class_part(body, category_part)
+        if found is None:
+            return Cell(NOT_MEASURED, why=f"{what}: section '{heading}' has no '### {category_part}' part")
+        part, body = found
     for header, rows in tables(body):
         if not all(any(h.lower().startswith(k.lower()) for h in header) for k in match):
             continue
         cols = {k: _column(header, k, heading) for k in match}
         for row in rows:
-            if len(row) == len(header) and all(_matches(row[cols[k]], v) for k, v in match.items()):
-                return heading, header, row
-        wanted = ' and '.join(f"{k} '{v}'" for k, v in match.items())
-        return Cell(NOT_MEASURED, why=f"{what}: section '{heading}'{' / ' + sub if sub else ''} has no row with "
+            if len(row) == len(header) and all(re.fullmatch(v, row[cols[k]]) for k, v in match.items()):
+                return heading, part, header, row
+        wanted = ' and '.join(f"{k} /{v}/" for k, v in match.items())
+        return Cell(NOT_MEASURED, why=f"{what}: section '{heading}'{' / ' + part if part else ''} has no row with "
                                       f"{wanted}")
     return Cell(NOT_MEASURED, why=f"{what}: section '{heading}' has no table with the columns {', '.join(match)}")
 
@@ -156,8 +163,8 @@ def pick_row(doc, prefix, sub, match, what):
 def _cell(picked, columns):
     if isinstance(picked, Cell):
         return picked
-    heading, header, row = picked
-    return Cell(' / '.join(_number(header, row, c, heading) for c in columns), source=heading)
+    heading, part, header, row = picked
+    return Cell(' / '.join(_number(header, row, c, heading) for c in columns), source=heading, part=part)
 
 
 # ------------------------------------------------------------------ one row per checkpoint
@@ -165,13 +172,13 @@ def accuracy_cells(doc, folder, category, label):
     """``(model Success / Precision, constant-velocity Success)`` of the paper's protocol."""
     if folder == 'synthetic':
         sub = None
-        model = {'class': category, 'row': 'PillarTrack, paper protocol*'}
-        baseline = {'class': category, 'row': 'constant velocity (baseline*'}
+        model = {'class': re.escape(category), 'row': r'PillarTrack, paper protocol.*'}
+        baseline = {'class': re.escape(category), 'row': r'constant velocity \(baseline.*'}
         prefix = SYNTHETIC_ACCURACY
     else:
         sub, prefix = category, REPLAY_TABLE
-        model = {'tracker': 'PillarTrack'}
-        baseline = {'tracker': 'constant_velocity baseline'}
+        model = {'tracker': r'\*\*PillarTrack\*\*.*'}   # the bold row: the paper's protocol
+        baseline = {'tracker': r'constant_velocity baseline'}
     return (_cell(pick_row(doc, prefix, sub, model, f'{label} Success / Precision'), ('Success', 'Precision')),
             _cell(pick_row(doc, prefix, sub, baseline, f'{label} constant-velocity Success'), ('Success',)))
 
@@ -179,11 +186,11 @@ def accuracy_cells(doc, folder, category, label):
 def speed_cell(doc, folder, category, label):
     """ms per frame: bench_speed's frame part (synthetic tracklets) for the synthetic weights, its
     slow-spells part (flushing on, the default) for the others."""
-    what = f'{label} ms per frame'
+    what, short = f'{label} ms per frame', SHORT_CLASS.get(category, category)
     if folder == 'synthetic':
-        match = {'config': f'PillarTrack small {SHORT_CLASS[category]}', 'weights': 'shipped', 'scans': 'synthetic*'}
+        match = {'config': f'PillarTrack small {short}', 'weights': 'shipped', 'scans': 'synthetic.*'}
         return _cell(pick_row(doc, FRAME_SPEED, None, match, what), ('today ms',))
-    match = {'checkpoint': f'KITTI-replay {SHORT_CLASS[category]}*', 'flush denormals': 'on'}
+    match = {'checkpoint': f'KITTI-replay {short}.*', 'flush denormals': 'on'}
     return _cell(pick_row(doc, SPELLS_SPEED, None, match, what), ('median ms',))
 
 
@@ -204,7 +211,7 @@ def zoo_rows(doc, root=ROOT_DIR):
     for path in shipped_checkpoints(root):
         folder = path.parent.name
         identity = load_checkpoint(path).get('model_identity') or {}
-        if not identity.get('cfg_name') or identity.get('category') not in SHORT_CLASS:
+        if not identity.get('cfg_name') or not identity.get('category'):
             raise ZooError(f'{path.relative_to(root)} records no config / class the zoo knows: {identity}')
         cfg_dir, data = FOLDERS[folder]
         config = f"{cfg_dir}/{identity['cfg_name']}.yaml"
@@ -227,9 +234,9 @@ def zoo_block(doc, root=ROOT_DIR):
         if cell.text == NOT_MEASURED:
             missing.append(cell.why)
             return NOT_MEASURED
-        if cell.source not in notes:
-            notes.append(cell.source)
-        return f'{cell.text} <sup>{notes.index(cell.source) + 1}</sup>'
+        if (cell.source, cell.part) not in notes:
+            notes.append((cell.source, cell.part))
+        return f'{cell.text} <sup>{notes.index((cell.source, cell.part)) + 1}</sup>'
 
     lines = [BEGIN, '', '| config | data | class | Success / Precision [95%] | constant-velocity baseline Success '
              '| ms per frame (CPU, 1 thread, defaults) | file |', '|---|---|---|---|---|---:|---|']
@@ -242,7 +249,8 @@ def zoo_block(doc, root=ROOT_DIR):
               'one torch thread, the config\'s `TEST.FAST_PATH` defaults. Numbers as docs/benchmarks.md '
               'writes them:', '']
     about = {h: text for h in heads for prefix, text in ABOUT.items() if h.startswith(prefix)}
-    lines += [f"{i}. `{h}`: {about[h]}; {heads[h]}" for i, h in enumerate(notes, 1)]
+    lines += [f"{i}. `{h}`{f' / `{part}`' if part else ''}: {about[h]}; {heads[h]}"
+              for i, (h, part) in enumerate(notes, 1)]
     if missing:
         lines += ['', 'Not measured:'] + [f'- {why}' for why in missing]
     return '\n'.join(lines + ['', END])
