@@ -165,7 +165,7 @@ def test_a_checkpoint_under_another_search_frame_warns(caplog):
     """The same MODEL section with the search frame's z relative to the reference box: the weights
     load, but they read LiDAR heights, so the warning names the network input."""
     cfg = _cfg(CAR_CFG)
-    cfg.DATA_CONFIG.SEARCH_FRAME_Z, cfg.DATA_CONFIG.POINT_CLOUD_RANGE = 'reference', [-3.2, -3.2, -2.0, 3.2, 3.2, 2.0]
+    cfg.DATA_CONFIG.SEARCH_FRAME_Z, cfg.DATA_CONFIG.POINT_CLOUD_RANGE = 'previous_box', [-3.2, -3.2, -2.0, 3.2, 3.2, 2.0]
     with caplog.at_level(logging.WARNING):
         build_model(cfg, SHIPPED / 'pillartrack_small_car.pth', device=torch.device('cpu'))
     warning = next(r.getMessage() for r in caplog.records if 'CHECKPOINT MISMATCH' in r.getMessage())

@@ -1,5 +1,5 @@
 """DATA_CONFIG.SEARCH_FRAME_Z: the search frame's z origin at LiDAR height 0 (``absolute``) or at
-the reference box's z (``reference``), in the crops, the training pairs and the tracker."""
+the reference box's z (``previous_box``), in the crops, the training pairs and the tracker."""
 import numpy as np
 import pytest
 from easydict import EasyDict
@@ -39,13 +39,13 @@ def test_the_reference_search_crop_shifts_z_and_keeps_a_car_above_the_absolute_r
 def test_the_processor_names_a_wrong_frame_and_the_jitter_needs_the_reference_frame():
     data = toy_processor_config()
     data.SEARCH_FRAME_Z = 'relative'
-    with pytest.raises(ValueError, match="SEARCH_FRAME_Z: 'relative' is not one of absolute, reference"):
+    with pytest.raises(ValueError, match="SEARCH_FRAME_Z: 'relative' is not one of absolute, previous_box"):
         build_processor(data)
     pcr = np.asarray(PCR)
     np.testing.assert_array_equal(search_offset(EasyDict(SEARCH_OFFSET=[1.6, 1.6]), pcr, False), [1.6, 1.6, 0.0])
     np.testing.assert_array_equal(search_offset(EasyDict(), pcr, False), [1.6, 1.6, 0.0])
     np.testing.assert_array_equal(search_offset(EasyDict(SEARCH_OFFSET=[1.6, 1.6, 0.4]), pcr, True), [1.6, 1.6, 0.4])
-    with pytest.raises(ValueError, match='z jitter .* needs SEARCH_FRAME_Z: reference'):
+    with pytest.raises(ValueError, match='z jitter .* needs SEARCH_FRAME_Z previous_box'):
         search_offset(EasyDict(SEARCH_OFFSET=[1.6, 1.6, 0.4]), pcr, False)
     with pytest.raises(ValueError, match='SEARCH_OFFSET: \\[1.0\\] has 1 values'):
         search_offset(EasyDict(SEARCH_OFFSET=[1.0]), pcr, True)
@@ -58,14 +58,14 @@ def toy_processor_config():
     return data
 
 
-@pytest.mark.parametrize('frame_z', ['absolute', 'reference'])
+@pytest.mark.parametrize('frame_z', ['absolute', 'previous_box'])
 def test_the_tracker_follows_a_climbing_car_only_with_the_reference_frame(frame_z):
     """The car climbs 0.4 m per scan from -0.8 m; the stand-in network puts the box at the mean of
     the search points. In the reference frame the search moves up with the previous box and the
     box follows exactly; with LiDAR heights the range's top (1 m) cuts the car, then loses it."""
     data = toy_processor_config()
-    if frame_z == 'reference':
-        data.SEARCH_FRAME_Z, data.POINT_CLOUD_RANGE = 'reference', PCR
+    if frame_z == 'previous_box':
+        data.SEARCH_FRAME_Z, data.POINT_CLOUD_RANGE = 'previous_box', PCR
     tracker = OnlineTracker(CentroidNet(), build_processor(data), 'first')
     start = np.array([10.0, 5.0, -0.8])
     tracker.init(car_scan(start), car_box(start))
@@ -73,11 +73,11 @@ def test_the_tracker_follows_a_climbing_car_only_with_the_reference_frame(frame_
     for k in range(1, 9):
         centre = start + [0.0, 0.0, 0.4 * k]
         box = tracker.track(car_scan(centre, seed=k))
-        if frame_z == 'reference':
+        if frame_z == 'previous_box':
             np.testing.assert_allclose(tracker.search_center(), box[:3])   # the next search: at this box
         errors.append(abs(box[2] - centre[2]))
         statuses.append(tracker.last_status)
-    if frame_z == 'reference':
+    if frame_z == 'previous_box':
         assert statuses == ['ok'] * 8 and max(errors) < 0.05
     else:
         assert statuses[-1] == 'empty_search' and max(errors) > 1.0
@@ -92,7 +92,7 @@ def test_training_pairs_in_the_reference_frame_jitter_z_and_keep_the_object(kitt
     root = make_kitti_tree(tmp_path, kitti_root, first_frame_only=True)
     cfg = cfg_from_yaml_file('cfgs/dataset_configs/kitti_tracking_van.yaml')
     cfg.SPLITS = {'train': [0], 'test': [0]}
-    cfg.SEARCH_FRAME_Z, cfg.POINT_CLOUD_RANGE, cfg.SEARCH_OFFSET = 'reference', PCR, [1.6, 1.6, 0.4]
+    cfg.SEARCH_FRAME_Z, cfg.POINT_CLOUD_RANGE, cfg.SEARCH_OFFSET = 'previous_box', PCR, [1.6, 1.6, 0.4]
     ds = SOTDatasetTemplate(cfg, KittiTrackingDataset(cfg, 'train', root_path=root), training=True, seed=0)
     box = ds.tracklets[0].boxes[0]
     z = []

@@ -12,7 +12,8 @@ DATA_SPLIT: {train: train, test: test}      # which split build_dataloader uses 
 EVAL_MIN_FIRST_BOX_POINTS: 0                # 0: every test tracklet (KITTI protocol); nuScenes uses 1
 
 # Search area: x, y relative to the search centre; z absolute (LiDAR frame) with SEARCH_FRAME_Z
-# absolute, or relative to the reference box's z (the previous box when tracking) with reference.
+# absolute, or relative to the previous box's z with previous_box (training pairs: the ground
+# truth's z, jittered by SEARCH_OFFSET's z).
 # The template (box-canonical frame) is pillarized on the same grid.
 POINT_CLOUD_RANGE: [-3.2, -3.2, -3.0, 3.2, 3.2, 1.0]
 SEARCH_FRAME_Z: absolute

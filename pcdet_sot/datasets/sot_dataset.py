@@ -23,7 +23,7 @@ def search_offset(dataset_cfg, pcr, reference_z):
         raise ValueError(f'DATA_CONFIG.SEARCH_OFFSET: {offset.tolist()} has {offset.size} values, not 2 (x, y) '
                          f'or 3 (x, y, z)')
     if offset.size == 3 and offset[2] != 0 and not reference_z:
-        raise ValueError(f'DATA_CONFIG.SEARCH_OFFSET: a z jitter ({offset[2]}) needs SEARCH_FRAME_Z: reference '
+        raise ValueError(f'DATA_CONFIG.SEARCH_OFFSET: a z jitter ({offset[2]}) needs SEARCH_FRAME_Z previous_box '
                          f'(with absolute z the search frame ignores the centre\'s z)')
     return np.r_[offset, 0.0][:3]
 
@@ -33,8 +33,8 @@ class SOTDatasetTemplate(Dataset):
 
     Config keys (beyond those of :class:`PairProcessor`, its ``processor``): ``CATEGORY``;
     training only: ``SEARCH_OFFSET`` [ox, oy] or [ox, oy, oz] (uniform +-jitter of the search centre,
-    default a quarter of the range's x, y extent and no z jitter; oz needs ``SEARCH_FRAME_Z:
-    reference``, where the search frame's z follows the centre), ``TEMPLATE_FRAME_RANGE`` (template frame within +-this many
+    default a quarter of the range's x, y extent and no z jitter; oz needs ``SEARCH_FRAME_Z``
+    ``previous_box``, where the search frame's z follows the centre), ``TEMPLATE_FRAME_RANGE`` (template frame within +-this many
     frames, 5), ``RESAMPLE_POINTS_THRESHOLD`` (pairs whose template or
     search has <= this many points or pillars are redrawn, 20), ``DATA_AUGMENTOR``
     (search only, see ``processor/augment.py``).

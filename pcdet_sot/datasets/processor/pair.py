@@ -6,8 +6,8 @@ One sample (:meth:`PairProcessor.prepare_sample`) is::
     template / search   dict  voxels (M, P, C) float32, voxel_coords (M, 3) int32 (z, y, x),
                               voxel_num_points (M,) int32
     template_size       (3,)  float32  dx, dy, dz of the reference box
-    search_center       (3,)  float32  world offset of the search frame: (x, y, 0), or (x, y, z) of the
-                                       reference box with ``SEARCH_FRAME_Z: reference``
+    search_center       (3,)  float32  world offset of the search frame: (x, y, 0), or (x, y, z) with z
+                                       the reference height of ``SEARCH_FRAME_Z`` (see PairProcessor)
     search_heading      ()    float32  heading of the reference box in the search frame
     gt_boxes            (7,)  float32  ground truth in the search frame (training only)
 
@@ -22,16 +22,18 @@ from pcdet_sot.datasets.processor.pillarize import Pillarizer, data_info_from_co
 
 BRANCHES = ('template', 'search')  # the two branch dicts of a sample and of the batch_dict
 PAIR_KEYS = ('template_size', 'search_center', 'search_heading', 'gt_boxes')
-SEARCH_FRAME_Z = ('absolute', 'reference')   # DATA_CONFIG.SEARCH_FRAME_Z: the search frame's z origin
+SEARCH_FRAME_Z = ('absolute', 'previous_box')   # DATA_CONFIG.SEARCH_FRAME_Z: the search frame's z origin
 
 
 class PairProcessor:
     """The pair settings of a DATA_CONFIG: ``POINT_CLOUD_RANGE``, ``DATA_PROCESSOR`` (grid,
     pillar limits of ``training`` or test mode), ``NUM_POINT_FEATURES``, ``TEMPLATE_SCALE`` /
-    ``TEMPLATE_OFFSET`` (template crop box ``size * scale + offset``, 1 / 0), ``SEARCH_FRAME_Z``
-    (``absolute``, the default: the search frame keeps LiDAR heights and the range's z bounds are
-    heights; ``reference``: its origin is at the reference box's z, the previous box when tracking,
-    and the z bounds are relative to it, so the range moves with the object). No data on disk."""
+    ``TEMPLATE_OFFSET`` (template crop box ``size * scale + offset``, 1 / 0), ``SEARCH_FRAME_Z``:
+    ``absolute`` (the default) keeps LiDAR heights, the range's z bounds are heights;
+    ``previous_box`` puts the frame's origin at the reference box's z (the previous box when
+    tracking, the ground truth's z jittered by SEARCH_OFFSET's z in training pairs) and the z bounds
+    are relative to it: the range moves with the object, and a bias of the network's z adds up
+    frame after frame. No data on disk."""
 
     def __init__(self, data_config, training=False):
         info = data_info_from_config(data_config)
@@ -46,7 +48,7 @@ class PairProcessor:
         frame_z = data_config.get('SEARCH_FRAME_Z', 'absolute')
         if frame_z not in SEARCH_FRAME_Z:
             raise ValueError(f"DATA_CONFIG.SEARCH_FRAME_Z: {frame_z!r} is not one of {', '.join(SEARCH_FRAME_Z)}")
-        self.reference_z = frame_z == 'reference'
+        self.reference_z = frame_z == 'previous_box'
 
     def search_center(self, center_xyz):
         """The world offset of the search frame around ``center_xyz`` (:func:`search_center_of`)."""
