@@ -1,0 +1,13 @@
+# PillarTrack Van, small (cfgs/synthetic_models/small_model_base.yaml), on the KITTI replay
+# (tools/make_replay.py). TEST is the KITTI model's: the paper's protocol (MOTION_MODEL none).
+_BASE_CONFIG_: cfgs/kitti_models/pillartrack_van.yaml
+DATA_CONFIG:
+  _BASE_CONFIG_: cfgs/dataset_configs/kitti_replay_van.yaml
+MODEL:
+  _BASE_CONFIG_: cfgs/synthetic_models/small_model_base.yaml
+OPTIMIZATION:
+  _BASE_CONFIG_: cfgs/synthetic_models/small_optimization_base.yaml
+TEST:
+  FAST_PATH:   # the small network: cfgs/synthetic_models/small_test_base.yaml says why
+    ONE_OBJECT_ONE_THREAD: True
+    DENSE_ENGINE: mixed

@@ -1,0 +1,171 @@
+"""Car training levers on the KITTI replay validation split (sequences 17-18), paper protocol.
+
+    python tools/bench_levers.py [--rerun] [--write]
+
+Each lever is a training run of ``cfgs/kitti_replay_models/pillartrack_small_car.yaml`` (the
+commands in the section). Every checkpoint of a run is evaluated on the validation split (one
+``tools/test.py`` process, one torch thread; ``results.json`` is reused unless ``--rerun``): that
+is the run's learning curve (``docs/figures/levers_car_val.png``), and the run's best checkpoint
+by validation Success is the one it would ship. That checkpoint is paired by tracklet against the
+current recipe (the shipped file of the commit before the levers), with 95% bootstrap intervals;
+the levers are chosen here, never on the test split. Prints the
+``## KITTI replay: Car levers on the validation split (tools/bench_levers.py)`` section and writes
+it into docs/benchmarks.md with ``--write``.
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from pcdet_sot.tracking.bootstrap import bootstrap_interval, paired_difference  # noqa: E402
+from pcdet_sot.tracking.metrics import precision_auc, success_auc  # noqa: E402
+from pcdet_sot.utils.checkpoint import checkpoint_epoch, list_checkpoints  # noqa: E402
+from bench_report import add_write_flag, footer, publish  # noqa: E402
+from tool_utils import run_main  # noqa: E402
+
+SECTION = '## KITTI replay: Car levers on the validation split (tools/bench_levers.py)'
+CFG = 'cfgs/kitti_replay_models/pillartrack_small_car.yaml'
+RUNS = REPO / 'output' / 'kitti_replay_models' / 'pillartrack_small_car'
+FIGURE = REPO / 'docs' / 'figures' / 'levers_car_val.png'
+SPLIT = 'val'
+Z_WEIGHT = {w: ['MODEL.HEAD.LOSS_CONFIG.CODE_WEIGHTS', f'[1.0,1.0,{w},1.0,1.0]'] for w in (1.5, 9.0)}
+ABSOLUTE_Z = ['DATA_CONFIG.SEARCH_FRAME_Z', 'absolute', 'DATA_CONFIG.POINT_CLOUD_RANGE', '[-3.2,-3.2,-3.0,3.2,3.2,1.0]',
+              'DATA_CONFIG.SEARCH_OFFSET', '[1.6,1.6]', *Z_WEIGHT[1.5]]
+PREVIOUS_BOX_Z = ['DATA_CONFIG.SEARCH_FRAME_Z', 'previous_box', 'DATA_CONFIG.POINT_CLOUD_RANGE',
+                  '[-3.2,-3.2,-2.0,3.2,3.2,2.0]', 'DATA_CONFIG.SEARCH_OFFSET', '[1.6,1.6,0.4]']
+BASELINE_COMMIT = '719f24b'   # the last commit with the current recipe's shipped file
+BASELINE = (f'current recipe: the shipped file of {BASELINE_COMMIT} (absolute z, z loss weight 1.5, 5000 iterations)',
+            'checkpoints/kitti_replay/pillartrack_small_car.pth', ABSOLUTE_Z)
+SHORT = ['--epochs', '10', '--max_iters_per_epoch', '500', '--set', 'OPTIMIZATION.DECAY_STEP_LIST', '[7,9]']
+LONG = ['--epochs', '20', '--max_iters_per_epoch', '1000', '--set', 'OPTIMIZATION.DECAY_STEP_LIST', '[14,18]']
+# name -> (extra_tag, --set overrides of training and evaluation, training schedule flags, epochs evaluated
+# (None: every checkpoint))
+LEVERS = {
+    'search frame at the previous box z (+-0.4 m z jitter), z loss weight 1.5, 5000 iterations':
+        ('zref5k', PREVIOUS_BOX_Z + Z_WEIGHT[1.5], SHORT, (2, 4, 6, 8, 10)),
+    'the same, 20000 iterations, stopped after epoch 8 of 20 (z still ignored)':
+        ('zref20k', PREVIOUS_BOX_Z + Z_WEIGHT[1.5], LONG, (8,)),
+    'search frame at the previous box z, z loss weight 9, 5000 iterations':
+        ('zref5k_zw9', PREVIOUS_BOX_Z + Z_WEIGHT[9.0], SHORT, (2, 4, 6, 8, 10)),
+    'search frame at the previous box z, z loss weight 9, 20000 iterations (4x)':
+        ('zref20k_zw9', PREVIOUS_BOX_Z + Z_WEIGHT[9.0], LONG, None),
+}
+
+
+def evaluate(ckpt, sets, out_tag, rerun):
+    """Records of ``ckpt`` on the validation split (evaluated unless its results.json exists)."""
+    name = f'epoch_{checkpoint_epoch(ckpt)}' if checkpoint_epoch(ckpt) is not None else Path(ckpt).stem
+    path = RUNS / out_tag / 'eval' / name / SPLIT / 'levers' / 'results.json'
+    if rerun or not path.is_file():
+        args = ['--cfg_file', CFG, '--ckpt', str(ckpt), '--split', SPLIT, '--extra_tag', out_tag,
+                '--eval_tag', 'levers', '--batch_size', '8', '--set', *sets]
+        print('running: python tools/test.py ' + ' '.join(args), flush=True)
+        subprocess.run([sys.executable, str(REPO / 'tools' / 'test.py'), *args], check=True, cwd=REPO,
+                       env=dict(os.environ, OMP_NUM_THREADS='1'))
+    return json.loads(path.read_text())
+
+
+def baseline_file():
+    """The current recipe's shipped file, read from the git history into the run folder."""
+    path = RUNS / 'current_recipe' / f'pillartrack_small_car_{BASELINE_COMMIT}.pth'
+    if not path.is_file():
+        blob = subprocess.run(['git', 'show', f'{BASELINE_COMMIT}:{BASELINE[1]}'], cwd=REPO, check=True,
+                              capture_output=True).stdout
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(blob)
+    return path
+
+
+def curve(tag, sets, rerun, epochs=None):
+    """``{epoch: records}`` of the checkpoints of run ``tag`` (those of ``epochs``; None: every one)."""
+    ckpts = [c for c in list_checkpoints(RUNS / tag / 'ckpt') if epochs is None or checkpoint_epoch(c) in epochs]
+    if not ckpts:
+        raise FileNotFoundError(f'no checkpoint_epoch_N.pth in {RUNS / tag / "ckpt"}: train the lever first '
+                                f'(the command is in {SECTION!r})')
+    return {checkpoint_epoch(c): evaluate(c, sets, tag, rerun) for c in ckpts}
+
+
+def success(records):
+    return success_auc([r['iou'] for r in records])
+
+
+def plot(curves, baseline):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, per_epoch in curves.items():
+        epochs = sorted(per_epoch)
+        ax.plot(epochs, [success(per_epoch[e]) for e in epochs], marker='o', label=name.split(' (')[0][:60])
+    ax.axhline(success(baseline), color='k', linestyle='--', label='current recipe (shipped file)')
+    ax.set_xlabel('epoch')
+    ax.set_ylabel('validation Success (sequences 17-18, Car)')
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    FIGURE.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(FIGURE, dpi=110)
+    plt.close(fig)
+
+
+def _ci(value, interval, sign=''):
+    return f'{value:{sign}.1f} [{interval[0]:{sign}.1f}, {interval[1]:{sign}.1f}]'
+
+
+def section(curves, baseline, rerun_note):
+    base_ci = bootstrap_interval(baseline)
+    lines = [f'Car, paper protocol (search at the previous box, every tracklet), validation split ({SPLIT}: '
+             f'sequences 17-18, {base_ci["tracklets"]} tracklets, {len(baseline)} frames). Each run\'s '
+             f'checkpoints are evaluated on it; *best* is the run\'s best epoch by validation Success (the one '
+             f'it would ship), *last* its final epoch. Differences: paired by tracklet against the current '
+             f'recipe, 95% bootstrap intervals. Learning curves: `{FIGURE.relative_to(REPO)}`.', '',
+             '| run | epochs evaluated | best epoch | Success, best [95% CI] | Precision, best | '
+             'best - current recipe, Success [95% CI] | Success, last | last - current recipe [95% CI] |',
+             '|---|---:|---:|---:|---:|---:|---:|---:|',
+             f'| {BASELINE[0]} | 1 | | {_ci(success(baseline), base_ci["success"])} | '
+             f'{precision_auc([r["distance"] for r in baseline]):.1f} | | | |']
+    for name, per_epoch in curves.items():
+        best = max(per_epoch, key=lambda e: (success(per_epoch[e]), e))
+        last = max(per_epoch)
+        d_best, d_last = paired_difference(per_epoch[best], baseline), paired_difference(per_epoch[last], baseline)
+        ci = bootstrap_interval(per_epoch[best])
+        lines.append(f'| {name} | {len(per_epoch)} | {best} | {_ci(success(per_epoch[best]), ci["success"])} | '
+                     f'{precision_auc([r["distance"] for r in per_epoch[best]]):.1f} | '
+                     f'{_ci(d_best["success"], d_best["success_interval"], "+")} | {success(per_epoch[last]):.1f} | '
+                     f'{_ci(d_last["success"], d_last["success_interval"], "+")} |')
+    lines += ['', 'Validation Success per epoch:', '', '| run | ' + ' | '.join(
+        f'{e}' for e in range(1, 1 + max(max(c) for c in curves.values()))) + ' |',
+              '|---|' + '---:|' * max(max(c) for c in curves.values())]
+    for name, per_epoch in curves.items():
+        cells = [f'{success(per_epoch[e]):.1f}' if e in per_epoch else '' for e in
+                 range(1, 1 + max(max(c) for c in curves.values()))]
+        lines.append(f'| {name.split(" (")[0]} | ' + ' | '.join(cells) + ' |')
+    lines += ['', 'Training commands (one torch thread each):', '', '```bash']
+    for name, (tag, sets, schedule, _) in LEVERS.items():
+        flags = ' '.join(schedule)
+        lines.append(f'OMP_NUM_THREADS=1 python tools/train.py --cfg_file {CFG} --workers 0 --fix_random_seed '
+                     f'--extra_tag {tag} {flags} {" ".join(sets)}')
+    lines += ['```', '', footer(f'data/kitti_replay (tools/make_replay.py, seed 0), split {SPLIT}{rerun_note}')]
+    return '\n'.join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--rerun', action='store_true', help='evaluate again even where results.json exists')
+    parser.add_argument('--levers', nargs='+', default=list(LEVERS), choices=list(LEVERS), metavar='NAME')
+    add_write_flag(parser)
+    args = parser.parse_args(argv)
+    baseline = evaluate(baseline_file(), BASELINE[2], 'current_recipe', args.rerun)
+    curves = {name: curve(LEVERS[name][0], LEVERS[name][1], args.rerun, LEVERS[name][3]) for name in args.levers}
+    plot(curves, baseline)
+    publish(SECTION, section(curves, baseline, ''), args.write)
+
+
+if __name__ == '__main__':
+    run_main(main)
