@@ -47,11 +47,11 @@ LONG = ['--epochs', '20', '--max_iters_per_epoch', '1000', '--set', 'OPTIMIZATIO
 # (None: every checkpoint))
 LEVERS = {
     'search frame at the previous box z (+-0.4 m z jitter), z loss weight 1.5, 5000 iterations':
-        ('zref5k', PREVIOUS_BOX_Z + Z_WEIGHT[1.5], SHORT, (2, 4, 6, 8, 10)),
+        ('zref5k', PREVIOUS_BOX_Z + Z_WEIGHT[1.5], SHORT, (4, 10)),
     'the same, 20000 iterations, stopped after epoch 8 of 20 (z still ignored)':
         ('zref20k', PREVIOUS_BOX_Z + Z_WEIGHT[1.5], LONG, (8,)),
     'search frame at the previous box z, z loss weight 9, 5000 iterations':
-        ('zref5k_zw9', PREVIOUS_BOX_Z + Z_WEIGHT[9.0], SHORT, (2, 4, 6, 8, 10)),
+        ('zref5k_zw9', PREVIOUS_BOX_Z + Z_WEIGHT[9.0], SHORT, (4, 10)),
     'search frame at the previous box z, z loss weight 9, 20000 iterations (4x)':
         ('zref20k_zw9', PREVIOUS_BOX_Z + Z_WEIGHT[9.0], LONG, None),
 }

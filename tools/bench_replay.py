@@ -27,13 +27,13 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from pcdet_sot.config import cfg_from_yaml_file  # noqa: E402
+from pcdet_sot.config import cfg_from_yaml_file, set_experiment_names  # noqa: E402
 from pcdet_sot.datasets.kitti import KittiTrackingDataset  # noqa: E402
 from pcdet_sot.datasets.synthetic.replay import stale_replay_sequences  # noqa: E402
 from pcdet_sot.tracking.bootstrap import bootstrap_interval, paired_difference  # noqa: E402
 from pcdet_sot.tracking.metrics import precision_auc, success_auc  # noqa: E402
 from pcdet_sot.utils.box_utils import points_in_box  # noqa: E402
-from pcdet_sot.utils.checkpoint import load_checkpoint  # noqa: E402
+from pcdet_sot.utils.checkpoint import load_checkpoint, model_identity  # noqa: E402
 from bench_report import add_write_flag, footer, publish  # noqa: E402
 from tool_utils import KITTI_TRAINING, load_tool, run_main  # noqa: E402
 from pcdet_sot.tracking import diagnosis  # noqa: E402
@@ -48,6 +48,12 @@ PAPER = {'PillarTrack': {'Car': (74.2, 85.1), 'Pedestrian': (59.7, 84.7), 'Van':
 RENDERS = {'seed 0': ('data/kitti_replay', 0), 'seed 7': ('data/kitti_replay_seed7', 7)}
 TEST_SEQUENCES = (19, 20)
 BASELINES = ('previous', 'constant_velocity')
+# how each shipped file was trained (tools/train.py flags beside --cfg_file, one torch thread, --workers 0
+# --fix_random_seed), and how its epoch was chosen
+TRAINING = {'car': ('--epochs 20 --max_iters_per_epoch 1000 --extra_tag zref20k_zw9 --set OPTIMIZATION.DECAY_STEP_LIST '
+                    '"[14,18]"', 'the best epoch by validation Success (tools/bench_levers.py)'),
+            **{c: ('--epochs 10 --max_iters_per_epoch 500 --extra_tag r5k --set OPTIMIZATION.DECAY_STEP_LIST "[7,9]"',
+                   'the last epoch') for c in ('ped', 'van', 'cyc')}}
 FINGERPRINT_FRAMES = 12   # the first frames of sequence 19: every class has a tracklet from frame 0
 
 
@@ -60,18 +66,25 @@ def shipped_file(c):
 
 
 def run_plan(c, render):
-    """``[(row key, test.py args, results.json path)]`` of class ``c`` on ``render``."""
+    """``[(row key, test.py args, results.json path)]`` of class ``c`` on ``render``. A run's folder is
+    named after what decides its numbers (the file's digest; the config's data and search frame,
+    for the baselines), so a results.json is reused only for the same file and config."""
     data_path, _ = RENDERS[render]
-    tag = 'shipped_' + render.replace(' ', '')
     data = ['DATA_CONFIG.DATA_PATH', f'{data_path}/training']
-    run = REPO / 'output' / 'kitti_replay_models' / cfg_file(c).stem / tag / 'eval'
+    cfg = set_experiment_names(cfg_from_yaml_file(cfg_file(c)), cfg_file(c))
+    folder = REPO / 'output' / 'kitti_replay_models' / cfg_file(c).stem
+    render_tag = render.replace(' ', '')
+    tag = f"shipped_{render_tag}_{load_checkpoint(shipped_file(c))['digest'][:16]}"
     args = ['--cfg_file', str(cfg_file(c)), '--ckpt', str(shipped_file(c)), '--extra_tag', tag, '--eval_tag',
             'paper', '--batch_size', '8', '--set', 'TEST.MOTION_MODEL', 'none', *data]
-    plan = [(('PillarTrack', 'paper'), args, run / shipped_file(c).stem / 'test' / 'paper' / 'results.json')]
+    plan = [(('PillarTrack', 'paper'), args, folder / tag / 'eval' / shipped_file(c).stem / 'test' / 'paper' /
+             'results.json')]
+    tag = f"baselines_{render_tag}_{model_identity(cfg)['input_hash']}"
     for base in BASELINES:
         args = ['--cfg_file', str(cfg_file(c)), '--tracker', base, '--extra_tag', tag, '--eval_tag', 'paper',
                 '--set', *data]
-        plan.append(((f'{base} baseline', 'paper'), args, run / f'baseline_{base}' / 'test' / 'paper' / 'results.json'))
+        plan.append(((f'{base} baseline', 'paper'), args,
+                     folder / tag / 'eval' / f'baseline_{base}' / 'test' / 'paper' / 'results.json'))
     return plan
 
 
@@ -224,12 +237,17 @@ def main(argv=None):
                      f"paired lower 95% bound {lo:+.1f} (goal for Car: > +5): "
                      f"**{'ahead' if lo > 0 else 'not ahead'}** of the baseline.")
     lines += ['', '| shipped file | dtype | digest | fingerprint: Success on sequence 19, frames 0-'
-                  f'{FINGERPRINT_FRAMES - 1} (frames) |', '|---|---|---|---:|']
+                  f'{FINGERPRINT_FRAMES - 1} (frames) | exported from | chosen |', '|---|---|---|---:|---|---|']
     for c in args.classes:
         state = load_checkpoint(shipped_file(c))
         dtype = str(next(v for v in state['model_state'].values() if v.is_floating_point()).dtype).split('.')[-1]
         lines.append(f"| `{shipped_file(c).relative_to(REPO)}` | {dtype} | {state['digest'][:16]} | "
-                     f"{prints[c][0]:.2f} ({prints[c][1]}) |")
+                     f"{prints[c][0]:.2f} ({prints[c][1]}) | {state['exported_from']}, epoch {state['epoch']} | "
+                     f"{TRAINING[c][1]} |")
+    lines += ['', 'Training (one torch thread each):', '', '```bash']
+    lines += [f'OMP_NUM_THREADS=1 python tools/train.py --cfg_file {cfg_file(c).relative_to(REPO)} --workers 0 '
+              f'--fix_random_seed {TRAINING[c][0]}' for c in args.classes]
+    lines += ['```']
     lines += [''] + details
     if 'car' in args.classes:
         lines += diagnosis_lines('car', 'seed 0', results[('seed 0', 'car')])

@@ -335,7 +335,7 @@ def spell_checkpoints(iters=200):
     return [('shipped small Car', CAR_CFG, ROOT_DIR / CAR_CKPT),
             ('random weights (seed 0)', CAR_CFG, None),
             (f'after one short epoch ({iters} iterations from seed 0)', CAR_CFG, SHORT_TRAINING),
-            ('KITTI-replay Ped, float16 export', 'cfgs/kitti_replay_models/pillartrack_small_ped.yaml',
+            ('KITTI-replay Ped, the shipped file', 'cfgs/kitti_replay_models/pillartrack_small_ped.yaml',
              ROOT_DIR / 'checkpoints' / 'kitti_replay' / 'pillartrack_small_ped.pth')]
 
 
