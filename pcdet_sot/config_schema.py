@@ -28,15 +28,33 @@ valid key (or the expected type). A key that the selected module does not read b
 module of its family does (``BITS`` of PyramidPillarVFE left in a section whose NAME became
 PillarVFE) is kept and logged as ignored. A module that declares no ``CONFIG_KEYS`` (an outside
 plugin) has its section left unchecked, with a warning.
+
+The check imports neither torch nor the modules: the keys of the built-in modules and of the
+sections without a ``NAME`` are read from :mod:`pcdet_sot.builtin_config_keys`, a table written
+from the declarations by ``python -m pcdet_sot.config_schema`` (tests/test_config.py holds it
+equal to them). A family's registry itself (its ``__all__``, plugins included) is read instead
+once its package is imported (where ``register`` adds classes) or when entry-point plugins are
+installed.
 """
 import difflib
 import logging
+import pprint
+import sys
+from pathlib import Path
 
 from .config import ConfigError
 
 LOGGER = logging.getLogger(__name__)
-ANY = object()
 CODE_SET_KEYS = ('ROOT_DIR', 'LOCAL_RANK', 'TAG', 'EXP_GROUP_PATH')  # written by the code, not by files
+TABLE_FILE = Path(__file__).with_name('builtin_config_keys.py')
+
+
+class _Any:
+    def __repr__(self):
+        return 'ANY'
+
+
+ANY = _Any()
 
 
 class MapOf:
@@ -45,6 +63,9 @@ class MapOf:
     def __init__(self, value):
         self.value = value
 
+    def __repr__(self):
+        return f'MapOf({_as_source(self.value)!r})'
+
 
 class OneOf:
     """One of ``choices`` (the names a value selects from, checked when the config loads rather
@@ -52,6 +73,9 @@ class OneOf:
 
     def __init__(self, *choices):
         self.choices = tuple(choices)
+
+    def __repr__(self):
+        return f"OneOf({', '.join(map(repr, self.choices))})"
 
 
 class Module:
@@ -62,14 +86,36 @@ class Module:
     def __init__(self, family, name_key='NAME', extra=None, table=None):
         self.family, self.name_key, self.extra, self.table = family, name_key, extra, table
 
+    def __repr__(self):
+        name_key = '' if self.name_key == 'NAME' else f', name_key={self.name_key!r}'
+        extra = '' if self.extra is None else f', extra={self.extra!r}'
+        table = '' if self.table is None else f', table={_as_source(self.table)!r}'
+        return f'Module({self.family!r}{name_key}{extra}{table})'
+
     def choices(self):
         """``{NAME: keys or None}`` of every choice."""
         if self.table is not None:
             return dict(self.table)
+        if not _registry_in_use(self.family):
+            return dict(_builtin_table().FAMILIES[self.family])
         from .registry import list_modules, get_family
 
         list_modules()  # plugins included
         return {name: declared_config_keys(cls) for name, cls in get_family(self.family).items()}
+
+
+def _registry_in_use(family):
+    """Whether ``family``'s classes may differ from the built-in ones: its package is imported
+    (``register`` imports it) or entry-point plugins are installed."""
+    from .registry import FAMILY_PACKAGES, plugins_installed
+
+    return FAMILY_PACKAGES[family] in sys.modules or plugins_installed()
+
+
+def _builtin_table():
+    from . import builtin_config_keys
+
+    return builtin_config_keys
 
 
 def declared_config_keys(cls):
@@ -212,13 +258,53 @@ class _Check:
 
 def config_keys():
     """The keys of a full model config (DATA_CONFIG, MODEL, OPTIMIZATION, TEST)."""
+    table = _builtin_table()
+    data = Module('DATASET', name_key='DATASET', extra=lambda: table.DATASET_KEYS)
+    return {'DATA_CONFIG': data, 'MODEL': Module('TRACKER'), 'OPTIMIZATION': table.OPTIMIZATION_KEYS,
+            'TEST': table.TEST_KEYS, **{key: ANY for key in CODE_SET_KEYS}}
+
+
+class _Source:
+    def __init__(self, text):
+        self.text = text
+
+    def __repr__(self):
+        return self.text
+
+
+def _as_source(spec):
+    """``spec`` with its types and spec objects as objects whose repr is their Python source."""
+    if isinstance(spec, type) or spec is None:
+        return _Source(getattr(spec, '__name__', 'None'))
+    if isinstance(spec, (list, tuple)):
+        return type(spec)(map(_as_source, spec))
+    if isinstance(spec, dict):
+        return {key: _as_source(value) for key, value in spec.items()}
+    return _Source(repr(spec))
+
+
+def _source(spec, indent=0):
+    return pprint.pformat(_as_source(spec), width=110 - indent, sort_dicts=False).replace('\n', '\n' + ' ' * indent)
+
+
+def render_builtin_table():
+    """The text of :data:`TABLE_FILE`, from the declarations (imports the modules, so torch)."""
     from .datasets.sot_dataset import SOTDatasetTemplate
+    from .registry import FAMILY_PACKAGES, get_family
     from .tracking.builder import TEST_KEYS
     from .train_utils.optimization import OPTIMIZATION_KEYS
 
-    data = Module('DATASET', name_key='DATASET', extra=lambda: SOTDatasetTemplate.CONFIG_KEYS)
-    return {'DATA_CONFIG': data, 'MODEL': Module('TRACKER'), 'OPTIMIZATION': OPTIMIZATION_KEYS, 'TEST': TEST_KEYS,
-            **{key: ANY for key in CODE_SET_KEYS}}
+    families = {family: {name: declared_config_keys(cls) for name, cls in get_family(family).items()}
+                for family in FAMILY_PACKAGES}
+    parts = [f'{name} = {_source(value, len(name) + 3)}\n' for name, value in (
+        ('FAMILIES', families), ('DATASET_KEYS', SOTDatasetTemplate.CONFIG_KEYS), ('TEST_KEYS', TEST_KEYS),
+        ('OPTIMIZATION_KEYS', OPTIMIZATION_KEYS))]
+    return ('"""The config keys of the built-in modules and sections, read by pcdet_sot.config_schema so that a\n'
+            'config loads without importing torch. Written by `python -m pcdet_sot.config_schema` from the\n'
+            'CONFIG_KEYS of the registered classes (FAMILIES), SOTDatasetTemplate.CONFIG_KEYS (DATASET_KEYS),\n'
+            'tracking/builder.py (TEST_KEYS) and train_utils/optimization.py (OPTIMIZATION_KEYS): edit those,\n'
+            'then run it again (tests/test_config.py fails while this file differs)."""\n'
+            'from .config_schema import ANY, MapOf, Module, OneOf  # noqa: F401\n\n' + '\n'.join(parts))
 
 
 def check_config(config, origins=None, default_origin='the config'):
@@ -238,3 +324,10 @@ def check_config(config, origins=None, default_origin='the config'):
     if check.errors:
         raise ConfigError('config keys that no module reads, or of the wrong type:\n  ' + '\n  '.join(check.errors))
     return config
+
+
+if __name__ == '__main__':
+    from pcdet_sot.config_schema import TABLE_FILE as _FILE, render_builtin_table as _render  # not __main__'s copy
+
+    _FILE.write_text(_render())
+    print(f'wrote {_FILE}')

@@ -6,6 +6,7 @@ where those dicts live, lets outside code add to them (``register``), discovers 
 through the ``pcdet_sot.plugins`` entry-point group, and resolves a ``NAME`` with an error
 that lists the valid names.
 """
+import functools
 import importlib
 from importlib import metadata
 
@@ -90,6 +91,14 @@ def load_plugins(force=False):
             target()
         loaded.append(ep.name)
     return loaded
+
+
+@functools.lru_cache(maxsize=None)
+def plugins_installed():
+    """Whether any distribution declares an entry point of the ``pcdet_sot.plugins`` group
+    (read from the installed metadata, nothing imported; once per process, as :func:`load_plugins`
+    reads them: a plugin loaded later has imported its family's package anyway)."""
+    return bool(metadata.entry_points(group=ENTRY_POINT_GROUP))
 
 
 def get_module(family, name):

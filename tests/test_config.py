@@ -88,3 +88,53 @@ def test_experiment_names_follow_openpcdet(tmp_path, monkeypatch):
 
 def test_global_cfg_has_root_dir():
     assert (C.cfg.ROOT_DIR / 'pcdet_sot' / 'config.py').is_file()
+
+
+LOAD_WITHOUT_TORCH = """
+import json, sys
+from pcdet_sot.config import ConfigError, cfg_from_list, cfg_from_yaml_file, set_experiment_names
+f = 'cfgs/kitti_models/pillartrack_car.yaml'
+cfg = set_experiment_names(cfg_from_yaml_file(f), f)
+cfg_from_list(['TEST.MOTION_MODEL', 'constant_velocity', 'MODEL.HEAD.NUM_PROPOSALS', '32'], cfg)
+refused = []
+for key, value in (('MODEL.VFE.NAME', 'NoSuchVFE'), ('MODEL.HEAD', '{"NAME": "SetPredictionHead", "HIDEN_DIM": 8}')):
+    try:
+        cfg_from_list([key, value], cfg_from_yaml_file(f))
+    except ConfigError as err:
+        refused.append(str(err))
+print(json.dumps({'modules': sorted(sys.modules), 'refused': refused}))
+"""
+
+
+def test_configs_load_without_torch():
+    """Input: a fresh interpreter loads the paper's Car config, names it and applies --set
+    overrides, then two bad overrides (an unknown VFE NAME, an unknown HEAD key). Expected:
+    neither torch nor pcdet_sot.tracking / pcdet_sot.inference / the modules are imported (the
+    check reads pcdet_sot/builtin_config_keys.py), and both bad overrides are still refused with
+    the valid names (it imported torch through tracking/builder.py's TEST_KEYS and the registries)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, 'OMP_NUM_THREADS': '1'}
+    out = subprocess.run([sys.executable, '-c', LOAD_WITHOUT_TORCH], cwd=C.ROOT_DIR, env=env, check=True,
+                         capture_output=True, text=True).stdout
+    result = json.loads(out.splitlines()[-1])
+    pulled = [m for m in result['modules'] if m.split('.')[0] == 'torch'
+              or m.startswith(('pcdet_sot.tracking', 'pcdet_sot.inference', 'pcdet_sot.models', 'pcdet_sot.datasets'))]
+    assert pulled == []
+    vfe, head = result['refused']
+    assert "MODEL.VFE.NAME: unknown VFE 'NoSuchVFE'; registered VFE names: PillarVFE, PyramidPillarVFE" in vfe
+    assert 'MODEL.HEAD.HIDEN_DIM: unknown key of HEAD SetPredictionHead' in head and 'did you mean HIDDEN_DIM' in head
+
+
+def test_builtin_key_table_matches_the_declarations():
+    """Input: the CONFIG_KEYS of every registered class, SOTDatasetTemplate's, TEST_KEYS and
+    OPTIMIZATION_KEYS. Expected: pcdet_sot/builtin_config_keys.py is what
+    ``python -m pcdet_sot.config_schema`` writes from them (a key added to a class and not to the
+    table would be refused when a config loads)."""
+    from pcdet_sot import config_schema
+
+    assert config_schema.TABLE_FILE.read_text() == config_schema.render_builtin_table(), \
+        'pcdet_sot/builtin_config_keys.py is out of date: run python -m pcdet_sot.config_schema'
