@@ -60,3 +60,12 @@ def small_car_network():
     torch.manual_seed(0)
     model = randomize_untrained_layers(build_model(cfg, None, torch.device('cpu')), seed=2)
     return model, build_processor(cfg.DATA_CONFIG)
+
+
+@pytest.fixture
+def native_bf16(monkeypatch):
+    """This CPU counted as having AVX512-BF16 (pcdet_sot.utils.cpu_features), so that BF16 builds:
+    for tests of what bf16 computes, not of its speed, also on CPUs that would emulate it."""
+    import torch
+
+    monkeypatch.setattr(torch.cpu, '_is_avx512_bf16_supported', lambda: True)

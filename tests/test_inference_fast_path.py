@@ -147,7 +147,7 @@ def test_fast_path_matches_the_model_on_a_real_frame(real_frame, network):
     assert box_differences(boxes, reference_outputs(model, samples)[0])['centre'] > 1e-4
 
 
-def test_bf16_autocasts_the_chosen_modules(real_frame, network):
+def test_bf16_autocasts_the_chosen_modules(real_frame, network, native_bf16):
     cfg, model, processor = network
     dtypes = {}
     head_out = {}
@@ -171,7 +171,7 @@ def test_bf16_autocasts_the_chosen_modules(real_frame, network):
     np.testing.assert_array_equal(boxes[0, 3:6], np.asarray(real_frame[1][3:6], np.float32))
 
 
-def test_bf16_modules_hand_float32_to_the_next_module(real_frame, network):
+def test_bf16_modules_hand_float32_to_the_next_module(real_frame, network, native_bf16):
     """BF16 on the neck only: the head (fp32, or int8) gets float32 features."""
     cfg, model, processor = network
     sample = _samples(processor, *real_frame, count=2)
@@ -222,7 +222,7 @@ def test_int8_quantizes_a_copy_once(real_frame, network):
         track_batch(trackers, [points, points])
 
 
-def test_int8_errors(network):
+def test_int8_errors(network, native_bf16):
     cfg, model, processor = network
     with pytest.raises(ValueError, match='INT8: dynamic int8 quantization runs on the CPU only'):
         TorchRunner(model, FastPathOptions(int8=True), device='cuda')

@@ -180,7 +180,7 @@ def test_torchscript_graphs_agree_with_the_eager_modules_and_are_traced_once_per
     assert runner.graphs.traces == 6 and len(runner.graphs.graphs) == 3
 
 
-def test_torchscript_is_off_under_bf16_and_int8(small_car_network):
+def test_torchscript_is_off_under_bf16_and_int8(small_car_network, native_bf16):
     model, _ = small_car_network
     assert TorchRunner(model, FastPathOptions(bf16=True)).graphs is None
     assert TorchRunner(model, FastPathOptions(int8=True)).graphs is None

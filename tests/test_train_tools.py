@@ -140,3 +140,36 @@ def test_readme_tracker_example_runs(run, tmp_path, capsys):
     exec(compile(code, 'README.md', 'exec'), {})
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) >= 1 and all(len(line.split()) >= 3 for line in lines)
+
+
+def test_use_amp_trains_in_fp32_where_the_cpu_would_emulate_bf16(tmp_path, monkeypatch):
+    """tools/train.py --use_amp on a CPU without AVX512-BF16 / AMX: a warning, and the epoch loop
+    gets use_amp False (pcdet_sot.utils.cpu_features.training_autocast); with AMX it gets True."""
+    import torch
+    from pcdet_sot.utils import cpu_features
+
+    _, cfg_file = make_tiny_dataset(tmp_path)
+    monkeypatch.setattr(cpu_features, 'is_x86', lambda: True)
+    monkeypatch.setattr(torch.cuda, 'is_available', lambda: False)
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def train_model(*args, use_amp, **kwargs):
+        seen.append(use_amp)
+        raise Stop
+
+    monkeypatch.setattr(train_tool, 'train_model', train_model)
+    for amx in (False, True):
+        monkeypatch.setattr(torch.cpu, '_is_avx512_bf16_supported', lambda: False)
+        monkeypatch.setattr(torch.cpu, '_is_amx_tile_supported', lambda amx=amx: amx)
+        with pytest.raises(Stop):
+            train_tool.main(['--cfg_file', str(cfg_file), '--output_root', str(tmp_path / 'out'), '--workers', '0',
+                             '--extra_tag', f'amx_{amx}', '--use_amp'])
+    assert seen == [False, True]
+    logs = {p.parent.name: p.read_text() for p in (tmp_path / 'out').rglob('train_*.log')}   # the run's log
+    assert sorted(logs) == ['amx_False', 'amx_True'], logs.keys()
+    assert 'WARNING  --use_amp / OPTIMIZATION.USE_AMP: bf16 on this CPU' in logs['amx_False']
+    assert 'no AVX512-BF16, no AMX) is emulated' in logs['amx_False']
+    assert 'training runs in fp32' not in logs['amx_True']

@@ -109,7 +109,7 @@ def build_entries(configs, variants, threads, points_box_of, timer, device, onnx
                     with torch.no_grad():
                         wrapper(*(torch.as_tensor(feeds[k]) for k in INPUT_NAMES))
             else:
-                runner = TorchRunner(model, config_options(cfg, **overrides), device=device)
+                runner = TorchRunner(model, config_options(cfg, **overrides), device=device, allow_emulated=True)
                 flop_fn = None
             runner.timer = timer
             tracker = OnlineTracker(model, processor, mode, runner=runner)
@@ -136,7 +136,7 @@ def parity_table(configs, variants, points_box_of, count):
                 export_onnx(twin, cfg.DATA_CONFIG, buffer)
                 runner = OnnxRunner(buffer.getvalue())
             else:
-                runner = TorchRunner(twin, config_options(cfg, **overrides))
+                runner = TorchRunner(twin, config_options(cfg, **overrides), allow_emulated=True)
             d = runner_parity(twin, runner, samples)
             lines.append(f"| {short(cfg_file)} | {name} | {d['centre']:.1e} | {d['heading']:.1e} | {d['score']:.1e} | "
                          f"{100 * d['foreground_agree']:.0f}% |")

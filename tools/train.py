@@ -27,6 +27,7 @@ from pcdet_sot.train_utils.run_lock import RunLock
 from pcdet_sot.train_utils.train_loop import build_grad_scaler, create_tb_writer
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils import common_utils
+from pcdet_sot.utils.cpu_features import training_autocast
 from pcdet_sot.utils.rng_state import resume_rng_state
 from pcdet_sot.utils.threads import default_workers
 from tool_utils import build_dataloader_or_hint, run_main
@@ -51,7 +52,9 @@ def parse_config(argv=None):
     parser.add_argument('--seed', type=int, default=666)
     parser.add_argument('--ckpt_save_interval', type=int, default=1, help='epochs between checkpoints')
     parser.add_argument('--max_ckpt_save_num', type=int, default=30, help='keep at most this many checkpoints')
-    parser.add_argument('--use_amp', action='store_true', help='autocast: bf16 on CPU, fp16 on CUDA')
+    parser.add_argument('--use_amp', action='store_true',
+                        help='autocast: bf16 on CPU (fp32 with a warning where the CPU has no AVX512-BF16 / AMX and '
+                             'would emulate bf16), fp16 on CUDA')
     parser.add_argument('--sync_bn', action='store_true', help='SyncBatchNorm under --launcher pytorch')
     parser.add_argument('--max_iters_per_epoch', type=int, default=None, help='cut epochs short (smoke runs)')
     parser.add_argument('--output_root', type=str, default=None, help='default: <repo>/output')
@@ -134,7 +137,7 @@ def train(args, cfg, output_dir, logger, dist_train, local_rank, batch_size, epo
     iters_per_epoch = len(train_loader) if args.max_iters_per_epoch is None else \
         min(len(train_loader), args.max_iters_per_epoch)
     lr_scheduler = build_scheduler(optimizer, optim_cfg, iters_per_epoch, epochs)
-    use_amp = args.use_amp or bool(optim_cfg.get('USE_AMP', False))
+    use_amp = training_autocast(device, args.use_amp or bool(optim_cfg.get('USE_AMP', False)), logger)
     scaler = build_grad_scaler(device, use_amp)
 
     resume = args.ckpt or ckpt_utils.find_latest_checkpoint(ckpt_dir)

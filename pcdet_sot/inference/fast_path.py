@@ -18,12 +18,16 @@ CACHE_TEMPLATE        True    keep a tracker's template features while its templ
                               :meth:`pcdet_sot.tracking.online_tracker.OnlineTracker.template_key`)
                               (exact)
 BF16                  False   ``torch.autocast`` to bfloat16 of the modules in BF16_MODULES
-                              (approximate)
+                              (approximate); on a CPU without AVX512-BF16 or AMX refused
+                              (:mod:`pcdet_sot.utils.cpu_features`: emulated there, about 10x
+                              slower than fp32)
 BF16_MODULES          neck,   which modules BF16 applies to (the backbone's convolutions are left
                       head    out by default)
 INT8                  False   int8 dynamic quantization of the ``nn.Linear`` layers of the
                               modules in INT8_MODULES, on a copy of the model made once per
-                              runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate)
+                              runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate);
+                              on an x86 CPU without AVX2 refused (no int8 dot products for fbgemm;
+                              VNNI not required, :mod:`pcdet_sot.utils.cpu_features`)
 INT8_MODULES          all 3   which modules INT8 applies to; default ``backbone_2d, neck, head``
                               With INT8 and BF16 both on,
                               no module may be in both lists

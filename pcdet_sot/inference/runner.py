@@ -15,6 +15,7 @@ import torch
 
 from ..datasets.processor.pair import PairProcessor, load_data_to_device
 from ..models.vfe.pillar_vfe import PillarVFE
+from ..utils.cpu_features import refuse_emulated
 from ..utils.heap import keep_freed_memory
 from .batch_threads import BatchThreads
 from .fast_path import FastPathOptions
@@ -129,14 +130,21 @@ class TorchRunner:
 
     :attr:`model` is the network run: ``model`` itself, or with INT8 its int8 copy (made here,
     once; ``model`` keeps its float layers); :attr:`given_model` is always ``model``.
+
+    BF16 / INT8 on a CPU that would emulate them raise
+    :class:`pcdet_sot.utils.cpu_features.EmulatedOnThisCpu` (why, and what it would cost);
+    ``allow_emulated=True`` (not a config key: for benchmarks that measure that cost) runs them anyway.
     """
 
-    def __init__(self, model, options=None, device=None):
+    def __init__(self, model, options=None, device=None, allow_emulated=False):
         self.given_model = model.eval()
         self.options = options if options is not None else FastPathOptions()
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
         self.stepwise = hasattr(model, 'module_topology') and hasattr(model, 'branch_modules')
         self._check_modules()
+        if not allow_emulated:
+            refuse_emulated(self.device, (('TEST.FAST_PATH.BF16', 'bf16', self.options.bf16),
+                                          ('TEST.FAST_PATH.INT8', 'int8', self.options.int8)))
         self.model = self._int8_copy(model) if self.options.int8 else model
         self.use_sparse_vfe = self.options.sparse_vfe and self.stepwise and sparse_vfe_applies(model.vfe)
         self.uses_point_kernel = self.use_sparse_vfe and self.device.type == 'cpu' and kernel_applies(model.vfe)
