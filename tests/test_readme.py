@@ -63,20 +63,23 @@ def test_the_zoo_copies_the_sections_numbers_and_says_when_one_is_absent():
     # a section that is not there (being rerun): every cell it feeds says so, with the reason
     block = zoo.zoo_block(doc.replace(zoo.REPLAY_TABLE, '## KITTI replay, renamed while it is rerun'))
     replay = [ln for ln in block.splitlines() if 'checkpoints/kitti_replay/' in ln and ln.startswith('| `')]
-    assert len(replay) == 2 and all(ln.count(zoo.NOT_MEASURED) >= 2 for ln in replay)   # Success and baseline
+    assert len(replay) == len(list((ROOT_DIR / 'checkpoints' / 'kitti_replay').glob('*.pth')))
+    assert all(ln.count(zoo.NOT_MEASURED) >= 2 for ln in replay)   # Success and baseline
     assert f"docs/benchmarks.md has no section {zoo.REPLAY_TABLE!r}" in block
     assert '61.3 [56.6, 65.5]' not in block
     # a row that is not there
     no_row = doc.replace('| Pedestrian | constant velocity (baseline', '| Pedestrian | another baseline (')
     cells = {r['file']: r for r in zoo.zoo_rows(no_row)}['checkpoints/synthetic/pillartrack_small_ped.pth']
     assert cells['baseline'].text == zoo.NOT_MEASURED and 'no row with class /Pedestrian/' in cells['baseline'].why
-    # the replay section as tools/bench_replay.py writes it per render: the first part of the class, its bold row
-    per_render = doc.replace('### Car\n', '### Car, render seed 0\n').replace('| **PillarTrack** |',
-                                                                           '| **PillarTrack** (the shipped file) |')
-    assert per_render != doc
-    block = zoo.zoo_block(per_render)
-    assert zoo.zoo_block(doc).split('\n1. ')[0] == block.split('\n1. ')[0]   # the same numbers
-    assert "/ `### Car, render seed 0`:" in block
+    # the replay section as tools/bench_replay.py writes it per render: the first render's part of the
+    # class, its bold row (the shipped file)
+    heading, body = zoo.find_section(doc, zoo.REPLAY_TABLE)
+    row = next(ln for ln in body.split('### Car, render seed 0\n')[1].splitlines()
+               if ln.startswith('| **PillarTrack** (the shipped file) |'))
+    cells = [c.strip() for c in row.strip('|').split('|')]
+    car = {r['file']: r for r in zoo.zoo_rows(doc)}['checkpoints/kitti_replay/pillartrack_small_car.pth']
+    assert car['accuracy'].text == f'{cells[3]} / {cells[4]}'
+    assert "/ `### Car, render seed 0`:" in zoo.zoo_block(doc)
     # a table whose columns changed is an error, not a guess
     renamed = doc.replace('| frames | Success | 95% interval |', '| frames | AUC | 95% interval |', 1)
     with pytest.raises(zoo.ZooError, match="no column 'Success'.*update tools/model_zoo.py"):

@@ -15,6 +15,7 @@ it into docs/benchmarks.md with ``--write``.
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -52,18 +53,21 @@ LEVERS = {
         ('zref20k', PREVIOUS_BOX_Z + Z_WEIGHT[1.5], LONG, (8,)),
     'search frame at the previous box z, z loss weight 9, 5000 iterations':
         ('zref5k_zw9', PREVIOUS_BOX_Z + Z_WEIGHT[9.0], SHORT, (4, 10)),
-    'search frame at the previous box z, z loss weight 9, 20000 iterations (4x)':
+    'search frame at the previous box z, z loss weight 9, the 20000-iteration (4x) schedule, stopped after epoch 16 of 20':
         ('zref20k_zw9', PREVIOUS_BOX_Z + Z_WEIGHT[9.0], LONG, None),
 }
 
 
-def evaluate(ckpt, sets, out_tag, rerun):
-    """Records of ``ckpt`` on the validation split (evaluated unless its results.json exists)."""
+def evaluate(ckpt, sets, out_tag, rerun, oracle=()):
+    """Records of ``ckpt`` on the validation split (evaluated unless its results.json exists), with
+    the ``oracle`` runs of tools/test.py (the ground truth given to the tracker) when named."""
     name = f'epoch_{checkpoint_epoch(ckpt)}' if checkpoint_epoch(ckpt) is not None else Path(ckpt).stem
+    name += f"_oracle_{'+'.join(oracle)}" if oracle else ''
     path = RUNS / out_tag / 'eval' / name / SPLIT / 'levers' / 'results.json'
     if rerun or not path.is_file():
         args = ['--cfg_file', CFG, '--ckpt', str(ckpt), '--split', SPLIT, '--extra_tag', out_tag,
-                '--eval_tag', 'levers', '--batch_size', '8', '--set', *sets]
+                '--eval_tag', 'levers', '--batch_size', '8', *(['--oracle', *oracle] if oracle else []),
+                '--set', *sets]
         print('running: python tools/test.py ' + ' '.join(args), flush=True)
         subprocess.run([sys.executable, str(REPO / 'tools' / 'test.py'), *args], check=True, cwd=REPO,
                        env=dict(os.environ, OMP_NUM_THREADS='1'))
@@ -79,6 +83,24 @@ def baseline_file():
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(blob)
     return path
+
+
+ORACLES = {'(a) search at the ground truth': ('search_at_gt',),
+           '(b) template cut from the previous ground truth': ('template_from_gt',),
+           '(a) and (b)': ('search_at_gt', 'template_from_gt')}
+
+
+def oracle_lines(entries, rerun):
+    """Each ``(label, ckpt, sets, out_tag)`` plain and under each oracle: how much of its error is
+    the network's own (left with both oracles) and how much is drift (gone with them)."""
+    lines = ['', 'Oracle runs (tools/test.py --oracle, validation split): the tracker is given the ground truth '
+                 'before each step, so what is left is the network\'s own error:', '',
+             '| checkpoint | plain | ' + ' | '.join(ORACLES) + ' |', '|---|---:|' + '---:|' * len(ORACLES)]
+    for label, ckpt, sets, tag in entries:
+        cells = [success(evaluate(ckpt, sets, tag, rerun))]
+        cells += [success(evaluate(ckpt, sets, tag, rerun, oracle)) for oracle in ORACLES.values()]
+        lines.append(f'| {label} | ' + ' | '.join(f'{v:.1f}' for v in cells) + ' |')
+    return lines
 
 
 def curve(tag, sets, rerun, epochs=None):
@@ -102,9 +124,11 @@ def plot(curves, baseline):
     fig, ax = plt.subplots(figsize=(7, 4))
     for name, per_epoch in curves.items():
         epochs = sorted(per_epoch)
-        ax.plot(epochs, [success(per_epoch[e]) for e in epochs], marker='o', label=name.split(' (')[0][:60])
+        schedule = LEVERS[name][2]
+        per = int(schedule[schedule.index('--max_iters_per_epoch') + 1])   # iterations of 8 pairs per epoch
+        ax.plot([e * per for e in epochs], [success(per_epoch[e]) for e in epochs], marker='o', label=name[:70])
     ax.axhline(success(baseline), color='k', linestyle='--', label='current recipe (shipped file)')
-    ax.set_xlabel('epoch')
+    ax.set_xlabel('training iterations (8 pairs each)')
     ax.set_ylabel('validation Success (sequences 17-18, Car)')
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
@@ -118,7 +142,7 @@ def _ci(value, interval, sign=''):
     return f'{value:{sign}.1f} [{interval[0]:{sign}.1f}, {interval[1]:{sign}.1f}]'
 
 
-def section(curves, baseline, rerun_note):
+def section(curves, baseline, oracles):
     base_ci = bootstrap_interval(baseline)
     lines = [f'Car, paper protocol (search at the previous box, every tracklet), validation split ({SPLIT}: '
              f'sequences 17-18, {base_ci["tracklets"]} tracklets, {len(baseline)} frames). Each run\'s '
@@ -146,12 +170,13 @@ def section(curves, baseline, rerun_note):
         cells = [f'{success(per_epoch[e]):.1f}' if e in per_epoch else '' for e in
                  range(1, 1 + max(max(c) for c in curves.values()))]
         lines.append(f'| {name.split(" (")[0]} | ' + ' | '.join(cells) + ' |')
+    lines += oracles
     lines += ['', 'Training commands (one torch thread each):', '', '```bash']
     for name, (tag, sets, schedule, _) in LEVERS.items():
-        flags = ' '.join(schedule)
+        flags = ' '.join(shlex.quote(t) for t in schedule + sets)
         lines.append(f'OMP_NUM_THREADS=1 python tools/train.py --cfg_file {CFG} --workers 0 --fix_random_seed '
-                     f'--extra_tag {tag} {flags} {" ".join(sets)}')
-    lines += ['```', '', footer(f'data/kitti_replay (tools/make_replay.py, seed 0), split {SPLIT}{rerun_note}')]
+                     f'--extra_tag {tag} {flags}')
+    lines += ['```', '', footer(f'data/kitti_replay (tools/make_replay.py, seed 0), split {SPLIT}')]
     return '\n'.join(lines)
 
 
@@ -164,7 +189,13 @@ def main(argv=None):
     baseline = evaluate(baseline_file(), BASELINE[2], 'current_recipe', args.rerun)
     curves = {name: curve(LEVERS[name][0], LEVERS[name][1], args.rerun, LEVERS[name][3]) for name in args.levers}
     plot(curves, baseline)
-    publish(SECTION, section(curves, baseline, ''), args.write)
+    name = max(curves, key=lambda n: max(success(r) for r in curves[n].values()))   # the run that ships
+    best = max(curves[name], key=lambda e: (success(curves[name][e]), e))
+    tag, sets = LEVERS[name][0], LEVERS[name][1]
+    oracles = oracle_lines([(BASELINE[0].split(':')[0], baseline_file(), BASELINE[2], 'current_recipe'),
+                            (f'the best run ({tag}), epoch {best}', RUNS / tag / 'ckpt' / f'checkpoint_epoch_{best}.pth',
+                             sets, tag)], args.rerun)
+    publish(SECTION, section(curves, baseline, oracles), args.write)
 
 
 if __name__ == '__main__':

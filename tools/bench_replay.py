@@ -7,10 +7,9 @@ run, one torch thread; ``results.json`` is reused unless ``--rerun``), on the re
 (sequences 19-20) of two renders: ``data/kitti_replay`` (seed 0, the training data's render) and
 ``data/kitti_replay_seed7`` (sequences 19-20 rendered with seed 7: other scenery, paint and
 sensor noise). Rows per class: the paper's protocol (``TEST.MOTION_MODEL none``: search at the
-previous box, every test tracklet) first; extra rows: the first-box-point filter. The files are
-float32 (``tools/export_weights.py --dtype float32``): the training checkpoint's weights, unrounded,
-so no rounding of the file separates its numbers from the run's. Differences are paired by
-tracklet. Each shipped
+previous box, every test tracklet) first; extra rows: the first-box-point filter. Each file's
+dtype is in its row: float32 files (``tools/export_weights.py --dtype float32``) are their training
+checkpoint's weights unrounded. Differences are paired by tracklet. Each shipped
 file's fingerprint (its digest, and its Success on the first frames of sequence 19, rendered
 apart: :func:`fingerprint`) holds it to its row (tests/test_shipped_replay.py). Prints the
 ``## KITTI replay: the paper's table (tools/bench_replay.py)`` section, and writes it into
@@ -51,9 +50,13 @@ BASELINES = ('previous', 'constant_velocity')
 # how each shipped file was trained (tools/train.py flags beside --cfg_file, one torch thread, --workers 0
 # --fix_random_seed), and how its epoch was chosen
 TRAINING = {'car': ('--epochs 20 --max_iters_per_epoch 1000 --extra_tag zref20k_zw9 --set OPTIMIZATION.DECAY_STEP_LIST '
-                    '"[14,18]"', 'the best epoch by validation Success (tools/bench_levers.py)'),
+                    '"[14,18]"', 'the best epoch by validation Success (tools/bench_levers.py); the run stopped '
+                    'after epoch 16 of 20'),
             **{c: ('--epochs 10 --max_iters_per_epoch 500 --extra_tag r5k --set OPTIMIZATION.DECAY_STEP_LIST "[7,9]"',
-                   'the last epoch') for c in ('ped', 'van', 'cyc')}}
+                   'the last epoch') for c in ('van', 'cyc')},
+            'ped': ('--epochs 10 --max_iters_per_epoch 500 --extra_tag r5k --set OPTIMIZATION.DECAY_STEP_LIST "[7,9]"',
+                    'the last epoch; the float16 file of 2026-12-15, kept (its float32 checkpoint is not kept, so '
+                    'float16 could not be held to it)')}
 FINGERPRINT_FRAMES = 12   # the first frames of sequence 19: every class has a tracklet from frame 0
 
 
@@ -233,9 +236,10 @@ def main(argv=None):
     lines = paper_table(results) + ['']
     for category, render, d in goals:
         lo = d['success_interval'][0]
+        verdict = (('goal met' if lo > 5 else 'goal NOT met') + ' (Car: a lower bound above +5)' if category == 'Car'
+                   else ('ahead' if lo > 0 else 'not ahead') + ' of the baseline')
         lines.append(f"- {category}, render {render}: PillarTrack - constant velocity {d['success']:+.1f} Success, "
-                     f"paired lower 95% bound {lo:+.1f} (goal for Car: > +5): "
-                     f"**{'ahead' if lo > 0 else 'not ahead'}** of the baseline.")
+                     f"paired lower 95% bound {lo:+.1f}: **{verdict}**.")
     lines += ['', '| shipped file | dtype | digest | fingerprint: Success on sequence 19, frames 0-'
                   f'{FINGERPRINT_FRAMES - 1} (frames) | exported from | chosen |', '|---|---|---|---:|---|---|']
     for c in args.classes:
