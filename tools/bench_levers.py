@@ -13,8 +13,6 @@ the levers are chosen here, never on the test split. Prints the
 it into docs/benchmarks.md with ``--write``.
 """
 import argparse
-import json
-import os
 import shlex
 import subprocess
 import sys
@@ -26,7 +24,7 @@ sys.path.insert(0, str(REPO))
 from pcdet_sot.tracking.bootstrap import bootstrap_interval, paired_difference  # noqa: E402
 from pcdet_sot.tracking.metrics import precision_auc, success_auc  # noqa: E402
 from pcdet_sot.utils.checkpoint import checkpoint_epoch, list_checkpoints  # noqa: E402
-from bench_report import add_write_flag, footer, publish  # noqa: E402
+from bench_report import add_write_flag, footer, interval_text, publish, test_py_records  # noqa: E402
 from tool_utils import run_main  # noqa: E402
 
 SECTION = '## KITTI replay: Car levers on the validation split (tools/bench_levers.py)'
@@ -64,14 +62,9 @@ def evaluate(ckpt, sets, out_tag, rerun, oracle=()):
     name = f'epoch_{checkpoint_epoch(ckpt)}' if checkpoint_epoch(ckpt) is not None else Path(ckpt).stem
     name += f"_oracle_{'+'.join(oracle)}" if oracle else ''
     path = RUNS / out_tag / 'eval' / name / SPLIT / 'levers' / 'results.json'
-    if rerun or not path.is_file():
-        args = ['--cfg_file', CFG, '--ckpt', str(ckpt), '--split', SPLIT, '--extra_tag', out_tag,
-                '--eval_tag', 'levers', '--batch_size', '8', *(['--oracle', *oracle] if oracle else []),
-                '--set', *sets]
-        print('running: python tools/test.py ' + ' '.join(args), flush=True)
-        subprocess.run([sys.executable, str(REPO / 'tools' / 'test.py'), *args], check=True, cwd=REPO,
-                       env=dict(os.environ, OMP_NUM_THREADS='1'))
-    return json.loads(path.read_text())
+    args = ['--cfg_file', CFG, '--ckpt', str(ckpt), '--split', SPLIT, '--extra_tag', out_tag,
+            '--eval_tag', 'levers', '--batch_size', '8', *(['--oracle', *oracle] if oracle else []), '--set', *sets]
+    return test_py_records(args, path, rerun)
 
 
 def baseline_file():
@@ -138,10 +131,6 @@ def plot(curves, baseline):
     plt.close(fig)
 
 
-def _ci(value, interval, sign=''):
-    return f'{value:{sign}.1f} [{interval[0]:{sign}.1f}, {interval[1]:{sign}.1f}]'
-
-
 def section(curves, baseline, oracles):
     base_ci = bootstrap_interval(baseline)
     lines = [f'Car, paper protocol (search at the previous box, every tracklet), validation split ({SPLIT}: '
@@ -152,17 +141,19 @@ def section(curves, baseline, oracles):
              '| run | epochs evaluated | best epoch | Success, best [95% CI] | Precision, best | '
              'best - current recipe, Success [95% CI] | Success, last | last - current recipe [95% CI] |',
              '|---|---:|---:|---:|---:|---:|---:|---:|',
-             f'| {BASELINE[0]} | 1 | | {_ci(success(baseline), base_ci["success"])} | '
+             f'| {BASELINE[0]} | 1 | | {interval_text(success(baseline), base_ci["success"])} | '
              f'{precision_auc([r["distance"] for r in baseline]):.1f} | | | |']
     for name, per_epoch in curves.items():
         best = max(per_epoch, key=lambda e: (success(per_epoch[e]), e))
         last = max(per_epoch)
         d_best, d_last = paired_difference(per_epoch[best], baseline), paired_difference(per_epoch[last], baseline)
         ci = bootstrap_interval(per_epoch[best])
-        lines.append(f'| {name} | {len(per_epoch)} | {best} | {_ci(success(per_epoch[best]), ci["success"])} | '
+        lines.append(f'| {name} | {len(per_epoch)} | {best} | '
+                     f'{interval_text(success(per_epoch[best]), ci["success"])} | '
                      f'{precision_auc([r["distance"] for r in per_epoch[best]]):.1f} | '
-                     f'{_ci(d_best["success"], d_best["success_interval"], "+")} | {success(per_epoch[last]):.1f} | '
-                     f'{_ci(d_last["success"], d_last["success_interval"], "+")} |')
+                     f'{interval_text(d_best["success"], d_best["success_interval"], "+")} | '
+                     f'{success(per_epoch[last]):.1f} | '
+                     f'{interval_text(d_last["success"], d_last["success_interval"], "+")} |')
     lines += ['', 'Validation Success per epoch:', '', '| run | ' + ' | '.join(
         f'{e}' for e in range(1, 1 + max(max(c) for c in curves.values()))) + ' |',
               '|---|' + '---:|' * max(max(c) for c in curves.values())]

@@ -17,8 +17,6 @@ docs/benchmarks.md with ``--write``.
 """
 import argparse
 import json
-import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -33,7 +31,7 @@ from pcdet_sot.tracking.bootstrap import bootstrap_interval, paired_difference  
 from pcdet_sot.tracking.metrics import precision_auc, success_auc  # noqa: E402
 from pcdet_sot.utils.box_utils import points_in_box  # noqa: E402
 from pcdet_sot.utils.checkpoint import load_checkpoint, model_identity  # noqa: E402
-from bench_report import add_write_flag, footer, publish  # noqa: E402
+from bench_report import add_write_flag, footer, interval_text, publish, test_py_records  # noqa: E402
 from tool_utils import KITTI_TRAINING, load_tool, run_main  # noqa: E402
 from pcdet_sot.tracking import diagnosis  # noqa: E402
 
@@ -92,14 +90,7 @@ def run_plan(c, render):
 
 
 def evaluate(plan, rerun):
-    records = {}
-    for key, args, path in plan:
-        if rerun or not path.is_file():
-            print('running: python tools/test.py ' + ' '.join(args), flush=True)
-            subprocess.run([sys.executable, str(REPO / 'tools' / 'test.py'), *args], check=True, cwd=REPO,
-                           env=dict(os.environ, OMP_NUM_THREADS='1'))
-        records[key] = json.loads(path.read_text())
-    return records
+    return {key: test_py_records(args, path, rerun) for key, args, path in plan}
 
 
 def fingerprint(classes, kitti=KITTI_TRAINING, workdir=None):
@@ -125,17 +116,18 @@ def fingerprint(classes, kitti=KITTI_TRAINING, workdir=None):
     return result
 
 
-def first_box_points(c, records, data_path):
-    """``{tracklet: points in its first box}`` from the test scans."""
+def test_scans(c, render):
+    """The test split of class ``c``'s config on ``render`` (its labels and scans)."""
     data_cfg = cfg_from_yaml_file(cfg_file(c)).DATA_CONFIG
-    data_cfg.DATA_PATH = f'{data_path}/training'
-    ds = KittiTrackingDataset(data_cfg, split='test')
+    data_cfg.DATA_PATH = f'{RENDERS[render][0]}/training'
+    return KittiTrackingDataset(data_cfg, split='test')
+
+
+def first_box_points(c, render, records):
+    """``{tracklet: points in its first box}`` from the test scans."""
+    ds = test_scans(c, render)
     return {r['tracklet']: int(points_in_box(ds.get_points(r['seq'], r['frame']), r['gt_box']).sum())
             for r in records if r['frame_index'] == 0}
-
-
-def _fmt(x, ci, sign=''):
-    return f'{x:{sign}.1f} [{ci[0]:{sign}.1f}, {ci[1]:{sign}.1f}]'
 
 
 def _scores(recs):
@@ -145,18 +137,19 @@ def _scores(recs):
 def _row(label, recs):
     ci = bootstrap_interval(recs)
     s, p = _scores(recs)
-    return f'| {label} | {ci["tracklets"]} | {len(recs)} | {_fmt(s, ci["success"])} | {_fmt(p, ci["precision"])} |'
+    return (f'| {label} | {ci["tracklets"]} | {len(recs)} | {interval_text(s, ci["success"])} | '
+            f'{interval_text(p, ci["precision"])} |')
 
 
 def _diff(label, a, b):
     d = paired_difference(a, b)
-    return d, (f"| {label} | {d['tracklets']} | {_fmt(d['success'], d['success_interval'], '+')} | "
-               f"{_fmt(d['precision'], d['precision_interval'], '+')} |")
+    return d, (f"| {label} | {d['tracklets']} | {interval_text(d['success'], d['success_interval'], '+')} | "
+               f"{interval_text(d['precision'], d['precision_interval'], '+')} |")
 
 
 def class_lines(c, render, records):
     category = CLASSES[c]
-    counts = first_box_points(c, records[('PillarTrack', 'paper')], RENDERS[render][0])
+    counts = first_box_points(c, render, records[('PillarTrack', 'paper')])
     visible = {t for t, n in counts.items() if n > 0}
     lines = [f'### {category}, render {render}', '', '| tracker (protocol) | tracklets | frames | Success [95% CI] | '
              'Precision [95% CI] |', '|---|---:|---:|---:|---:|']
@@ -198,9 +191,7 @@ def diagnosis_lines(c, render, records):
     """tools/diagnose_tracking.py's tables and two figures: the shipped file against the constant
     velocity baseline on class ``c`` of ``render``."""
     tool = load_tool('diagnose_tracking')
-    data_cfg = cfg_from_yaml_file(cfg_file(c)).DATA_CONFIG
-    data_cfg.DATA_PATH = f'{RENDERS[render][0]}/training'
-    ds = KittiTrackingDataset(data_cfg, split='test')
+    ds = test_scans(c, render)
     a, b = records[('PillarTrack', 'paper')], records[('constant_velocity baseline', 'paper')]
     report = diagnosis.diagnose(a, b, diagnosis.frame_attributes(ds, a))
     names = ('PillarTrack', 'constant velocity')

@@ -7,6 +7,7 @@ tool prints its section and writes it only with ``--write`` (:func:`add_write_fl
 """
 import datetime
 import importlib.metadata
+import json
 import os
 import platform
 import re
@@ -158,3 +159,19 @@ def section(intro, header, rows, data, note=''):
     align = ['---:' if h.startswith('>') else '---' for h in header]
     return '\n'.join([intro, '', '| ' + ' | '.join(titles) + ' |', '|' + '|'.join(align) + '|', *rows, '',
                       footer(data, note)])
+
+
+def test_py_records(args, results_path, rerun=False):
+    """The per-frame records of one ``tools/test.py`` run (``args``), read from ``results_path``;
+    the run is made (one torch thread) unless that file exists or ``rerun``."""
+    results_path = Path(results_path)
+    if rerun or not results_path.is_file():
+        print('running: python tools/test.py ' + ' '.join(args), flush=True)
+        subprocess.run([sys.executable, str(ROOT_DIR / 'tools' / 'test.py'), *args], check=True, cwd=ROOT_DIR,
+                       env=dict(os.environ, OMP_NUM_THREADS='1'))
+    return json.loads(results_path.read_text())
+
+
+def interval_text(value, interval, sign=''):
+    """``value [lo, hi]`` to one decimal (``sign='+'``: signed, for differences)."""
+    return f'{value:{sign}.1f} [{interval[0]:{sign}.1f}, {interval[1]:{sign}.1f}]'

@@ -34,8 +34,8 @@ class SOTDatasetTemplate(Dataset):
     Config keys (beyond those of :class:`PairProcessor`, its ``processor``): ``CATEGORY``;
     training only: ``SEARCH_OFFSET`` [ox, oy] or [ox, oy, oz] (uniform +-jitter of the search centre,
     default a quarter of the range's x, y extent and no z jitter; oz needs ``SEARCH_FRAME_Z``
-    ``previous_box``, where the search frame's z follows the centre), ``TEMPLATE_FRAME_RANGE`` (template frame within +-this many
-    frames, 5), ``RESAMPLE_POINTS_THRESHOLD`` (pairs whose template or
+    ``previous_box``, where the search frame's z follows the centre), ``TEMPLATE_FRAME_RANGE``
+    (template frame within +-this many frames, 5), ``RESAMPLE_POINTS_THRESHOLD`` (pairs whose template or
     search has <= this many points or pillars are redrawn, 20), ``DATA_AUGMENTOR``
     (search only, see ``processor/augment.py``).
 

@@ -3,8 +3,8 @@
 Template: points inside the (enlarged) reference box, in the box-canonical frame.
 Search: points inside the axis-aligned ``POINT_CLOUD_RANGE`` around a centre; x, y are shifted
 by the centre. z stays absolute (the range's z bounds are LiDAR heights) or, with
-``reference_z`` (DATA_CONFIG ``SEARCH_FRAME_Z`` other than ``absolute``), is shifted by the centre's z too (the
-range's z bounds are then heights relative to the reference box).
+``reference_z`` (DATA_CONFIG ``SEARCH_FRAME_Z: previous_box``), is shifted by the centre's z too
+(the range's z bounds are then heights relative to the reference box).
 
 :class:`ScanWindow`: the rows of one scan inside a world box, for the crops that follow inside
 it. A tracker step crops the search area, then the new template, which lies within it: with the
