@@ -5,7 +5,8 @@ from pathlib import Path
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO_ROOT / 'tools'))  # the tools import their shared modules; tests load tools
+# the tools import their shared modules (tool_utils; bench_report beside the benchmarks); tests load tools
+sys.path[:0] = [str(REPO_ROOT / 'tools'), str(REPO_ROOT / 'tools' / 'bench')]
 
 from tool_utils import KITTI_TRAINING as KITTI_TRACKING, SHARED_DATA  # noqa: E402
 

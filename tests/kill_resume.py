@@ -1,5 +1,5 @@
 """tools/train.py as a subprocess that can be killed with SIGKILL and run again (the exact-resume
-checks of tests/test_faults_resume.py and tools/bench_reliability.py)."""
+checks of tests/test_faults_resume.py and tools/bench/bench_reliability.py)."""
 import os
 import signal
 import subprocess

@@ -15,8 +15,8 @@ from tool_utils import load_tool
 MAX_PNG_BYTES = 300 * 1024
 
 
-ablate, robustness, histograms, tsne = (load_tool(n) for n in ('ablate', 'eval_robustness', 'vfe_histograms',
-                                                                 'tsne_features'))
+ablate, robustness, histograms, tsne = (load_tool(f'analysis/{n}') for n in ('ablate', 'eval_robustness',
+                                                                              'vfe_histograms', 'tsne_features'))
 VARIANTS = {'d1111_pfe': ('1111:PFE', 'PillarVFE', [1, 1, 1, 1]),
             'd2111_pepfe': ('2,1,1,1:PE-PFE', 'PyramidPillarVFE', [2, 1, 1, 1])}
 

@@ -1,4 +1,4 @@
-"""tools/bench_accuracy.py: the headline table's layout (paper protocol first) on a tiny dataset."""
+"""tools/bench/bench_accuracy.py: the headline table's layout (paper protocol first) on a tiny dataset."""
 import numpy as np
 import pytest
 import torch
@@ -9,7 +9,7 @@ from pcdet_sot.utils.checkpoint import checkpoint_state, save_checkpoint
 from tiny_synthetic import NUM_FRAMES, make_tiny_dataset
 from tool_utils import load_tool
 
-tool = load_tool('bench_accuracy')
+tool = load_tool('bench/bench_accuracy')
 
 
 @pytest.fixture(scope='module')

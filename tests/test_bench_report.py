@@ -1,4 +1,4 @@
-"""The one benchmark-section writer that every tools/bench_*.py uses (tools/bench_report.py)."""
+"""The one benchmark-section writer that every benchmark uses (tools/bench/bench_report.py)."""
 import argparse
 import re
 from pathlib import Path
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from bench_report import (BENCH_FILE, command, display_path, environment, footer, publish, replace_section,
-                          write_section)
+from bench_report import BENCH_FILE, command, display_path, footer, publish, replace_section, write_section
+from pcdet_sot.utils.machine import environment
 from tool_utils import load_tool
 
 REPO = Path(__file__).resolve().parent.parent
@@ -68,8 +68,9 @@ def test_rewriting_every_section_of_the_real_file_with_its_own_body_changes_noth
         assert replace_section(text, heading, body) == text, heading
 
 
-@pytest.mark.parametrize('tool', ['bench_iou', 'bench_data', 'bench_synthetic', 'bench_nuscenes', 'bench_tracker',
-                                  'bench_accuracy', 'bench_replay', 'replay_fidelity'])
+@pytest.mark.parametrize('tool', [f'bench/{name}' for name in ('bench_iou', 'bench_data', 'bench_synthetic', 'bench_nuscenes',
+                                                                'bench_tracker', 'bench_accuracy', 'bench_replay',
+                                                                'replay_fidelity')])
 def test_bench_tools_print_by_default_and_write_only_with_the_flag(tool):
     try:
         module = load_tool(tool)  # imports resolve; main() is not run
@@ -83,26 +84,26 @@ def test_bench_tools_print_by_default_and_write_only_with_the_flag(tool):
 
 
 def test_footer_names_the_environment_and_the_command(monkeypatch):
-    monkeypatch.setattr('sys.argv', [str(REPO / 'tools' / 'bench_x.py'), '--runs', '3'])
+    monkeypatch.setattr('sys.argv', [str(REPO / 'tools' / 'bench' / 'bench_x.py'), '--runs', '3'])
     monkeypatch.setenv('OMP_NUM_THREADS', '1')
     monkeypatch.delenv('OMP_WAIT_POLICY', raising=False)
     text = footer('scan 0000/000000')
     assert f'numpy {np.__version__}' in text and f'torch {torch.__version__}' in text
     assert 'Data: scan 0000/000000.' in text
-    assert command() == 'OMP_NUM_THREADS=1 python tools/bench_x.py --runs 3' and f'`{command()}`' in text
+    assert command() == 'OMP_NUM_THREADS=1 python tools/bench/bench_x.py --runs 3' and f'`{command()}`' in text
     assert environment(packages=('numpy', 'no-such-package-xyz')) == environment(packages=('numpy',))
 
 
 def test_publish_prints_and_writes_only_when_asked(tmp_path, capsys):
     bench = tmp_path / 'benchmarks.md'
-    publish('## Speed (tools/bench_x.py)', 'body one\n', write=False, bench_file=bench)
+    publish('## Speed (tools/bench/bench_x.py)', 'body one\n', write=False, bench_file=bench)
     assert not bench.exists() and 'body one' in capsys.readouterr().out
-    publish('## Speed (tools/bench_x.py)', 'body two\n', write=True, bench_file=bench)
-    assert bench.read_text() == '# Benchmarks\n\n## Speed (tools/bench_x.py)\n\nbody two\n'
+    publish('## Speed (tools/bench/bench_x.py)', 'body two\n', write=True, bench_file=bench)
+    assert bench.read_text() == '# Benchmarks\n\n## Speed (tools/bench/bench_x.py)\n\nbody two\n'
 
 
 def test_bench_tracker_writes_only_what_it_measured():
-    tool = load_tool('bench_tracker')
+    tool = load_tool('bench/bench_tracker')
     args = tool.parse_args(['--threads', '1', '--variants', 'reference', 'fast', '--parity_pairs', '0',
                             '--profile', '0'])
     a, b = args.configs
@@ -130,7 +131,7 @@ def test_bench_tracker_variants_apply_on_top_of_the_configs_fast_path():
     """A variant changes only its own settings: the small configs' ONE_OBJECT_ONE_THREAD stays."""
     from pcdet_sot.config import cfg_from_yaml_file
 
-    tool = load_tool('bench_tracker')
+    tool = load_tool('bench/bench_tracker')
     small, paper = (cfg_from_yaml_file(REPO / c) for c in (tool.SMALL_CONFIGS[0], tool.DEFAULT_CONFIGS[0]))
     for name in ('reference', 'fast', 'fast+ort_graphs'):
         overrides = tool.VARIANTS[name][1]
@@ -143,7 +144,7 @@ def test_bench_tracker_variants_apply_on_top_of_the_configs_fast_path():
 def test_bench_tracker_measure_runs_end_to_end_on_small_configs(kitti_root, monkeypatch):
     """The measure step on the small configs, one frame, the GEMM peaks stubbed (nothing is timed
     for a report here: this checks the plumbing of measure -> tabulate -> render)."""
-    tool = load_tool('bench_tracker')
+    tool = load_tool('bench/bench_tracker')
     monkeypatch.setattr(tool, 'gemm_throughput',
                         lambda threads: {(dt, t): 1.0 for dt in ('float32', 'bfloat16', 'int8') for t in threads})
     args = tool.parse_args(['--configs', 'cfgs/synthetic_models/pillartrack_small_car.yaml',
@@ -175,7 +176,7 @@ def test_bench_tracker_measure_runs_end_to_end_on_small_configs(kitti_root, monk
 
 
 def test_bench_tracker_small_names_the_small_configs_and_refuses_configs_beside_it():
-    tool = load_tool('bench_tracker')
+    tool = load_tool('bench/bench_tracker')
     assert tool.parse_args([]).configs == list(tool.DEFAULT_CONFIGS)
     assert tool.parse_args(['--small']).configs == list(tool.SMALL_CONFIGS)
     assert tool.parse_args(['--small']).objects == [1, 8, 32, 128] and tool.parse_args([]).objects == []
@@ -190,8 +191,8 @@ def test_bench_tracker_small_names_the_small_configs_and_refuses_configs_beside_
 
 
 def test_bench_contention_times_a_fresh_tracker_process_and_names_its_section(kitti_root):
-    module = load_tool('bench_contention')
-    assert module.SECTION.startswith('## ') and 'tools/bench_contention.py' in module.SECTION
+    module = load_tool('bench/bench_contention')
+    assert module.SECTION.startswith('## ') and 'tools/bench/bench_contention.py' in module.SECTION
     assert module.publish is publish
     for one_thread in (False, True):   # one fresh process each, the pcdet_sot default policy
         assert 0 < module.contention_run('2', None, 2, one_thread) < 10_000
@@ -202,8 +203,8 @@ def test_bench_contention_times_a_fresh_tracker_process_and_names_its_section(ki
 
 def test_bench_gemm_times_both_engines_on_the_same_layer(monkeypatch):
     pytest.importorskip('onnxruntime', reason='bench_gemm needs the onnx extra (pip install -e ".[onnx]")')
-    module = load_tool('bench_gemm')
-    assert module.SECTION.startswith('## ') and 'tools/bench_gemm.py' in module.SECTION and module.publish is publish
+    module = load_tool('bench/bench_gemm')
+    assert module.SECTION.startswith('## ') and 'tools/bench/bench_gemm.py' in module.SECTION and module.publish is publish
     monkeypatch.setattr(module, 'SHAPES', ((3, 8, 16, 'small'), (40, 16, 8, 'tall')))
     threads = torch.get_num_threads()
     try:
@@ -215,8 +216,8 @@ def test_bench_gemm_times_both_engines_on_the_same_layer(monkeypatch):
 
 
 def test_bench_fusion_times_each_graph_both_ways(monkeypatch, capsys, shared_data):
-    module = load_tool('bench_fusion')
-    assert module.SECTION.startswith('## ') and 'tools/bench_fusion.py' in module.SECTION and module.publish is publish
+    module = load_tool('bench/bench_fusion')
+    assert module.SECTION.startswith('## ') and 'tools/bench/bench_fusion.py' in module.SECTION and module.publish is publish
     monkeypatch.setattr(module, 'BATCHES', (1, 4))
     monkeypatch.setattr(module, 'PFN_ROWS', (module.pfn_product.BLOCK_ROWS,))
     threads = torch.get_num_threads()
@@ -243,8 +244,8 @@ def test_sections_show_paths_relative_to_the_repository_and_its_neighbours(tmp_p
 def test_a_footer_writes_the_paths_of_this_machine_relative_to_the_repository(monkeypatch):
     """A tool handed absolute paths (its data, its command line) writes none into docs/benchmarks.md."""
     kitti = REPO.parent / 'shared' / 'data' / 'kitti_tracking' / 'training'
-    monkeypatch.setattr('sys.argv', [str(REPO / 'tools' / 'bench_replay.py'), '--kitti', str(kitti), '--write'])
+    monkeypatch.setattr('sys.argv', [str(REPO / 'tools' / 'bench' / 'bench_replay.py'), '--kitti', str(kitti), '--write'])
     text = footer(f'`{REPO / "data" / "kitti_replay"}`, the labels of {kitti}; the repository {REPO}')
     assert str(REPO.parent) not in text or REPO.parent == Path('/'), text
     assert 'Data: `data/kitti_replay`, the labels of ../shared/data/kitti_tracking/training; the repository ..' in text
-    assert 'python tools/bench_replay.py --kitti ../shared/data/kitti_tracking/training --write`' in text
+    assert 'python tools/bench/bench_replay.py --kitti ../shared/data/kitti_tracking/training --write`' in text

@@ -58,7 +58,7 @@ def test_native_bf16_and_int8_build_as_before(small_car_network, cpu, flags):
 
 
 def test_allow_emulated_runs_them_anyway(small_car_network, cpu):
-    """The override of code that measures the emulated cost (tools/bench_tracker.py), not a config key."""
+    """The override of code that measures the emulated cost (tools/bench/bench_tracker.py), not a config key."""
     model, _ = small_car_network
     cpu()
     runner = TorchRunner(model, FastPathOptions(bf16=True), allow_emulated=True)

@@ -2,7 +2,7 @@
 
 Every test here is one fault (or one per parameter) with ``@pytest.mark.fault(outcome)``:
 ``'error'`` (a named error) or ``'fallback'`` (the documented fallback, e.g. a warning and
-going on); tools/bench_reliability.py counts them by area (the file name's ``<area>``).
+going on); tools/bench/bench_reliability.py counts them by area (the file name's ``<area>``).
 """
 import json
 import logging

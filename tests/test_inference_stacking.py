@@ -141,7 +141,7 @@ def test_a_cpu_runner_flushes_denormals_unless_told_not_to(small_car_network):
 def test_the_before_path_of_bench_speed_runs_the_old_forms_and_agrees(small_car_network):
     from tool_utils import load_tool
 
-    bench = load_tool('bench_speed')
+    bench = load_tool('bench/bench_speed')
     model, processor = small_car_network
     samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 3)
     calls = []

@@ -1,4 +1,4 @@
-"""MAC counts: the paper's backbone table (one 64 x 64 BEV map) and tools/count_flops.py."""
+"""MAC counts: the paper's backbone table (one 64 x 64 BEV map) and tools/analysis/count_flops.py."""
 import pytest
 import torch
 from easydict import EasyDict
@@ -51,7 +51,7 @@ def test_attention_is_counted():
 
 
 def test_count_flops_tool(capsys):
-    tool = load_tool('count_flops')
+    tool = load_tool('analysis/count_flops')
     cost = tool.main(['--cfg_file', 'cfgs/synthetic_models/pillartrack_small_car.yaml', '--num_pillars', '64'])
     text = capsys.readouterr().out
     assert 'backbone per BEV map' in text and 'grid 32 x 32' in text

@@ -1,4 +1,4 @@
-"""tools/mutation_report.py reads a cosmic-ray session and tabulates it (cosmic-ray itself is not needed)."""
+"""tools/analysis/mutation_report.py reads a cosmic-ray session and tabulates it (cosmic-ray itself is not needed)."""
 import sqlite3
 
 import pytest
@@ -26,7 +26,7 @@ def make_session(path, rows):
 
 
 def test_score_survivors_and_equivalents(tmp_path):
-    tool = load_tool('mutation_report')
+    tool = load_tool('analysis/mutation_report')
     source = tmp_path / 'mod.py'
     source.write_text('def f(x):\n    return x / 1.0\n\ndef g(x):\n    return x + 2\n')
     session = tmp_path / 's.sqlite'
@@ -45,7 +45,7 @@ def test_score_survivors_and_equivalents(tmp_path):
     assert (res['killed'], res['survived'], res['skipped'], res['timeout'], res['total']) == (2, 2, 1, 1, 4)
     assert [(s['line'], s['function'], s['mutant'], s['equivalent']) for s in res['survivors']] == \
         [(2, 'f', 'return x * 1.0', 'x / 1 == x * 1'), (5, 'g', 'return x + 3', None)]
-    text = tool.render({'toy': res}, 'python tools/mutation_report.py', 'commit abc')
+    text = tool.render({'toy': res}, 'python tools/analysis/mutation_report.py', 'commit abc')
     assert '| mod.py | tests/test_toy.py | 4 | 2 | 2 | 50.0 % | 1 | 1 |' in text
     assert '- 5 (g): NumberReplacer, `return x + 2` -> `return x + 3`; not equivalent' in text
     assert '- 2 (f): ReplaceBinaryOperator_Div_Mul, `return x / 1.0` -> `return x * 1.0`; x / 1 == x * 1' in text
@@ -57,7 +57,7 @@ def test_score_survivors_and_equivalents(tmp_path):
 
 
 def test_survivors_are_reset_for_a_rerun(tmp_path):
-    tool = load_tool('mutation_report')
+    tool = load_tool('analysis/mutation_report')
     session = tmp_path / 's.sqlite'
     make_session(session, [('a', 'f', 'core/NumberReplacer', 2, 'NORMAL', 'SURVIVED', ''),
                            ('b', 'f', 'core/NumberReplacer', 2, 'NORMAL', 'KILLED', ''),
@@ -70,7 +70,7 @@ def test_survivors_are_reset_for_a_rerun(tmp_path):
 
 def test_operator_filter_keeps_one_replacement_per_operator():
     import re
-    tool = load_tool('mutation_report')
+    tool = load_tool('analysis/mutation_report')
     excluded = re.compile('|'.join(f'(?:{e})' for e in tool.EXCLUDE_OPERATORS))
     kept = ['core/ReplaceBinaryOperator_Add_Sub', 'core/ReplaceBinaryOperator_Mul_Div',
             'core/ReplaceComparisonOperator_Lt_LtE', 'core/ReplaceComparisonOperator_Eq_NotEq',
@@ -85,7 +85,7 @@ def test_operator_filter_keeps_one_replacement_per_operator():
 def test_every_equivalent_names_a_line_of_its_module_and_its_test_files_exist():
     """An entry whose line left the source never matches a survivor: the survivor it explained
     would be reported as a gap, and the stale reason kept (the crop pre-cut moved to precut_half)."""
-    tool = load_tool('mutation_report')
+    tool = load_tool('analysis/mutation_report')
     sources = {key: (tool.ROOT / path).read_text().splitlines() for key, (path, _) in tool.MODULES.items()}
     for key, (_, tests) in tool.MODULES.items():
         assert all((tool.ROOT / t).is_file() for t in tests), key

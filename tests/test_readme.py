@@ -71,7 +71,7 @@ def test_the_zoo_copies_the_sections_numbers_and_says_when_one_is_absent():
     no_row = doc.replace('| Pedestrian | constant velocity (baseline', '| Pedestrian | another baseline (')
     cells = {r['file']: r for r in zoo.zoo_rows(no_row)}['checkpoints/synthetic/pillartrack_small_ped.pth']
     assert cells['baseline'].text == zoo.NOT_MEASURED and 'no row with class /Pedestrian/' in cells['baseline'].why
-    # the replay section as tools/bench_replay.py writes it per render: the first render's part of the
+    # the replay section as tools/bench/bench_replay.py writes it per render: the first render's part of the
     # class, its bold row (the shipped file)
     heading, body = zoo.find_section(doc, zoo.REPLAY_TABLE)
     row = next(ln for ln in body.split('### Car, render seed 0\n')[1].splitlines()

@@ -1,5 +1,5 @@
 """KITTI replay (pcdet_sot/datasets/synthetic/replay*.py, oxts.py, fidelity.py; tools/make_replay.py,
-tools/replay_fidelity.py) on small folders built from the real labels of ../shared/data."""
+tools/bench/replay_fidelity.py) on small folders built from the real labels of ../shared/data."""
 import json
 import shutil
 
@@ -161,7 +161,7 @@ def test_oxts_keeps_the_scenery_still_in_the_world(kitti_root, tmp_path):
 def test_fidelity_tool_on_the_real_scan(kitti_root, tmp_path):
     """The sim-vs-real table of the shared real scan: the three labelled objects of frame 0
     with both counts, every one within 0.5-2x of the real count, and ground within 0.2 m."""
-    tool = load_tool('replay_fidelity')
+    tool = load_tool('bench/replay_fidelity')
     results, ok = tool.main(['--kitti', str(kitti_root)])
     assert [(seq, frame) for seq, frame, _ in results] == [(0, 0)]
     boxes = results[0][2]['boxes']

@@ -1,6 +1,6 @@
 """Each file of checkpoints/kitti_replay/ is the file its row of the KITTI replay table in
 docs/benchmarks.md was computed from: its digest is the one the section names, and its Success on
-a short render (the first frames of sequence 19, every class; tools/bench_replay.py fingerprint)
+a short render (the first frames of sequence 19, every class; tools/bench/bench_replay.py fingerprint)
 is the one the section prints."""
 import re
 from pathlib import Path
@@ -15,7 +15,7 @@ ROW = re.compile(r'^\| `(checkpoints/kitti_replay/[^`]+\.pth)` \| (\w+) \| ([0-9
 
 
 def section_rows():
-    bench = load_tool('bench_replay')
+    bench = load_tool('bench/bench_replay')
     text = (ROOT_DIR / 'docs' / 'benchmarks.md').read_text()
     start = text.index(bench.SECTION)
     end = text.find('\n## ', start + 1)

@@ -118,7 +118,7 @@ def test_set_stops_at_the_next_flag_and_a_swallowed_flag_is_named(tmp_path):
         cfg_from_list(['TEST.MAX_TEMPLATES', '3', '--max_tracklets', '2'], cfg)
 
 
-RUN_MAIN_TOOLS = sorted(p.stem for p in TOOLS_DIR.glob('*.py')
+RUN_MAIN_TOOLS = sorted(p.relative_to(TOOLS_DIR).with_suffix('').as_posix() for p in TOOLS_DIR.rglob('*.py')
                         if p.stem != 'tool_utils' and 'run_main(main)' in p.read_text())
 
 

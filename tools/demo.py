@@ -28,7 +28,7 @@ from pcdet_sot.tracking.bev_plot import plot_tracklet_bev
 from pcdet_sot.tracking.builder import build_model, tracker_factory
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils.common_utils import create_logger, run_dir_of, set_random_seed
-from bench_report import environment
+from pcdet_sot.utils.machine import environment
 from make_synthetic import ensure_sequences, split_sequences
 from tool_utils import run_main
 
@@ -67,7 +67,7 @@ def protocol_of(cfg_file):
     min_points = int(cfg.DATA_CONFIG.get('EVAL_MIN_FIRST_BOX_POINTS', 0))
     tracklets = 'every tracklet' if min_points == 0 else f'tracklets with >= {min_points} point(s) in the first box'
     paper = ' (the paper\'s protocol)' if motion == 'none' and min_points == 0 else \
-        '; the paper\'s protocol is none / every tracklet: tools/bench_accuracy.py'
+        '; the paper\'s protocol is none / every tracklet: tools/bench/bench_accuracy.py'
     return f'motion model {motion}, {tracklets}{paper}'
 
 

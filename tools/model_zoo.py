@@ -5,8 +5,8 @@ sections of docs/benchmarks.md, never typed by hand.
     python tools/model_zoo.py --write    # and put it between the markers of README.md
 
 Each row's config and class come from the checkpoint itself (its ``model_identity``); its numbers
-are copied as written from the sections below (the tables of tools/bench_accuracy.py,
-tools/bench_replay.py and tools/bench_speed.py), each cell with a footnote naming its section, the
+are copied as written from the sections below (the tables of tools/bench/bench_accuracy.py,
+tools/bench/bench_replay.py and tools/bench/bench_speed.py), each cell with a footnote naming its section, the
 machine and the date. A number the sections do not hold is written ``not measured``, with the
 reason under the table; a section whose table lacks a column the zoo reads is an error (its tool
 changed format: teach this tool the new one). tests/test_readme.py checks that README.md holds
@@ -35,10 +35,10 @@ END = '<!-- end of the model zoo -->'
 NOT_MEASURED = 'not measured'
 
 # the sections a cell reads, by the start of their heading (the rest may change)
-SYNTHETIC_ACCURACY = '## Synthetic accuracy (tools/bench_accuracy.py)'
-REPLAY_TABLE = "## KITTI replay: the paper's table (tools/bench_replay.py)"
-FRAME_SPEED = '## Small-model speed: one object, one thread (tools/bench_speed.py'
-SPELLS_SPEED = '## Small-model speed: slow spells (tools/bench_speed.py'
+SYNTHETIC_ACCURACY = '## Synthetic accuracy (tools/bench/bench_accuracy.py)'
+REPLAY_TABLE = "## KITTI replay: the paper's table (tools/bench/bench_replay.py)"
+FRAME_SPEED = '## Small-model speed: one object, one thread (tools/bench/bench_speed.py'
+SPELLS_SPEED = '## Small-model speed: slow spells (tools/bench/bench_speed.py'
 # checkpoints/<folder>/: the config folder its weights were trained with, and what that data is
 FOLDERS = {'synthetic': ('cfgs/synthetic_models', 'synthetic KITTI-format (built-in generator)'),
            'kitti_replay': ('cfgs/kitti_replay_models', 'KITTI replay (real KITTI labels, rendered scans)')}

@@ -37,7 +37,7 @@ from pcdet_sot.tracking.online_tracker import TEMPLATE_MODES
 from pcdet_sot.tracking.oracle import ORACLES
 from pcdet_sot.utils import checkpoint as ckpt_utils
 from pcdet_sot.utils import common_utils
-from bench_report import environment
+from pcdet_sot.utils.machine import environment
 from tool_utils import build_dataloader_or_hint, parse_tool_args, run_main
 
 

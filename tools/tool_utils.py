@@ -81,8 +81,13 @@ def parse_tool_args(parser, argv=None):
 
 
 def load_tool(name):
-    """The module of ``tools/<name>.py`` (a fresh one per call; its ``main`` is not run)."""
-    spec = importlib.util.spec_from_file_location(f'pcdet_sot_tools_{name}', TOOLS_DIR / f'{name}.py')
+    """The module of ``tools/<name>.py`` (``name`` may name a folder: ``bench/bench_speed``; a fresh
+    module per call; its ``main`` is not run). The tool's folder goes on ``sys.path`` first, as when
+    it is run, so that it imports its neighbours (``bench_report`` beside a benchmark)."""
+    path = TOOLS_DIR / f'{name}.py'
+    if str(path.parent) not in sys.path:
+        sys.path.insert(0, str(path.parent))
+    spec = importlib.util.spec_from_file_location(f"pcdet_sot_tools_{name.replace('/', '_')}", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

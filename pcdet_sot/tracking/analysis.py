@@ -1,4 +1,4 @@
-"""Search samples for the analysis tools (``tools/vfe_histograms.py``, ``tools/tsne_features.py``):
+"""Search samples for the analysis tools (``tools/analysis/vfe_histograms.py``, ``tools/analysis/tsne_features.py``):
 object frames drawn from test tracklets, search areas around a centre, their pillars as a
 batch branch dict, and the branch modules (VFE, scatter, backbone) run on it.
 

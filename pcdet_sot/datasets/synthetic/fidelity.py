@@ -1,4 +1,4 @@
-"""Sim-vs-real measures of a replayed frame against its real scan (tools/replay_fidelity.py).
+"""Sim-vs-real measures of a replayed frame against its real scan (tools/bench/replay_fidelity.py).
 
 Both scans are measured the same way: points inside each labelled box, points per range ring,
 and the ground height under each box (the median height of the low points in a ring around

@@ -1,6 +1,6 @@
 """The paper's KITTI table on the KITTI replay, from the files the repository ships.
 
-    python tools/bench_replay.py [--classes car ped van cyc] [--rerun] [--write]
+    python tools/bench/bench_replay.py [--classes car ped van cyc] [--rerun] [--write]
 
 Every number is of a file in ``checkpoints/kitti_replay/`` (one ``tools/test.py`` process per
 run, one torch thread; ``results.json`` is reused unless ``--rerun``), on the replay test split
@@ -12,7 +12,7 @@ dtype is in its row: float32 files (``tools/export_weights.py --dtype float32``)
 checkpoint's weights unrounded. Differences are paired by tracklet. Each shipped
 file's fingerprint (its digest, and its Success on the first frames of sequence 19, rendered
 apart: :func:`fingerprint`) holds it to its row (tests/test_shipped_replay.py). Prints the
-``## KITTI replay: the paper's table (tools/bench_replay.py)`` section, and writes it into
+``## KITTI replay: the paper's table (tools/bench/bench_replay.py)`` section, and writes it into
 docs/benchmarks.md with ``--write``.
 """
 import argparse
@@ -21,8 +21,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
+REPO = Path(__file__).resolve().parents[2]
+sys.path[:0] = [str(REPO), str(REPO / 'tools')]  # this checkout's pcdet_sot; tools/
 
 from pcdet_sot.config import cfg_from_yaml_file, set_experiment_names  # noqa: E402
 from pcdet_sot.datasets.kitti import KittiTrackingDataset  # noqa: E402
@@ -35,7 +35,7 @@ from bench_report import add_write_flag, footer, interval_text, publish, test_py
 from tool_utils import KITTI_TRAINING, load_tool, run_main  # noqa: E402
 from pcdet_sot.tracking import diagnosis  # noqa: E402
 
-SECTION = "## KITTI replay: the paper's table (tools/bench_replay.py)"
+SECTION = "## KITTI replay: the paper's table (tools/bench/bench_replay.py)"
 CLASSES = {'car': 'Car', 'ped': 'Pedestrian', 'van': 'Van', 'cyc': 'Cyclist'}
 # the paper's PillarTrack and SMAT on real KITTI scans (Success, Precision)
 PAPER = {'PillarTrack': {'Car': (74.2, 85.1), 'Pedestrian': (59.7, 84.7), 'Van': (61.0, 69.2), 'Cyclist': (78.0, 95.0),
@@ -48,7 +48,7 @@ BASELINES = ('previous', 'constant_velocity')
 # how each shipped file was trained (tools/train.py flags beside --cfg_file, one torch thread, --workers 0
 # --fix_random_seed), and how its epoch was chosen
 TRAINING = {'car': ('--epochs 20 --max_iters_per_epoch 1000 --extra_tag zref20k_zw9 --set OPTIMIZATION.DECAY_STEP_LIST '
-                    '"[14,18]"', 'the best epoch by validation Success (tools/bench_levers.py); the run stopped '
+                    '"[14,18]"', 'the best epoch by validation Success (tools/bench/bench_levers.py); the run stopped '
                     'after epoch 16 of 20'),
             **{c: ('--epochs 10 --max_iters_per_epoch 500 --extra_tag r5k --set OPTIMIZATION.DECAY_STEP_LIST "[7,9]"',
                    'the last epoch') for c in ('van', 'cyc')},

@@ -1,7 +1,7 @@
 """Parameters and multiply-accumulates of a tracker for one template/search pair.
 
-    python tools/count_flops.py --cfg_file cfgs/kitti_models/pillartrack_car.yaml
-    python tools/count_flops.py --cfg_file ... --set MODEL.BACKBONE_2D.MLP_RATIOS [8,8,4,4]
+    python tools/analysis/count_flops.py --cfg_file cfgs/kitti_models/pillartrack_car.yaml
+    python tools/analysis/count_flops.py --cfg_file ... --set MODEL.BACKBONE_2D.MLP_RATIOS [8,8,4,4]
 
 MACs are counted by ``torch.utils.flop_counter`` (FLOPs / 2) on random pillars of the config's
 grid: ``--num_pillars`` non-empty pillars per branch, each a ``MAX_POINTS_PER_VOXEL`` slot
@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
 from pcdet_sot.config import cfg_from_list, cfg_from_yaml_file  # noqa: E402
 from pcdet_sot.datasets.processor.pillarize import data_info_from_config  # noqa: E402

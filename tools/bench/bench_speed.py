@@ -1,6 +1,6 @@
 """Speed of the small models where the work is small and the time is overhead (issue 18).
 
-    python tools/bench_speed.py [--parts frame batch spells] [--write]
+    python tools/bench/bench_speed.py [--parts frame batch spells] [--write]
 
 Each part writes its own section of docs/benchmarks.md (with ``--write``; printed in any case):
 
@@ -15,39 +15,42 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
   test tracklets of each config's class (``--frame_tracklets``), one tracklet per path in turn.
 * **batch**: ``track_batch`` over 1, 2, 8, 32 and 128 objects of the real scan (its labelled
   objects, replicated), 2 threads: object-frames per second and the executed GFLOP/s as a
-  share of this machine's fp32 GEMM rate (tools/gemm_peak.py) at the same thread count;
+  share of this machine's fp32 GEMM rate (tools/bench/gemm_peak.py) at the same thread count;
   today's default (``BATCH_THREADS``: chunks on 2 threads) beside one chunk on 2 intra-op threads.
 * **spells**: time of every frame of synthetic test tracklets for several checkpoints (shipped,
   random, after one short epoch of training, a float16 export), with and without
   ``TEST.FAST_PATH.FLUSH_DENORMAL``: the slow spells of denormal floats.
 
-Beside a busy core (goal 4): tools/bench_contention.py.
+Beside a busy core (goal 4): tools/bench/bench_contention.py.
 """
 import argparse
 import contextlib
 import os
 import random
 import time
+import sys
 from pathlib import Path
 
-import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads)
-import numpy as np
-import torch
-from torch.utils.flop_counter import FlopCounterMode
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
-from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
-from pcdet_sot.datasets import build_dataloader
-from pcdet_sot.inference.pfn import pfn_valid_points
-from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, run_branch_modules
-from pcdet_sot.models.backbones_2d import pvt_v2
-from pcdet_sot.tracking.builder import build_model, build_processor
-from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
-from pcdet_sot.utils.threads import thread_settings
+import pcdet_sot  # noqa: E402, F401, I001  (first: the OpenMP wait policy before torch loads)
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
-from bench_report import add_write_flag, load_stamp, publish, section
-from gemm_peak import gemm_throughput, onednn_fp32_throughput
-from tool_utils import KITTI_TRAINING, run_main
-from tracker_timing import StageTimer, config_options, eager_modules, frame_objects, run_child
+from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file  # noqa: E402
+from pcdet_sot.datasets import build_dataloader  # noqa: E402
+from pcdet_sot.inference.pfn import pfn_valid_points  # noqa: E402
+from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, run_branch_modules  # noqa: E402
+from pcdet_sot.models.backbones_2d import pvt_v2  # noqa: E402
+from pcdet_sot.tracking.builder import build_model, build_processor  # noqa: E402
+from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch  # noqa: E402
+from pcdet_sot.utils.threads import thread_settings  # noqa: E402
+
+from bench_report import add_write_flag, load_stamp, publish, section  # noqa: E402
+from gemm_peak import gemm_throughput, onednn_fp32_throughput  # noqa: E402
+from tool_utils import KITTI_TRAINING, run_main  # noqa: E402
+from tracker_timing import StageTimer, config_options, eager_modules, frame_objects, run_child  # noqa: E402
 
 PARTS = ('frame', 'batch', 'spells')
 SMALL = {'PillarTrack small Car': ('cfgs/synthetic_models/pillartrack_small_car.yaml',
@@ -58,7 +61,7 @@ SMALL = {'PillarTrack small Car': ('cfgs/synthetic_models/pillartrack_small_car.
 CAR_CFG, CAR_CKPT = SMALL['PillarTrack small Car']
 DENSE_MODULES = ('PVTv2Siamese', 'CrossFPN', 'SetPredictionHead')   # flop-counter keys of the traced graphs
 SCAN = 'the real KITTI scan 0000/000000 (../shared/data)'
-SECTIONS = {part: f'## Small-model speed: {title} (tools/bench_speed.py --parts {part})' for part, title in (
+SECTIONS = {part: f'## Small-model speed: {title} (tools/bench/bench_speed.py --parts {part})' for part, title in (
     ('frame', 'one object, one thread'), ('batch', 'many objects per scan'),
     ('spells', 'slow spells'))}
 
@@ -307,13 +310,13 @@ def batch_part(args):
             f'each, from 2 objects; a single object on one of those threads; `DENSE_ENGINE: mixed`: the graphs of '
             f'1-2 maps / pairs run by ONNX Runtime, larger ones by TorchScript). Share of the GEMM rate: `torch.utils.flop_counter` flops of one step of '
             f'that path over its time, against the fp32 GEMM rate at 2 threads, {peak:.1f} GFLOP/s (the better '
-            f'of its measurements before and after the paths, as tools/bench_tracker.py). *Dense '
+            f'of its measurements before and after the paths, as tools/bench/bench_tracker.py). *Dense '
             f'network*: the backbone and neck + head graphs alone within the one-chunk step (their time, '
             f'their flops over it). *Unfused*: today with `TEST.FAST_PATH.ONEDNN_FUSION False` (the dense '
             f'graphs without oneDNN fusion). *ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime` '
             f'(every batch size\'s graphs run by ONNX Runtime). '
             f'The GEMM rate is torch.matmul\'s (MKL); oneDNN, which runs the fused graphs\' Linear layers, '
-            f'multiplies at {onednn_peak:.1f} GFLOP/s here (tools/gemm_peak.py `onednn_fp32_throughput`), and '
+            f'multiplies at {onednn_peak:.1f} GFLOP/s here (tools/bench/gemm_peak.py `onednn_fp32_throughput`), and '
             f'*today, of the oneDNN rate* holds today against that. '
             f'Goal: 40 % of the GEMM rate at {max(args.objects)} objects. {load_stamp()}.')
     return section(body, ['>objects', '>before ms per step', '>before object-frames / s', '>one chunk ms per step',

@@ -1,8 +1,8 @@
 """Training speed of the small Car config: the data pipeline and the training step (issue 18, goal 5).
 
-    python tools/bench_train.py [--batches 12] [--write]
+    python tools/bench/bench_train.py [--batches 12] [--write]
 
-Three measurements, written to the ``## Training speed (tools/bench_train.py)`` section of
+Three measurements, written to the ``## Training speed (tools/bench/bench_train.py)`` section of
 docs/benchmarks.md with ``--write`` (printed in any case):
 
 * **pipeline**: training pairs per second of the DataLoader alone (``make_training_pair``:
@@ -26,23 +26,27 @@ import argparse
 import copy
 import random
 import time
+import sys
+from pathlib import Path
 
-import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads)
-import numpy as np
-import torch
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
-from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
-from pcdet_sot.datasets import build_dataloader, load_data_to_device
-from pcdet_sot.datasets.processor import data_info_from_config
-from pcdet_sot.models import build_network
-from pcdet_sot.train_utils import build_optimizer
-from pcdet_sot.utils.threads import default_workers
+import pcdet_sot  # noqa: E402, F401, I001  (first: the OpenMP wait policy before torch loads)
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
-from bench_report import add_write_flag, load_stamp, publish, section
-from bench_speed import CAR_CFG, conv_spatial_reduction, synthetic_tracklets
-from tool_utils import run_main
+from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file  # noqa: E402
+from pcdet_sot.datasets import build_dataloader, load_data_to_device  # noqa: E402
+from pcdet_sot.datasets.processor import data_info_from_config  # noqa: E402
+from pcdet_sot.models import build_network  # noqa: E402
+from pcdet_sot.train_utils import build_optimizer  # noqa: E402
+from pcdet_sot.utils.threads import default_workers  # noqa: E402
 
-SECTION = '## Training speed (tools/bench_train.py)'
+from bench_report import add_write_flag, load_stamp, publish, section  # noqa: E402
+from bench_speed import CAR_CFG, conv_spatial_reduction, synthetic_tracklets  # noqa: E402
+from tool_utils import run_main  # noqa: E402
+
+SECTION = '## Training speed (tools/bench/bench_train.py)'
 DATA = ROOT_DIR / 'data' / 'synthetic_kitti'
 
 

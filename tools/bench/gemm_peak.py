@@ -1,5 +1,5 @@
 """How fast this machine's GEMMs run (fp32 / bf16 ``torch.matmul``, an int8 dynamic-quantized
-``nn.Linear``): the peak that tools/bench_tracker.py holds each variant's FLOP/s against."""
+``nn.Linear``): the peak that tools/bench/bench_tracker.py holds each variant's FLOP/s against."""
 import time
 
 import numpy as np

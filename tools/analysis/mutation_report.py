@@ -1,8 +1,8 @@
 """Mutation score of the fast tests on the core modules, written to docs/testing.md.
 
     pip install cosmic-ray                      # a developer tool: not in setup.py, not in CI
-    nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py --write    # every module
-    nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py --modules metrics crop
+    nice -n 5 env OMP_NUM_THREADS=1 python tools/analysis/mutation_report.py --write    # every module
+    nice -n 5 env OMP_NUM_THREADS=1 python tools/analysis/mutation_report.py --modules metrics crop
 
 Each module of :data:`MODULES` is mutated by cosmic-ray (its ``local`` distributor: one
 mutant at a time, each a fresh ``pytest -x`` of that module's fast test files) in a copy of
@@ -26,12 +26,14 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench_report import DATE, cpu_model, publish
+ROOT = Path(__file__).resolve().parents[2]
+sys.path[:0] = [str(ROOT), str(ROOT / 'tools' / 'bench')]  # this checkout's pcdet_sot; bench_report: the section writer
 
-ROOT = Path(__file__).resolve().parent.parent
+from bench_report import DATE, publish  # noqa: E402
+from pcdet_sot.utils.machine import cpu_model  # noqa: E402
 
 TESTING_FILE = ROOT / 'docs' / 'testing.md'
-SECTION = '## Mutation score (tools/mutation_report.py)'
+SECTION = '## Mutation score (tools/analysis/mutation_report.py)'
 
 # module key -> (source file, the fast test files that cover it)
 MODULES = {
@@ -307,7 +309,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if shutil.which('cosmic-ray') is None and not (Path(sys.executable).parent / 'cosmic-ray').exists():
         parser.error('cosmic-ray is not installed: pip install cosmic-ray')
-    command = 'nice -n 5 env OMP_NUM_THREADS=1 python tools/mutation_report.py --write' + (
+    command = 'nice -n 5 env OMP_NUM_THREADS=1 python tools/analysis/mutation_report.py --write' + (
         ' --modules ' + ' '.join(args.modules) if args.modules != list(MODULES) else '')
     if args.rerun_survivors and args.keep is None:
         parser.error('--rerun_survivors needs --keep DIR (the folder of an earlier run)')

@@ -1,12 +1,12 @@
 """Per-keyframe cost of NuScenesTrackingDataset through nuscenes-devkit, one process.
 
-    python tools/bench_nuscenes.py [--runs 200] [--write]
+    python tools/bench/bench_nuscenes.py [--runs 200] [--write]
 
 No nuScenes data is needed: the tiny test database (tests/nuscenes_tiny.py) is written to a
 temporary folder and its scans are replaced by ``SCAN_POINTS``-point random ones. Timed per COORDINATE_FRAME: ``get_points`` (read the ``.pcd.bin`` through the
 devkit, checks, and for ``global`` the sensor -> ego -> global transform) and the lazy label
 build of a scene (instance chains + devkit ``Box`` conversion), per annotation. The table goes
-to the ``## nuScenes data (tools/bench_nuscenes.py)`` section of
+to the ``## nuScenes data (tools/bench/bench_nuscenes.py)`` section of
 docs/benchmarks.md.
 """
 import argparse
@@ -15,18 +15,20 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-from easydict import EasyDict
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
-from pcdet_sot.config import ROOT_DIR
-from pcdet_sot.datasets.nuscenes import NuScenesTrackingDataset
-from bench_report import add_write_flag, footer, publish
-from tool_utils import run_main
+import numpy as np  # noqa: E402
+from easydict import EasyDict  # noqa: E402
+
+from pcdet_sot.config import ROOT_DIR  # noqa: E402
+from pcdet_sot.datasets.nuscenes import NuScenesTrackingDataset  # noqa: E402
+from bench_report import add_write_flag, footer, publish  # noqa: E402
+from tool_utils import run_main  # noqa: E402
 
 sys.path.insert(0, str(ROOT_DIR / 'tests'))
 from nuscenes_tiny import VERSION, write_tiny_nuscenes  # noqa: E402
 
-SECTION = '## nuScenes data (tools/bench_nuscenes.py)'
+SECTION = '## nuScenes data (tools/bench/bench_nuscenes.py)'
 SCAN_POINTS = 34720
 
 

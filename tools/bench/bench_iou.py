@@ -1,24 +1,28 @@
 """Batched 3D IoU throughput (pairs/s) on one thread.
 
-    python tools/bench_iou.py [--pairs 100000] [--runs 7] [--write]
+    python tools/bench/bench_iou.py [--pairs 100000] [--runs 7] [--write]
 
 Two workloads of random pairs: "overlapping" (b is a perturbed copy of a, as in tracking:
 almost every pair needs the full polygon clipping) and "uniform" (independent boxes spread
 over 20 m x 20 m, most pairs rejected early). After a warm-up call, the median of ``--runs``
-timed calls is reported and written to the ``## 3D IoU (tools/bench_iou.py)`` section of
+timed calls is reported and written to the ``## 3D IoU (tools/bench/bench_iou.py)`` section of
 docs/benchmarks.md.
 """
 import argparse
 import time
+import sys
+from pathlib import Path
 
-import numba
-import numpy as np
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
-from bench_report import add_write_flag, footer, publish
-from tool_utils import run_main
-from pcdet_sot.utils.iou3d import boxes_iou3d
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
 
-SECTION = '## 3D IoU (tools/bench_iou.py)'
+from bench_report import add_write_flag, footer, publish  # noqa: E402
+from tool_utils import run_main  # noqa: E402
+from pcdet_sot.utils.iou3d import boxes_iou3d  # noqa: E402
+
+SECTION = '## 3D IoU (tools/bench/bench_iou.py)'
 
 
 def make_pairs(rng, n, overlapping):

@@ -1,7 +1,7 @@
 """Headline accuracy on the synthetic test split: the paper's protocol first, then the
 constant-velocity search and the first-box-point filter as further rows, then the baselines.
 
-    python tools/bench_accuracy.py [--classes Car Pedestrian] [--batch_size 8] [--write]
+    python tools/bench/bench_accuracy.py [--classes Car Pedestrian] [--batch_size 8] [--write]
 
 Per class, the config of tools/demo.py with its shipped checkpoint (``--ckpt`` to replace it;
 one per class), one-pass tracking of the test split, Success / Precision (x100, mean by frame):
@@ -18,29 +18,32 @@ constant velocity          -                     every one
 
 The data must be the current generator's (its stamps are checked); the sequences the split
 needs are made when absent, as the demo does. The
-``## Synthetic accuracy (tools/bench_accuracy.py)`` section is printed, and written into
+``## Synthetic accuracy (tools/bench/bench_accuracy.py)`` section is printed, and written into
 docs/benchmarks.md with ``--write``.
 """
 import argparse
 import json
+import sys
 from pathlib import Path
 
-import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads, pcdet_sot/utils/threads.py)
-import torch
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
-from pcdet_sot.config import ROOT_DIR, cfg_from_list, cfg_from_yaml_file
-from pcdet_sot.datasets import build_dataloader
-from pcdet_sot.datasets.synthetic import stamp_path
-from pcdet_sot.tracking import evaluator
-from pcdet_sot.tracking.builder import build_model, tracker_factory
-from pcdet_sot.utils.common_utils import create_logger
+import pcdet_sot  # noqa: E402, F401, I001  (first: the OpenMP wait policy before torch loads, pcdet_sot/utils/threads.py)
+import torch  # noqa: E402
 
-from bench_report import add_write_flag, display_path, footer, publish
-from demo import CLASS_CFGS, shipped_checkpoint
-from make_synthetic import ensure_sequences, split_sequences
-from tool_utils import run_main
+from pcdet_sot.config import ROOT_DIR, cfg_from_list, cfg_from_yaml_file  # noqa: E402
+from pcdet_sot.datasets import build_dataloader  # noqa: E402
+from pcdet_sot.datasets.synthetic import stamp_path  # noqa: E402
+from pcdet_sot.tracking import evaluator  # noqa: E402
+from pcdet_sot.tracking.builder import build_model, tracker_factory  # noqa: E402
+from pcdet_sot.utils.common_utils import create_logger  # noqa: E402
 
-SECTION = '## Synthetic accuracy (tools/bench_accuracy.py)'
+from bench_report import add_write_flag, display_path, footer, publish  # noqa: E402
+from demo import CLASS_CFGS, shipped_checkpoint  # noqa: E402
+from make_synthetic import ensure_sequences, split_sequences  # noqa: E402
+from tool_utils import run_main  # noqa: E402
+
+SECTION = '## Synthetic accuracy (tools/bench/bench_accuracy.py)'
 # (row label, tracker: 'model' or a baseline name, TEST.MOTION_MODEL, EVAL_MIN_FIRST_BOX_POINTS)
 ROWS = (('PillarTrack, paper protocol (motion model none, every tracklet)', 'model', 'none', 0),
         ('PillarTrack + constant-velocity search (every tracklet)', 'model', 'constant_velocity', 0),

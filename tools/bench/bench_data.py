@@ -1,6 +1,6 @@
 """Per-frame data preparation time on the real 123k-point KITTI scan, one core.
 
-    python tools/bench_data.py [--runs 300] [--write]
+    python tools/bench/bench_data.py [--runs 300] [--write]
 
 For each class config (reference box: the frame-0 object of sequence 0000 of that class; the
 Van stands in for Car), one frame is: read the ``.bin`` scan, crop + canonicalize the
@@ -8,24 +8,27 @@ template with the reference box, crop the search area around its centre, pillari
 (``prepare_sample``, test mode). Each stage and the whole chain are timed separately; medians
 over ``--runs`` after a warm-up. A training pair (``make_training_pair``: jitter,
 augmentation, random pillar order) is timed as well. Results go to the
-``## Data preparation (tools/bench_data.py)`` section of docs/benchmarks.md.
+``## Data preparation (tools/bench/bench_data.py)`` section of docs/benchmarks.md.
 """
 import argparse
 import os
 import tempfile
 import time
+import sys
 from pathlib import Path
 
-import numba
-import numpy as np
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
-from pcdet_sot.config import cfg_from_yaml_file
-from pcdet_sot.datasets import KittiTrackingDataset, SOTDatasetTemplate
-from pcdet_sot.datasets.kitti import read_velodyne
-from bench_report import add_write_flag, footer, publish
-from tool_utils import KITTI_TRAINING, run_main
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
 
-SECTION = '## Data preparation (tools/bench_data.py)'
+from pcdet_sot.config import cfg_from_yaml_file  # noqa: E402
+from pcdet_sot.datasets import KittiTrackingDataset, SOTDatasetTemplate  # noqa: E402
+from pcdet_sot.datasets.kitti import read_velodyne  # noqa: E402
+from bench_report import add_write_flag, footer, publish  # noqa: E402
+from tool_utils import KITTI_TRAINING, run_main  # noqa: E402
+
+SECTION = '## Data preparation (tools/bench/bench_data.py)'
 CLASSES = [('car', 'Van'), ('van', 'Van'), ('cyc', 'Cyclist'), ('ped', 'Pedestrian')]  # config, reference
 
 

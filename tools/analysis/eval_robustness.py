@@ -1,6 +1,6 @@
 """Robustness of checkpoints to perturbed inputs (the paper's PFE vs PE-PFE table).
 
-    python tools/eval_robustness.py \\
+    python tools/analysis/eval_robustness.py \\
         --cfg_file cfgs/synthetic_models/smat_small_car.yaml cfgs/synthetic_models/pillartrack_small_car.yaml \\
         --ckpt smat.pth pillartrack.pth --names PFE PE-PFE --batch_size 8
 
@@ -19,7 +19,7 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
 from pcdet_sot.config import ROOT_DIR  # noqa: E402
 from pcdet_sot.datasets import build_dataloader  # noqa: E402

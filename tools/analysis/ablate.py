@@ -1,9 +1,9 @@
 """Ablation runner: backbone depths and PFE vs PE-PFE (the paper's block-number and overall
 ablation tables), trained and evaluated with the repository's own tools.
 
-    python tools/ablate.py --cfg_file cfgs/synthetic_models/pillartrack_small_car.yaml \\
+    python tools/analysis/ablate.py --cfg_file cfgs/synthetic_models/pillartrack_small_car.yaml \\
         --epochs 8 --iters 550 --max_tracklets 64
-    python tools/ablate.py --cfg_file cfgs/kitti_models/pillartrack_car.yaml --macs_only   # cost column only
+    python tools/analysis/ablate.py --cfg_file cfgs/kitti_models/pillartrack_car.yaml --macs_only   # cost column only
 
 A variant is ``DEPTHS:VFE``: depths as digits (``3111``) or comma separated (``3,1,1,1``),
 VFE ``PFE`` (PillarVFE) or ``PE-PFE`` (PyramidPillarVFE); it becomes the overrides
@@ -12,7 +12,7 @@ VFE ``PFE`` (PillarVFE) or ``PE-PFE`` (PyramidPillarVFE); it becomes the overrid
 paper's: depths [1,1,1,1], [2,1,1,1], [3,1,1,1], [4,1,1,1], [3,4,6,3] with PFE, and
 [3,4,6,3], [3,1,1,1] with PE-PFE.
 
-Per variant: backbone MACs of one BEV map (``tools/count_flops.py``'s ``model_cost``), training
+Per variant: backbone MACs of one BEV map (``tools/analysis/count_flops.py``'s ``model_cost``), training
 with ``tools/train.py`` in a process of its own (``--epochs`` x at most ``--iters`` iterations, seed fixed; run folder
 ``<output_root>/<cfg group>/<cfg name>/<prefix>_<variant>``, so a rerun resumes or reuses it),
 then one-pass evaluation of the last checkpoint with ``tools/test.py``. The run folder gets
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import yaml
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
 from pcdet_sot.config import ROOT_DIR, cfg_from_list, cfg_from_yaml_file, set_experiment_names  # noqa: E402
 from pcdet_sot.utils import checkpoint as ckpt_utils  # noqa: E402
@@ -143,9 +143,9 @@ def run_variant(args, spec, count_flops):
 
 
 def run_tool(name, flags):
-    """tools/<name>.py in a process of its own: run in one process, every variant after the first
+    """The user CLI tools/<name>.py in a process of its own: run in one process, every variant after the first
     trained 10-40x slower (a thread left busy by the previous run; docs/analysis.md)."""
-    subprocess.run([sys.executable, str(Path(__file__).resolve().parent / f'{name}.py'), *flags], check=True)
+    subprocess.run([sys.executable, str(Path(__file__).resolve().parents[1] / f'{name}.py'), *flags], check=True)
 
 
 def format_markdown(rows):
@@ -163,7 +163,7 @@ def format_markdown(rows):
 
 def main(argv=None):
     args = parse_args(argv)
-    count_flops = load_tool('count_flops')
+    count_flops = load_tool('analysis/count_flops')
     rows = [run_variant(args, spec, count_flops) for spec in args.variant_specs]
     root = Path(args.output_root) if args.output_root else ROOT_DIR / 'output'
     out = Path(args.output_dir) if args.output_dir else root / 'ablation' / Path(args.cfg_file).stem

@@ -1,6 +1,6 @@
 """Car training levers on the KITTI replay validation split (sequences 17-18), paper protocol.
 
-    python tools/bench_levers.py [--rerun] [--write]
+    python tools/bench/bench_levers.py [--rerun] [--write]
 
 Each lever is a training run of ``cfgs/kitti_replay_models/pillartrack_small_car.yaml`` (the
 commands in the section). Every checkpoint of a run is evaluated on the validation split (one
@@ -9,7 +9,7 @@ is the run's learning curve (``docs/figures/levers_car_val.png``), and the run's
 by validation Success is the one it would ship. That checkpoint is paired by tracklet against the
 current recipe (the shipped file of the commit before the levers), with 95% bootstrap intervals;
 the levers are chosen here, never on the test split. Prints the
-``## KITTI replay: Car levers on the validation split (tools/bench_levers.py)`` section and writes
+``## KITTI replay: Car levers on the validation split (tools/bench/bench_levers.py)`` section and writes
 it into docs/benchmarks.md with ``--write``.
 """
 import argparse
@@ -18,8 +18,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
+REPO = Path(__file__).resolve().parents[2]
+sys.path[:0] = [str(REPO), str(REPO / 'tools')]  # this checkout's pcdet_sot; tools/
 
 from pcdet_sot.tracking.bootstrap import bootstrap_interval, paired_difference  # noqa: E402
 from pcdet_sot.tracking.metrics import precision_auc, success_auc  # noqa: E402
@@ -27,7 +27,7 @@ from pcdet_sot.utils.checkpoint import checkpoint_epoch, list_checkpoints  # noq
 from bench_report import add_write_flag, footer, interval_text, publish, test_py_records  # noqa: E402
 from tool_utils import run_main  # noqa: E402
 
-SECTION = '## KITTI replay: Car levers on the validation split (tools/bench_levers.py)'
+SECTION = '## KITTI replay: Car levers on the validation split (tools/bench/bench_levers.py)'
 CFG = 'cfgs/kitti_replay_models/pillartrack_small_car.yaml'
 RUNS = REPO / 'output' / 'kitti_replay_models' / 'pillartrack_small_car'
 FIGURE = REPO / 'docs' / 'figures' / 'levers_car_val.png'

@@ -1,6 +1,6 @@
 """End-to-end tracking speed of two configs, batch 1, on a real KITTI frame, measured alternating.
 
-    python tools/bench_tracker.py [--configs A.yaml B.yaml] [--frames 30] [--warmup 5]
+    python tools/bench/bench_tracker.py [--configs A.yaml B.yaml] [--frames 30] [--warmup 5]
                                   [--threads 1 2] [--variants reference fast ...] [--write]
 
 Each (config, variant) is an :class:`~pcdet_sot.tracking.online_tracker.OnlineTracker` started
@@ -24,14 +24,14 @@ backbone included).
 
 With ``--objects`` (default 1 8 32 128 with ``--small``): the multi-object table, ``track_batch``
 of N trackers on the scan at the largest thread count, per config and ``--batch_variants``
-(tools/tracker_batch.py), interleaved in one process as the per-frame blocks.
+(tools/bench/tracker_batch.py), interleaved in one process as the per-frame blocks.
 
 Also measured: GEMM throughput (torch.matmul fp32 / bf16, and an int8 dynamic-quantized
 nn.Linear, 1024 and 2048 square) at each thread count, so that each variant's executed FLOP/s
-(``torch.utils.flop_counter`` on one frame, as tools/count_flops.py counts; an int8 Linear
+(``torch.utils.flop_counter`` on one frame, as tools/analysis/count_flops.py counts; an int8 Linear
 counts as the Linear it replaces) is a fraction of what this machine's GEMM reaches. Weights are
 random (timing does not depend on them: the head finds no foreground, so every frame runs
-the network and the box stays). The ``## Tracker speed (tools/bench_tracker.py)`` section is
+the network and the box stays). The ``## Tracker speed (tools/bench/bench_tracker.py)`` section is
 printed, and written into docs/benchmarks.md with ``--write``.
 
 :func:`measure` runs it, :func:`tabulate` makes the tables, :func:`render` the section.
@@ -40,29 +40,33 @@ import argparse
 import copy
 import io
 import os
+import sys
 from collections import Counter
 from pathlib import Path
 
-import numpy as np
-import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads, pcdet_sot/utils/threads.py)
-import torch
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
-from pcdet_sot.config import cfg_from_yaml_file
-from pcdet_sot.inference.onnx_export import INPUT_NAMES, ExportableTracker, export_onnx, onnx_feeds
-from pcdet_sot.inference.onnx_runner import OnnxRunner
-from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers, runner_parity
-from pcdet_sot.inference.runner import TorchRunner
-from pcdet_sot.tracking.builder import build_model, build_processor
-from pcdet_sot.tracking.online_tracker import OnlineTracker
+import numpy as np  # noqa: E402
+import pcdet_sot  # noqa: E402, F401, I001  (first: the OpenMP wait policy before torch loads, pcdet_sot/utils/threads.py)
+import torch  # noqa: E402
 
-from bench_report import add_write_flag, cpu_flags, display_path, footer, publish
-from gemm_peak import gemm_dtype, gemm_throughput
-from tool_utils import KITTI_TRAINING, run_main
-from tracker_batch import batch_part, measure_batches
-from tracker_timing import Entry, StageTimer, config_options, executed_gflop, load_frame, run_block, sample_of, warm_up
+from pcdet_sot.config import cfg_from_yaml_file  # noqa: E402
+from pcdet_sot.inference.onnx_export import INPUT_NAMES, ExportableTracker, export_onnx, onnx_feeds  # noqa: E402
+from pcdet_sot.inference.onnx_runner import OnnxRunner  # noqa: E402
+from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_layers, runner_parity  # noqa: E402
+from pcdet_sot.inference.runner import TorchRunner  # noqa: E402
+from pcdet_sot.tracking.builder import build_model, build_processor  # noqa: E402
+from pcdet_sot.tracking.online_tracker import OnlineTracker  # noqa: E402
+from pcdet_sot.utils.machine import cpu_flags  # noqa: E402
 
-SECTION = '## Tracker speed (tools/bench_tracker.py)'
-SMALL_SECTION = '## Tracker speed, the small configs (tools/bench_tracker.py --small)'
+from bench_report import add_write_flag, display_path, footer, publish  # noqa: E402
+from gemm_peak import gemm_dtype, gemm_throughput  # noqa: E402
+from tool_utils import KITTI_TRAINING, run_main  # noqa: E402
+from tracker_batch import batch_part, measure_batches  # noqa: E402
+from tracker_timing import Entry, StageTimer, config_options, executed_gflop, load_frame, run_block, sample_of, warm_up  # noqa: E402
+
+SECTION = '## Tracker speed (tools/bench/bench_tracker.py)'
+SMALL_SECTION = '## Tracker speed, the small configs (tools/bench/bench_tracker.py --small)'
 DEFAULT_CONFIGS = ('cfgs/kitti_models/pillartrack_car.yaml', 'cfgs/kitti_models/smat_car.yaml')
 SMALL_CONFIGS = ('cfgs/synthetic_models/pillartrack_small_car.yaml', 'cfgs/synthetic_models/smat_small_car.yaml')
 FP, FIRST = 'first_and_previous', 'first'
@@ -291,7 +295,7 @@ def render(args, device, measured, tables):
     if load_start > 0.5 * os.cpu_count():
         load = (f'**The machine was loaded** (other jobs shared the cores): {load} Absolute numbers are noisy; '
                 f'compare variants within one table (they were measured interleaved).')
-    parts = [f"""`tools/bench_tracker.py`: `OnlineTracker.track` on the scan {scan}
+    parts = [f"""`tools/bench/bench_tracker.py`: `OnlineTracker.track` on the scan {scan}
 (reference box: its first {args.object}), batch 1, random weights, every frame
 crop + pillarize + network + decode; {args.warmup} warm-up frames, then {args.frames} rounds in which
 every (config, variant) tracks one frame in turn (random order per round): medians per frame. Variants

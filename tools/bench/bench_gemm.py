@@ -1,6 +1,6 @@
 """The fp32 matrix products of the small models, run by torch and by ONNX Runtime (issue 18):
 
-    python tools/bench_gemm.py [--write]
+    python tools/bench/bench_gemm.py [--write]
 
 Each row is one ``nn.Linear`` shape that the small PillarTrack Car network runs (rows M x in K ->
 out N; M = 2 to 128 at batch 1, 8192 for a 64-object chunk of ``track_batch``), timed on one
@@ -13,18 +13,22 @@ import argparse
 import io
 import time
 import warnings
+import sys
+from pathlib import Path
 
-import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads)
-import numpy as np
-import torch
-import torch.nn as nn
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
-from pcdet_sot.inference.ort_graphs import ort_session
+import pcdet_sot  # noqa: E402, F401, I001  (first: the OpenMP wait policy before torch loads)
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import torch.nn as nn  # noqa: E402
 
-from bench_report import add_write_flag, load_stamp, publish, section
-from tool_utils import run_main
+from pcdet_sot.inference.ort_graphs import ort_session  # noqa: E402
 
-SECTION = '## fp32 matrix products: torch and ONNX Runtime (tools/bench_gemm.py)'
+from bench_report import add_write_flag, load_stamp, publish, section  # noqa: E402
+from tool_utils import run_main  # noqa: E402
+
+SECTION = '## fp32 matrix products: torch and ONNX Runtime (tools/bench/bench_gemm.py)'
 # (M, K, N, where the small Car network runs it)
 SHAPES = ((2, 256, 2048, 'stage 4 MLP in, batch 1'), (2, 2048, 256, 'stage 4 MLP out, batch 1'),
           (2, 1152, 256, 'stage 4 patch embedding as a product, batch 1'), (16, 64, 64, 'decoder queries, batch 1'),

@@ -1,4 +1,4 @@
-"""What every ``tools/bench_*.py`` shares: the machine, the environment and the command of a
+"""What every benchmark (``tools/bench/``) shares: the machine, the environment and the command of a
 run (:func:`footer`), and its own section of docs/benchmarks.md.
 
 Each benchmark owns one ``## <title>`` section; :func:`write_section` replaces that section
@@ -6,10 +6,8 @@ Each benchmark owns one ``## <title>`` section; :func:`write_section` replaces t
 tool prints its section and writes it only with ``--write`` (:func:`add_write_flag`).
 """
 import datetime
-import importlib.metadata
 import json
 import os
-import platform
 import re
 import subprocess
 import sys
@@ -19,38 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from pcdet_sot.config import ROOT_DIR
+from pcdet_sot.utils.machine import cpu_model, environment
 
 BENCH_FILE = ROOT_DIR / 'docs' / 'benchmarks.md'
 DATE = datetime.date.today().isoformat()  # the day a benchmark ran, in its section
-
-
-def cpu_model():
-    """The CPU model name (``lscpu``'s "Model name", else /proc/cpuinfo, else the platform's)."""
-    try:
-        out = subprocess.run(['lscpu'], capture_output=True, text=True, check=True).stdout
-        names = [line.split(':', 1)[1].strip() for line in out.splitlines() if line.startswith('Model name:')]
-        if names:
-            return names[0]
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    try:
-        with open('/proc/cpuinfo') as f:
-            for line in f:
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def cpu_flags(wanted=('avx2', 'avx512f', 'avx512_bf16', 'amx_bf16', 'amx_tile')):
-    """Which of the ``wanted`` instruction-set flags the CPU reports (Linux /proc/cpuinfo)."""
-    try:
-        with open('/proc/cpuinfo') as f:
-            flags = next((set(line.split(':', 1)[1].split()) for line in f if line.startswith('flags')), set())
-    except OSError:
-        return []
-    return [w for w in wanted if w in flags]
 
 
 def replace_section(text, heading, body):
@@ -74,18 +44,6 @@ def write_section(heading, body, bench_file=BENCH_FILE):
     bench_file.parent.mkdir(parents=True, exist_ok=True)
     bench_file.write_text(replace_section(text, heading, body))
     return bench_file
-
-
-def environment(packages=('numpy', 'torch', 'numba', 'onnxruntime')):
-    """``Python 3.x, numpy a.b, torch c.d, ...``: the versions a published number depends on
-    (packages that are not installed are left out)."""
-    parts = [f'Python {platform.python_version()}']
-    for name in packages:
-        try:
-            parts.append(f'{name} {importlib.metadata.version(name)}')
-        except importlib.metadata.PackageNotFoundError:
-            continue
-    return ', '.join(parts)
 
 
 def command(argv=None):

@@ -1,4 +1,4 @@
-"""The multi-object table of tools/bench_tracker.py (``--objects``): ``track_batch`` of N trackers
+"""The multi-object table of tools/bench/bench_tracker.py (``--objects``): ``track_batch`` of N trackers
 on one scan (its labelled objects, replicated to N), per config and fast-path variant, the steps
 of every (config, variant, N) interleaved in one process in a new random order every round;
 object-frames per second and the executed GFLOP/s (``torch.utils.flop_counter`` on one step with

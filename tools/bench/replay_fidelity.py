@@ -1,13 +1,13 @@
 """Sim-vs-real: every real scan of a KITTI tracking folder against its replayed twin.
 
-    python tools/replay_fidelity.py --kitti ../shared/data/kitti_tracking/training [--write]
+    python tools/bench/replay_fidelity.py --kitti ../shared/data/kitti_tracking/training [--write]
 
 For each ``velodyne/SSSS/FFFFFF.bin`` present, the same frame is rendered by the KITTI replay
 (pcdet_sot/datasets/synthetic/replay.py, the sensor and seed that tools/make_replay.py uses)
 and both scans are measured alike (pcdet_sot/datasets/synthetic/fidelity.py): points inside
 each labelled box, points per range ring, ground height under each box. Goal: every labelled
 object within 0.5-2x of its real point count. Prints the
-``## KITTI replay fidelity (tools/replay_fidelity.py)`` section, and writes it into
+``## KITTI replay fidelity (tools/bench/replay_fidelity.py)`` section, and writes it into
 docs/benchmarks.md with ``--write``.
 """
 import argparse
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
 from pcdet_sot.datasets.kitti.reader import read_velodyne  # noqa: E402
 from pcdet_sot.datasets.synthetic.fidelity import POINT_RATIO_GOAL, compare_frame, within_goal  # noqa: E402
@@ -26,7 +26,7 @@ from pcdet_sot.datasets.synthetic.sensor import Lidar  # noqa: E402
 from bench_report import add_write_flag, footer, publish  # noqa: E402
 from tool_utils import run_main  # noqa: E402
 
-SECTION = '## KITTI replay fidelity (tools/replay_fidelity.py)'
+SECTION = '## KITTI replay fidelity (tools/bench/replay_fidelity.py)'
 
 
 def real_scans(kitti_dir):

@@ -1,8 +1,8 @@
 """Reliability figures for docs/reliability.md: the fault inventory, kill -9 during training,
 tracker memory over a long run. Each part writes its own section (date, machine, command).
 
-    python tools/bench_reliability.py --write          # all three parts (print only without --write)
-    python tools/bench_reliability.py --parts faults   # faults | kill | memory
+    python tools/bench/bench_reliability.py --write          # all three parts (print only without --write)
+    python tools/bench/bench_reliability.py --parts faults   # faults | kill | memory
 
 * **faults**: runs ``pytest tests/test_faults_*.py`` and counts the cases by area (the file
   name's ``<area>``) and by the outcome each declares with ``@pytest.mark.fault('error')`` (a
@@ -26,14 +26,15 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 sys.path[:0] = [str(ROOT), str(ROOT / 'tests'), str(ROOT / 'tools')]  # this checkout's pcdet_sot; tests/ for the tiny data
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from bench_report import DATE, add_write_flag, cpu_model, publish  # noqa: E402
+from bench_report import DATE, add_write_flag, publish  # noqa: E402
+from pcdet_sot.utils.machine import cpu_model  # noqa: E402
 
 REPORT = ROOT / 'docs' / 'reliability.md'
 PARTS = ('faults', 'kill', 'memory')
@@ -203,7 +204,7 @@ def main(argv=None):
     parser.add_argument('--scans', type=int, default=3000, help='scans of the memory run')
     add_write_flag(parser)
     args = parser.parse_args(argv)
-    command = 'python tools/bench_reliability.py ' + ' '.join(argv if argv is not None else sys.argv[1:])
+    command = 'python tools/bench/bench_reliability.py ' + ' '.join(argv if argv is not None else sys.argv[1:])
     command = command.strip()
     failed = 0
     if 'faults' in args.parts:

@@ -1,7 +1,7 @@
 """t-SNE of backbone stage features of search samples, two (or more) checkpoints side by side
 (the paper's stage-4 t-SNE figure).
 
-    python tools/tsne_features.py \\
+    python tools/analysis/tsne_features.py \\
         --cfg_file cfgs/synthetic_models/smat_small_car.yaml cfgs/synthetic_models/pillartrack_small_car.yaml \\
         --ckpt smat.pth pillartrack.pth --names "[3,4,6,3]" "[3,1,1,1]" \\
         --stage 4 --color_by class --categories Car Pedestrian Van Cyclist --output docs/figures/tsne.png
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
 import matplotlib  # noqa: E402
 

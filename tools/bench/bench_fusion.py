@@ -1,6 +1,6 @@
 """oneDNN Graph fusion of the small models' graphs, per graph and batch (issue 18):
 
-    python tools/bench_fusion.py [--write]
+    python tools/bench/bench_fusion.py [--write]
 
 The evidence for ``FUSION_MIN_BATCH`` (pcdet_sot/inference/graphs.py) and ``BLOCK_ROWS``
 (pcdet_sot/inference/pfn_product.py): the shipped small Car network's backbone graph on N maps
@@ -14,26 +14,30 @@ there. The frame part needs the real scan of ../shared/data.
 import argparse
 import random
 import time
+import sys
+from pathlib import Path
 
-import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads)
-import numpy as np
-import torch
-import torch.nn.functional as F
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
-from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
-from pcdet_sot.inference import pfn_product
-from pcdet_sot.inference.graphs import FUSION_MIN_BATCH, DenseGraphs
-from pcdet_sot.inference.pfn import folded_affine
-from pcdet_sot.tracking.builder import build_model
+import pcdet_sot  # noqa: E402, F401, I001  (first: the OpenMP wait policy before torch loads)
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
 
-from bench_gemm import time_pair
-from bench_report import add_write_flag, display_path, load_stamp, publish, section
-from bench_speed import SCAN, real_scan, tracker_of
-from pcdet_sot.inference.runner import TorchRunner
-from tool_utils import run_main
-from tracker_timing import StageTimer
+from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file  # noqa: E402
+from pcdet_sot.inference import pfn_product  # noqa: E402
+from pcdet_sot.inference.graphs import FUSION_MIN_BATCH, DenseGraphs  # noqa: E402
+from pcdet_sot.inference.pfn import folded_affine  # noqa: E402
+from pcdet_sot.tracking.builder import build_model  # noqa: E402
 
-SECTION = '## Small-model speed: oneDNN fusion per graph (tools/bench_fusion.py)'
+from bench_gemm import time_pair  # noqa: E402
+from bench_report import add_write_flag, display_path, load_stamp, publish, section  # noqa: E402
+from bench_speed import SCAN, real_scan, tracker_of  # noqa: E402
+from pcdet_sot.inference.runner import TorchRunner  # noqa: E402
+from tool_utils import run_main  # noqa: E402
+from tracker_timing import StageTimer  # noqa: E402
+
+SECTION = '## Small-model speed: oneDNN fusion per graph (tools/bench/bench_fusion.py)'
 CFG = 'cfgs/synthetic_models/pillartrack_small_car.yaml'
 CKPT = 'checkpoints/synthetic/pillartrack_small_car.pth'
 BATCHES = (1, 2, 3, 4, 8, 16, 32, 64)

@@ -1,6 +1,6 @@
 """The small models beside a busy core (issue 18, goal 4), one section of docs/benchmarks.md:
 
-    python tools/bench_contention.py [--write]
+    python tools/bench/bench_contention.py [--write]
 
 * per-frame time of the small Car model on the real scan ``velodyne/0000/000000.bin`` with 1 or 2
   torch threads and each OpenMP wait policy, one fresh process per setting, on an idle machine
@@ -16,15 +16,17 @@ import sys
 import tempfile
 from pathlib import Path
 
-import pcdet_sot  # noqa: F401, I001  (first: the OpenMP wait policy before torch loads)
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
-from bench_report import add_write_flag, load_stamp, publish, section
-from bench_speed import CAR_CFG, CAR_CKPT, SCAN, synthetic_tracklets
-from pcdet_sot.config import ROOT_DIR
-from tool_utils import KITTI_TRAINING, run_main
-from tracker_timing import run_child, timed_command
+import pcdet_sot  # noqa: E402, F401, I001  (first: the OpenMP wait policy before torch loads)
 
-SECTION = '## Small-model speed: a busy core (tools/bench_contention.py)'
+from bench_report import add_write_flag, load_stamp, publish, section  # noqa: E402
+from bench_speed import CAR_CFG, CAR_CKPT, SCAN, synthetic_tracklets  # noqa: E402
+from pcdet_sot.config import ROOT_DIR  # noqa: E402
+from tool_utils import KITTI_TRAINING, run_main  # noqa: E402
+from tracker_timing import run_child, timed_command  # noqa: E402
+
+SECTION = '## Small-model speed: a busy core (tools/bench/bench_contention.py)'
 
 
 CHILD = '''

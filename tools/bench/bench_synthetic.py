@@ -1,30 +1,33 @@
 """Synthetic data generation speed on one core: frames per second for ~120k-point frames.
 
-    python tools/bench_synthetic.py [--sequences 3] [--frames 100] [--write]
+    python tools/bench/bench_synthetic.py [--sequences 3] [--frames 100] [--write]
 
 Per frame, each stage is timed in CPU time of the (only) benchmark thread: placing the scene's
 primitives in the LiDAR frame (``Scene.frame``), the ray cast + point post-processing
 (``Lidar.scan``), the label lines, writing the ``.bin``. The simulation of a whole sequence
 (street layout, traffic) is timed per sequence and spread over its frames. Medians; the
 numba cache is warmed first. The end-to-end rate of ``generate_dataset`` (wall clock) is
-measured too. Results go to the ``## Synthetic data generation (tools/bench_synthetic.py)``
+measured too. Results go to the ``## Synthetic data generation (tools/bench/bench_synthetic.py)``
 section of docs/benchmarks.md.
 """
 import argparse
 import os
 import tempfile
 import time
+import sys
 from pathlib import Path
 
-import numba
-import numpy as np
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
-from pcdet_sot.datasets.synthetic import GENERATOR_VERSION, Lidar, generate_dataset, sequence_inputs
-from pcdet_sot.datasets.synthetic.labels import label_lines
-from bench_report import add_write_flag, footer, publish
-from tool_utils import run_main
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
 
-SECTION = '## Synthetic data generation (tools/bench_synthetic.py)'
+from pcdet_sot.datasets.synthetic import GENERATOR_VERSION, Lidar, generate_dataset, sequence_inputs  # noqa: E402
+from pcdet_sot.datasets.synthetic.labels import label_lines  # noqa: E402
+from bench_report import add_write_flag, footer, publish  # noqa: E402
+from tool_utils import run_main  # noqa: E402
+
+SECTION = '## Synthetic data generation (tools/bench/bench_synthetic.py)'
 STAGES = ('frame', 'scan', 'labels', 'write')
 
 

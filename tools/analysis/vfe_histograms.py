@@ -1,7 +1,7 @@
 """Histograms of the VFE input channels under scaling / translation / rotation (the paper's
 PFE vs PE-PFE figure).
 
-    python tools/vfe_histograms.py --cfg_file cfgs/synthetic_models/pillartrack_small_car.yaml \\
+    python tools/analysis/vfe_histograms.py --cfg_file cfgs/synthetic_models/pillartrack_small_car.yaml \\
         --ckpt CKPT --output docs/figures/vfe_car
 
 Search areas centred on test objects (``--num_samples`` random frames with at least
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from easydict import EasyDict
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
 import matplotlib  # noqa: E402
 
