@@ -222,7 +222,7 @@ def test_bench_fusion_times_each_graph_both_ways(monkeypatch, capsys, shared_dat
     monkeypatch.setattr(module, 'PFN_ROWS', (module.pfn_product.BLOCK_ROWS,))
     threads = torch.get_num_threads()
     try:
-        module.main(['--calls', '10', '--rounds', '1'])
+        module.main(['--calls', '10'])
     finally:
         torch.set_num_threads(threads)   # the tool runs on one thread: the later tests keep the default
     table = capsys.readouterr().out
@@ -230,7 +230,8 @@ def test_bench_fusion_times_each_graph_both_ways(monkeypatch, capsys, shared_dat
     assert len(rows) == 2 and 'not built' in rows[0] and 'not built' not in rows[1]   # no fused backbone of one map
     assert all(float(cell.rstrip('x')) > 0 for cell in rows[1].strip('| ').split(' | ')[1:])
     assert f'| {module.pfn_product.BLOCK_ROWS} x ' in table
-    assert '| unfused (default) |' in table and '| fused |' in table   # the frame part
+    assert f'timed once, in `{module.FRAME_SECTION}`' in table   # the frame: one harness, cited
+    assert module.FRAME_SECTION in BENCH_FILE.read_text()
 
 
 def test_sections_show_paths_relative_to_the_repository_and_its_neighbours(tmp_path):

@@ -139,6 +139,7 @@ def test_a_cpu_runner_flushes_denormals_unless_told_not_to(small_car_network):
 
 
 def test_the_before_path_of_bench_speed_runs_the_old_forms_and_agrees(small_car_network):
+    from pcdet_sot.models.backbones_2d import pvt_v2
     from tool_utils import load_tool
 
     bench = load_tool('bench/bench_speed')
@@ -157,7 +158,7 @@ def test_the_before_path_of_bench_speed_runs_the_old_forms_and_agrees(small_car_
         torch.set_flush_denormal(False)
     today = TorchRunner(model, FastPathOptions()).predict(samples)
     assert calls == [3, 3] and convs  # two branch calls, the reduction through the conv module
-    assert bench.pvt_v2.patch_conv is patch_conv  # restored
+    assert pvt_v2.patch_conv is patch_conv  # restored (fixtures.conv_spatial_reduction)
     np.testing.assert_allclose(before[0], today[0], atol=1e-4)
 
 

@@ -21,12 +21,12 @@ sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # thi
 import pcdet_sot  # noqa: E402, F401, I001  (first: the OpenMP wait policy before torch loads)
 
 from bench_report import add_write_flag, load_stamp, publish, section  # noqa: E402
-from bench_speed import CAR_CFG, CAR_CKPT, SCAN, synthetic_tracklets  # noqa: E402
-from pcdet_sot.config import ROOT_DIR  # noqa: E402
+from fixtures import CAR_CFG, CAR_CKPT, SCAN, SYNTHETIC_DATA, synthetic_tracklets  # noqa: E402
 from tool_utils import KITTI_TRAINING, run_main  # noqa: E402
 from tracker_timing import run_child, timed_command  # noqa: E402
 
 SECTION = '## Small-model speed: a busy core (tools/bench/bench_contention.py)'
+FRAME_SECTION = '## Small-model speed: one object, one thread (tools/bench/bench_speed.py --parts frame)'
 
 
 CHILD = '''
@@ -34,14 +34,18 @@ import os, sys, time
 if os.environ.get('OMP_WAIT_POLICY') is None:
     import torch  # before pcdet_sot: the OpenMP default (spin) stays
 import numpy as np, torch
-sys.path.insert(0, {tools!r})
-import bench_speed as b
+sys.path[:0] = [{tools!r}, os.path.dirname({tools!r})]
+import fixtures as f
+from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file
+from pcdet_sot.inference.runner import TorchRunner
+from pcdet_sot.tracking.builder import build_model
+from tracker_timing import config_options
 torch.set_num_threads(int(sys.argv[1]))
-cfg = b.cfg_from_yaml_file(b.CAR_CFG)
-model = b.build_model(cfg, b.ROOT_DIR / b.CAR_CKPT, torch.device('cpu'))
-points, boxes, names = b.real_scan(cfg)
-options = b.config_options(cfg, one_object_one_thread=sys.argv[3] == 'on')   # otherwise the config's TEST.FAST_PATH
-tracker = b.tracker_of(cfg, model, b.TorchRunner(model, options))
+cfg = cfg_from_yaml_file(f.CAR_CFG)
+model = build_model(cfg, ROOT_DIR / f.CAR_CKPT, torch.device('cpu'))
+points, boxes, names = f.real_scan(cfg)
+options = config_options(cfg, one_object_one_thread=sys.argv[3] == 'on')   # otherwise the config's TEST.FAST_PATH
+tracker = f.tracker_of(cfg, model, TorchRunner(model, options))
 tracker.init(points, boxes[names.index('Van')])
 for _ in range(3):
     tracker.track(points)
@@ -84,16 +88,15 @@ def contention_part(args):
         with busy_core():
             busy = contention_run(threads, policy, args.contention_frames, one_thread)
         shown = {None: 'PASSIVE (pcdet_sot default)', 'unset': 'unset (torch imported first)'}.get(policy, policy)
-        rows.append(f"| {threads} | {shown} | {'on' if one_thread else 'off'} | {idle:.1f} | {busy:.1f} | "
-                    f"{busy / idle:.2f}x |")
-    body = (f'The shipped small Car model on the Van of `velodyne/0000/000000.bin`, batch 1, median ms per frame '
-            f'over {args.contention_frames} frames, one fresh process per row and setting; *busy*: beside a '
-            f'`while True: pass` process that the tool starts and stops. *One object, one thread*: '
+        rows.append(f"| {threads} | {shown} | {'on' if one_thread else 'off'} | {busy / idle:.2f}x |")
+    body = (f'The shipped small Car model on the Van of `velodyne/0000/000000.bin`, batch 1: the median time per '
+            f'frame over {args.contention_frames} frames beside a busy core over that idle, one fresh process per '
+            f'row and setting; *busy*: beside a `while True: pass` process that the tool starts and stops (the '
+            f'frame time itself is the *today* column of `{FRAME_SECTION}`). *One object, one thread*: '
             f'`TEST.FAST_PATH.ONE_OBJECT_ONE_THREAD` (the small configs set it: the frame runs on one worker '
             f'thread with one intra-op thread). {load_stamp()}.')
-    per_frame = section(body, ['>torch threads', 'OMP_WAIT_POLICY', 'one object, one thread', '>idle ms',
-                               '>beside a busy core ms',
-                               '>busy / idle'], rows, SCAN)
+    per_frame = section(body, ['>torch threads', 'OMP_WAIT_POLICY', 'one object, one thread', '>busy / idle'],
+                        rows, SCAN)
     return per_frame + '\n\n' + wall_times(args)
 
 
@@ -109,7 +112,7 @@ def wall_commands(tracklets, out):
 
 def wall_times(args):
     """Wall time of whole user commands, idle and beside a busy core."""
-    synthetic_tracklets(0, ROOT_DIR / 'data' / 'synthetic_kitti')   # the test sequences, made when absent
+    synthetic_tracklets(0, SYNTHETIC_DATA)   # the test sequences, made when absent
     rows = []
     with tempfile.TemporaryDirectory(prefix='bench_contention_') as tmp:
         for name, argv in wall_commands(args.wall_tracklets, Path(tmp)):

@@ -12,9 +12,9 @@ augmentation, random pillar order) is timed as well. Results go to the
 """
 import argparse
 import os
+import sys
 import tempfile
 import time
-import sys
 from pathlib import Path
 
 sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/

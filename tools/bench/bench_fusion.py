@@ -5,22 +5,18 @@
 The evidence for ``FUSION_MIN_BATCH`` (pcdet_sot/inference/graphs.py) and ``BLOCK_ROWS``
 (pcdet_sot/inference/pfn_product.py): the shipped small Car network's backbone graph on N maps
 and neck + head graph on N pairs, built unfused and fused (``TEST.FAST_PATH.ONEDNN_FUSION``),
-alone; one tracker's frames with the neck + head of its one pair unfused (the default) and
-fused; and the PFN layer's product on N rows, plain (``addmm`` and the activation) and as the
+alone; and the PFN layer's product on N rows, plain (``addmm`` and the activation) and as the
 fused graph. 1 thread (what each chunk of ``track_batch`` runs on), the forms interleaved,
 median ms. The fused backbone of one map is not built: torch 2.13's fusion corrupted the heap
-there. The frame part needs the real scan of ../shared/data.
+there. The frame of one tracker is timed by tools/bench/bench_speed.py (its frame part), not here.
 """
 import argparse
-import random
-import time
 import sys
 from pathlib import Path
 
 sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
 
 import pcdet_sot  # noqa: E402, F401, I001  (first: the OpenMP wait policy before torch loads)
-import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
@@ -32,14 +28,11 @@ from pcdet_sot.tracking.builder import build_model  # noqa: E402
 
 from bench_gemm import time_pair  # noqa: E402
 from bench_report import add_write_flag, display_path, load_stamp, publish, section  # noqa: E402
-from bench_speed import SCAN, real_scan, tracker_of  # noqa: E402
-from pcdet_sot.inference.runner import TorchRunner  # noqa: E402
+from fixtures import CAR_CFG as CFG, CAR_CKPT as CKPT  # noqa: E402
 from tool_utils import run_main  # noqa: E402
-from tracker_timing import StageTimer  # noqa: E402
 
 SECTION = '## Small-model speed: oneDNN fusion per graph (tools/bench/bench_fusion.py)'
-CFG = 'cfgs/synthetic_models/pillartrack_small_car.yaml'
-CKPT = 'checkpoints/synthetic/pillartrack_small_car.pth'
+FRAME_SECTION = '## Small-model speed: one object, one thread (tools/bench/bench_speed.py --parts frame)'
 BATCHES = (1, 2, 3, 4, 8, 16, 32, 64)
 PFN_ROWS = (pfn_product.BLOCK_ROWS, 4 * pfn_product.BLOCK_ROWS)
 
@@ -79,34 +72,6 @@ def graph_rows(model, calls):
     return rows
 
 
-def frame_rows(cfg, model, rounds, block=20):
-    """One tracker per form on the real scan's Van, fed every frame: blocks of ``block`` frames,
-    the forms' order random per round; median ms per frame and of its neck + head stage."""
-    points, boxes, names = real_scan(cfg)
-    trackers = {}
-    for label, graphs in (('unfused (default)', None), ('fused', _Forced(model, 'cpu', fusion=True))):
-        runner = TorchRunner(model)
-        if graphs is not None:
-            runner.graphs = graphs
-        trackers[label] = tracker_of(cfg, model, runner)
-        trackers[label].init(points, boxes[names.index('Van')])
-    times = {label: ([], []) for label in trackers}
-    order = list(trackers)
-    for rnd in range(rounds + 1):
-        random.Random(rnd).shuffle(order)
-        for label in order:
-            tracker = trackers[label]
-            for _ in range(block):
-                tracker.runner.timer = StageTimer()
-                start = time.perf_counter()
-                tracker.track(points)
-                if rnd:   # the first round warms up
-                    times[label][0].append(time.perf_counter() - start)
-                    times[label][1].append(tracker.runner.timer.frame['neck_head'])
-    return [f'| {label} | {1000 * np.median(total):.2f} | {1000 * np.median(neck):.2f} |'
-            for label, (total, neck) in times.items()]
-
-
 def pfn_rows(model, calls):
     layer = model.vfe.pfn_layers[0]
     weight, bias = (t.detach().contiguous() for t in folded_affine(layer))
@@ -126,7 +91,6 @@ def pfn_rows(model, calls):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--calls', type=int, default=200, help='timed calls at batch 1 (fewer for larger batches)')
-    parser.add_argument('--rounds', type=int, default=10, help='timed rounds of 20 frames per form of the frame part')
     add_write_flag(parser)
     args = parser.parse_args(argv)
     stamp = load_stamp()
@@ -135,7 +99,6 @@ def main(argv=None):
     cfg = cfg_from_yaml_file(ROOT_DIR / CFG)
     model = build_model(cfg, ROOT_DIR / CKPT, torch.device('cpu'))
     graphs, pfn = graph_rows(model, args.calls), pfn_rows(model, args.calls)
-    frames = frame_rows(cfg, model, args.rounds)
     body = (f'`{display_path(ROOT_DIR / CFG)}` with `{display_path(ROOT_DIR / CKPT)}`, 1 thread. The backbone graph '
             f'on N maps and the neck + head graph on N pairs (random maps in the scatter\'s layout), traced unfused '
             f'and with oneDNN fusion, interleaved, median ms per call; *fused / unfused* below 1 is faster fused. The '
@@ -148,10 +111,8 @@ def main(argv=None):
     text = (section(body, ['>N', '>backbone unfused ms', '>backbone fused ms', '>backbone fused / unfused',
                            '>neck + head unfused ms', '>neck + head fused ms', '>neck + head fused / unfused'],
                     graphs, 'random maps', ', 1 thread')
-            + '\n' + section('One tracker, the same run: the Van of the scan fed every frame (template and search '
-                              'backbone on 2 maps, fused in both; neck + head on 1 pair), the forms in blocks of 20 '
-                              'frames, interleaved; median ms per frame and of the neck + head stage.',
-                              ['neck + head of 1 pair', '>frame ms', '>neck + head ms'], frames, SCAN, ', 1 thread')
+            + '\n' + f'The frame of one tracker (its neck + head of 1 pair unfused, the default) is timed once, in '
+                     f'`{FRAME_SECTION}`; fused, that pair\'s graph is the N = 1 row above.\n'
             + '\n' + section('The PFN product, the same run.', ['rows x in -> out', '>plain ms', '>fused ms',
                                                                  '>fused / plain'], pfn, 'random rows', ', 1 thread'))
     publish(SECTION, text, write=args.write)

@@ -11,9 +11,9 @@ table: the small models' time is in these products and in per-operation costs.
 """
 import argparse
 import io
+import sys
 import time
 import warnings
-import sys
 from pathlib import Path
 
 sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/

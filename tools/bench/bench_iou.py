@@ -9,8 +9,8 @@ timed calls is reported and written to the ``## 3D IoU (tools/bench/bench_iou.py
 docs/benchmarks.md.
 """
 import argparse
-import time
 import sys
+import time
 from pathlib import Path
 
 sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/

@@ -24,11 +24,10 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
 Beside a busy core (goal 4): tools/bench/bench_contention.py.
 """
 import argparse
-import contextlib
 import os
 import random
-import time
 import sys
+import time
 from pathlib import Path
 
 sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
@@ -39,42 +38,24 @@ import torch  # noqa: E402
 from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file  # noqa: E402
-from pcdet_sot.datasets import build_dataloader  # noqa: E402
 from pcdet_sot.inference.pfn import pfn_valid_points  # noqa: E402
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, run_branch_modules  # noqa: E402
-from pcdet_sot.models.backbones_2d import pvt_v2  # noqa: E402
 from pcdet_sot.tracking.builder import build_model, build_processor  # noqa: E402
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch  # noqa: E402
 from pcdet_sot.utils.threads import thread_settings  # noqa: E402
 
 from bench_report import add_write_flag, load_stamp, publish, section  # noqa: E402
+from fixtures import (CAR_CFG, CAR_CKPT, SCAN, SMALL, SYNTHETIC_DATA, conv_spatial_reduction, real_scan,  # noqa: E402
+                      short_trained_model, synthetic_tracklets, tracker_of)
 from gemm_peak import gemm_throughput, onednn_fp32_throughput  # noqa: E402
 from tool_utils import KITTI_TRAINING, run_main  # noqa: E402
-from tracker_timing import StageTimer, config_options, eager_modules, frame_objects, run_child  # noqa: E402
+from tracker_timing import StageTimer, config_options, eager_modules, run_child  # noqa: E402
 
 PARTS = ('frame', 'batch', 'spells')
-SMALL = {'PillarTrack small Car': ('cfgs/synthetic_models/pillartrack_small_car.yaml',
-                                   'checkpoints/synthetic/pillartrack_small_car.pth'),
-         'PillarTrack small Ped': ('cfgs/synthetic_models/pillartrack_small_ped.yaml',
-                                   'checkpoints/synthetic/pillartrack_small_ped.pth'),
-         'SMAT small Car': ('cfgs/synthetic_models/smat_small_car.yaml', None)}
-CAR_CFG, CAR_CKPT = SMALL['PillarTrack small Car']
 DENSE_MODULES = ('PVTv2Siamese', 'CrossFPN', 'SetPredictionHead')   # flop-counter keys of the traced graphs
-SCAN = 'the real KITTI scan 0000/000000 (../shared/data)'
 SECTIONS = {part: f'## Small-model speed: {title} (tools/bench/bench_speed.py --parts {part})' for part, title in (
     ('frame', 'one object, one thread'), ('batch', 'many objects per scan'),
     ('spells', 'slow spells'))}
-
-
-@contextlib.contextmanager
-def conv_spatial_reduction():
-    """PVTv2's spatial reduction as the convolution module itself (the form before patch_conv)."""
-    saved = pvt_v2.patch_conv
-    pvt_v2.patch_conv = lambda fmap, conv: conv(fmap).flatten(2).transpose(1, 2)
-    try:
-        yield
-    finally:
-        pvt_v2.patch_conv = saved
 
 
 def padded_sparse_vfe(vfe, branch):
@@ -108,15 +89,6 @@ class AfterRunner(TorchRunner):
     def predict(self, *args, **kwargs):
         torch.set_flush_denormal(self.options.flush_denormal)
         return super().predict(*args, **kwargs)
-
-
-def real_scan(cfg):
-    """The real scan 0000/000000, its labelled objects' boxes and class names."""
-    return frame_objects(KITTI_TRAINING, cfg.DATA_CONFIG, '0000', 0)
-
-
-def tracker_of(cfg, model, runner):
-    return OnlineTracker(model, build_processor(cfg.DATA_CONFIG), runner=runner)
 
 
 # -------------------------------------------------------------------- frame
@@ -181,7 +153,7 @@ def frame_row(name, weights, scans, times, outs):
 def frame_part(args):
     torch.set_num_threads(1)
     rows, rng = [], random.Random(0)
-    data_path = ROOT_DIR / 'data' / 'synthetic_kitti'
+    data_path = SYNTHETIC_DATA
     for name, (cfg_file, ckpt) in SMALL.items():
         cfg = cfg_from_yaml_file(cfg_file)
         torch.manual_seed(0)
@@ -342,30 +314,14 @@ def spell_checkpoints(iters=200):
              ROOT_DIR / 'checkpoints' / 'kitti_replay' / 'pillartrack_small_ped.pth')]
 
 
-def synthetic_tracklets(count, data_path, cfg_file=CAR_CFG):
-    """The ``count`` longest test tracklets of ``cfg_file``'s class in the synthetic data under
-    ``data_path`` (its test sequences made when absent): ``(scans, first box)`` each."""
-    from make_synthetic import ensure_sequences, split_sequences
-    from pcdet_sot.utils.common_utils import create_logger
-
-    ensure_sequences(data_path, split_sequences(cfg_file, 'test'), 100, create_logger())
-    cfg = cfg_from_yaml_file(cfg_file)
-    cfg.DATA_CONFIG.DATA_PATH = str(Path(data_path) / 'training')
-    test_set = build_dataloader(cfg.DATA_CONFIG, 1, False, training=False)[0]
-    chosen = sorted(test_set.tracklets, key=len, reverse=True)[:count]
-    return [([test_set.frame_dataset.get_points(t.seq, f) for f in t.frames], t.boxes[0]) for t in chosen]
-
-
 def spells_part(args):
-    import bench_train   # it imports this module
-
     torch.set_num_threads(1)
-    tracklets = synthetic_tracklets(args.tracklets, ROOT_DIR / 'data' / 'synthetic_kitti')
+    tracklets = synthetic_tracklets(args.tracklets, SYNTHETIC_DATA)
     results = {}
     for label, cfg_file, ckpt in spell_checkpoints(args.short_epoch):
         cfg = cfg_from_yaml_file(cfg_file)
         torch.manual_seed(0)
-        model = bench_train.short_trained_model(cfg, args.short_epoch) if ckpt == SHORT_TRAINING else \
+        model = short_trained_model(cfg, args.short_epoch) if ckpt == SHORT_TRAINING else \
             build_model(cfg, ckpt, torch.device('cpu'))
         for flush in (False, True):
             runner = AfterRunner(model, config_options(cfg, flush_denormal=flush))

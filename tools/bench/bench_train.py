@@ -25,8 +25,8 @@ Torch runs with its default threads (the cores), as in ``tools/train.py``.
 import argparse
 import copy
 import random
-import time
 import sys
+import time
 from pathlib import Path
 
 sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # this checkout's pcdet_sot; tools/
@@ -35,26 +35,15 @@ import pcdet_sot  # noqa: E402, F401, I001  (first: the OpenMP wait policy befor
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file  # noqa: E402
-from pcdet_sot.datasets import build_dataloader, load_data_to_device  # noqa: E402
-from pcdet_sot.datasets.processor import data_info_from_config  # noqa: E402
-from pcdet_sot.models import build_network  # noqa: E402
-from pcdet_sot.train_utils import build_optimizer  # noqa: E402
+from pcdet_sot.config import cfg_from_yaml_file  # noqa: E402
 from pcdet_sot.utils.threads import default_workers  # noqa: E402
 
 from bench_report import add_write_flag, load_stamp, publish, section  # noqa: E402
-from bench_speed import CAR_CFG, conv_spatial_reduction, synthetic_tracklets  # noqa: E402
+from fixtures import (CAR_CFG, SYNTHETIC_DATA, conv_spatial_reduction, loader, new_model,  # noqa: E402
+                      synthetic_tracklets, train_step)
 from tool_utils import run_main  # noqa: E402
 
 SECTION = '## Training speed (tools/bench/bench_train.py)'
-DATA = ROOT_DIR / 'data' / 'synthetic_kitti'
-
-
-def loader(cfg, workers, batch_size):
-    cfg = copy.deepcopy(cfg)
-    cfg.DATA_CONFIG.DATA_PATH = str(DATA / 'training')
-    return build_dataloader(cfg.DATA_CONFIG, batch_size, False, workers=workers, training=True, split='test',
-                            seed=0)[1]
 
 
 def pipeline_rate(cfg, workers, batches, batch_size):
@@ -64,21 +53,6 @@ def pipeline_rate(cfg, workers, batches, batch_size):
     start = time.perf_counter()
     pairs = sum(int(next(it)['batch_size']) for _ in range(batches))
     return pairs / (time.perf_counter() - start)
-
-
-def train_step(model, optimizer, batch):
-    """One iteration on ``batch`` (a collated batch_dict; its arrays become tensors in place)."""
-    batch = load_data_to_device(batch, torch.device('cpu'))
-    optimizer.zero_grad(set_to_none=True)
-    loss, _, _ = model(batch)
-    loss.backward()
-    optimizer.step()
-
-
-def new_model(cfg):
-    torch.manual_seed(0)
-    model = build_network(cfg.MODEL, data_info_from_config(cfg.DATA_CONFIG)).train()
-    return model, build_optimizer(model, cfg.OPTIMIZATION)
 
 
 def step_times(cfg, batches):
@@ -113,22 +87,10 @@ def loop_time(cfg, workers, batches, batch_size):
     return float(np.median(times))
 
 
-def short_trained_model(cfg, iters):
-    """The small model after ``iters`` training iterations from seed 0 (batch of the config, pairs of
-    the synthetic test sequences, as :func:`loader` draws them), denormals not flushed as in a
-    training process: the checkpoint of a user's first short epoch."""
-    torch.set_flush_denormal(False)
-    model, optimizer = new_model(cfg)
-    batches = iter(loader(cfg, 0, int(cfg.OPTIMIZATION.BATCH_SIZE_PER_GPU)))
-    for _ in range(iters):
-        train_step(model, optimizer, next(batches))
-    return model.eval()
-
-
 def measure(args):
     cfg = cfg_from_yaml_file(CAR_CFG)
     batch_size = int(cfg.OPTIMIZATION.BATCH_SIZE_PER_GPU)
-    synthetic_tracklets(0, DATA)   # the test sequences, made when absent
+    synthetic_tracklets(0, SYNTHETIC_DATA)   # the test sequences, made when absent
     rates = {w: pipeline_rate(cfg, w, args.batches, batch_size) for w in (0, 1)}
     it = iter(loader(cfg, 0, batch_size))
     steps = step_times(cfg, [next(it) for _ in range(args.batches + 2)])
