@@ -7,9 +7,9 @@ import torch
 
 from pcdet_sot.config import cfg_from_yaml_file
 from pcdet_sot.config_schema import check_config
-from pcdet_sot.inference.graphs import DenseGraphs, dense_graphs
+from pcdet_sot.inference.graphs import DenseGraphs
 from pcdet_sot.inference.parity import jittered_samples
-from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
+from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, dense_graphs
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 
 from stand_in_net import car_box, car_scan

@@ -78,7 +78,7 @@ Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and 
 """
 from dataclasses import dataclass, fields
 
-from .graphs import DENSE_ENGINES
+DENSE_ENGINES = ('torchscript', 'onnxruntime', 'mixed', 'eager')   # TEST.FAST_PATH.DENSE_ENGINE (runner.dense_graphs)
 
 
 @dataclass(frozen=True)

@@ -30,149 +30,104 @@ Runtime, whose per-operation cost on these small maps is lower), ``mixed`` (ONNX
 graphs of one tracker's frame, this module's for the larger batches of ``track_batch``, where
 oneDNN's fused products win) or ``eager`` (no graphs).
 
-Only the built-in classes are traced (:class:`PVTv2Siamese`, :class:`CrossFPN` followed by
-:class:`SetPredictionHead`); other registered modules run eagerly. At most
+Any module that obeys the batch_dict contract is traced, found by the model's own walk
+(:meth:`~pcdet_sot.models.trackers.tracker3d_template.Tracker3DTemplate.steps`) and fed the keys
+its ``module_inputs`` names: each grid module of a branch (the backbone) on its maps, the pair
+modules (the neck and the head) as one graph on the branches' ``multi_scale_features``, where a
+head whose forward is ``finish(batch_dict, network(batch_dict))`` has only its network traced
+(the set-prediction head: its decode stays eager), and, with ``SPARSE_VFE`` where the
+valid-points PFN does not apply (a VFE that is not of the PillarVFE family), the VFE on its
+pillars padded to a power of two (:data:`MIN_PILLARS` at least; always TorchScript, checked
+against the eager VFE when built). A module that cannot be traced (the trace raises, or the VFE's
+graph disagrees with it) is logged once, by name and with the reason, and runs eager. At most
 :data:`MAX_GRAPHS` graphs are kept (least recently used first out): ``track_batch`` with many
 different batch sizes traces again rather than holding a copy of the weights per size.
 The graphs do not run inside a ``TorchDispatchMode`` such as ``FlopCounterMode``: count the
 operations with ``DENSE_ENGINE: eager`` (tools/bench_tracker.py ``eager_modules``).
 """
-import contextlib
-import copy
-import itertools
+import logging
 import threading
-import warnings
 from collections import OrderedDict
 
 import torch
-import torch.nn as nn
 
-from ..models.backbones_2d.pvt_v2 import PVTv2Siamese
-from ..models.heads.set_prediction_head import SetPredictionHead
-from ..models.necks.cross_fpn import CrossFPN
+from .tracing import (BatchDictGraph, FusionUnavailable, channels_last_convs, flat_tensors, frozen_trace,
+                      rebuild, shapes)
+
+__all__ = ['DenseGraphs', 'FUSION_MIN_BATCH', 'MAX_GRAPHS', 'channels_last_convs', 'frozen_trace']
 
 MAX_GRAPHS = 12
+MIN_PILLARS = 256   # the smallest padded pillar count of a VFE graph
 FUSION_MIN_BATCH = {'backbone': 2, 'neck_head': 4}   # maps / pairs (tools/bench_fusion.py)
-FUSION_WARMUP_RUNS = 3   # TorchScript's profiling executor optimizes (and fuses) a graph on its second run
-_FUSION_SWITCH = threading.Lock()   # torch's fusion switch is global: one graph built at a time
-_TRACE_LOCK = threading.RLock()     # quiet_trace: the warnings filters are process-wide
-HEAD_KEYS = ('enc_coords', 'enc_logits', 'dec_coords', 'dec_logits', 'proposal_index')
+GRAPH_NAMES = {'backbone_2d': 'backbone'}   # a branch module's graph name (FUSION_MIN_BATCH, the graph keys)
+TRACE_ERRORS = (RuntimeError, TypeError, KeyError, ValueError, AttributeError, IndexError, NotImplementedError)
+_LOGGED = set()   # (graph, module class) already logged as running eager
+logger = logging.getLogger(__name__)
 
 
-class _Backbone(nn.Module):
-    def __init__(self, backbone):
-        super().__init__()
-        self.backbone = backbone
-
-    def forward(self, spatial_features):
-        return tuple(self.backbone({'spatial_features': spatial_features})['multi_scale_features'])
+class Untraceable(ValueError):
+    """A module's graph does not reproduce it."""
 
 
-class _NeckHead(nn.Module):
-    def __init__(self, neck, head):
-        super().__init__()
-        self.neck, self.head = neck, head
-
-    def forward(self, template_feats, search_feats):
-        out = self.network(template_feats, search_feats)
-        return tuple(out[key] for key in HEAD_KEYS)
-
-    def network(self, template_feats, search_feats):
-        fused = self.neck({'template': {'multi_scale_features': list(template_feats)},
-                           'search': {'multi_scale_features': list(search_feats)}})['fused_features']
-        return self.head.forward_network(fused)
+def splits(module):
+    """Whether ``module``'s forward is ``finish(batch_dict, network(batch_dict))``: only its network is traced."""
+    return callable(getattr(module, 'network', None)) and callable(getattr(module, 'finish', None))
 
 
-def channels_last_convs(module):
-    """A copy of ``module`` that shares every parameter and buffer but the ``nn.Conv2d`` weights,
-    which it holds in channels-last memory (same values). The maps between tokens and convs are
-    channels-last views ((B, N, C) tokens as (B, C, H, W)); a conv whose weight is laid out
-    otherwise converts the weight on every call (oneDNN), and a frozen graph keeps that per-call
-    copy. ``module`` itself is left as it is."""
-    conv_weights = {id(m.weight) for m in module.modules() if isinstance(m, nn.Conv2d)}
-    shared = {id(t): t for t in itertools.chain(module.parameters(), module.buffers()) if id(t) not in conv_weights}
-    clone = copy.deepcopy(module, shared)
-    for conv in clone.modules():
-        if isinstance(conv, nn.Conv2d):
-            conv.weight = nn.Parameter(conv.weight.detach().contiguous(memory_format=torch.channels_last),
-                                       requires_grad=False)
-    return clone
+def _get(batch_dict, key):
+    """``batch_dict[key]`` for a key path ``'template.multi_scale_features'``; a list as a tuple."""
+    for part in key.split('.'):
+        batch_dict = batch_dict[part]
+    return tuple(batch_dict) if isinstance(batch_dict, list) else batch_dict
 
 
-def _shapes(example, batch=True):
-    """The shapes and dtypes of a tensor or nested tuples of them (``batch`` False: without dim 0)."""
-    if isinstance(example, (tuple, list)):
-        return tuple(_shapes(e, batch) for e in example)
-    return tuple(example.shape[0 if batch else 1:]), example.dtype
+def _has(batch_dict, key):
+    for part in key.split('.'):
+        if not isinstance(batch_dict, dict) or part not in batch_dict:
+            return False
+        batch_dict = batch_dict[part]
+    return True
 
 
-@contextlib.contextmanager
-def quiet_trace():
-    """Trace or export a fixed-shape graph without its expected warnings (the tracer's
-    TracerWarning on shape-derived Python values, the exporters' DeprecationWarning), one trace at
-    a time in the process: ``warnings.catch_warnings`` sets and restores the process-wide filters,
-    so two threads' traces (the chunk threads of BATCH_THREADS: a PFN product and an ONNX Runtime
-    graph) restored each other's and a trace ran on unfiltered warnings. Every tracing site of
-    pcdet_sot.inference goes through it (:func:`frozen_trace`, the ONNX Runtime graphs, the ONNX export)."""
-    with _TRACE_LOCK, warnings.catch_warnings():
-        warnings.simplefilter('ignore', torch.jit.TracerWarning)
-        warnings.simplefilter('ignore', DeprecationWarning)   # torch 2.13 points to torch.compile: see the module docstring
-        yield
-
-
-def frozen_trace(module, example, fuse=False, name='graph'):
-    """``module`` traced on ``example``, frozen and run until TorchScript has optimized it, with
-    torch's oneDNN fusion switch set to ``fuse`` meanwhile and then put back. The switch is global
-    and TorchScript reads it when it optimizes a graph (on its second run), so the runs happen
-    here, one graph at a time: an unfused graph is not fused by a fused build on another thread.
-    ``fuse``: raise unless the optimized graph holds oneDNN fusion groups."""
-    args = example if isinstance(example, tuple) else (example,)
-    with _FUSION_SWITCH, quiet_trace():
-        previous = torch.jit.onednn_fusion_enabled()
-        torch.jit.enable_onednn_fusion(fuse)
-        try:
-            graph = torch.jit.freeze(torch.jit.trace(module, example, check_trace=False))
-            with torch.no_grad():
-                for _ in range(FUSION_WARMUP_RUNS):
-                    graph(*args)
-            fused = fuse and 'prim::oneDNNFusionGroup' in str(torch.jit.last_executed_optimized_graph())   # per thread
-        finally:
-            torch.jit.enable_onednn_fusion(previous)
-    if fuse and not fused:
-        raise RuntimeError(f'TEST.FAST_PATH.ONEDNN_FUSION: the {name} graph of {_shapes(example)} ran without '
-                           f'oneDNN fusion groups (this torch build does not fuse it); set ONEDNN_FUSION: False')
-    return graph
-
-
-def flat_tensors(example):
-    """The tensors of nested tuples / lists, in order."""
-    if isinstance(example, (tuple, list)):
-        return [t for e in example for t in flat_tensors(e)]
-    return [example]
+def _pad(tensor, rows):
+    out = tensor.new_zeros((rows,) + tuple(tensor.shape[1:]))
+    out[:tensor.shape[0]] = tensor
+    return out
 
 
 class DenseGraphs:
-    """The traced graphs of one eval-mode model, built on first use per input shape.
+    """The traced graphs of one eval-mode ``Tracker3DTemplate``, built on first use per input shape.
 
     Subclasses change how a graph is built (:meth:`build`) and which inputs share one
     (:meth:`graph_key`): the ONNX Runtime engine (:mod:`pcdet_sot.inference.ort_graphs`) builds
-    one graph for most batch sizes.
+    one graph for most batch sizes. :attr:`eager`: ``{graph name: why its module runs eager}``.
     """
 
     def __init__(self, model, device, fusion=False):
         self.model, self.device = model, torch.device(device)
         self.fusion = bool(fusion) and self.device.type == 'cpu' and torch.backends.mkldnn.is_available()
         self.graphs = OrderedDict()
-        self.grid_hw = {}
+        self.layouts = {}   # per graph key: where its flat outputs go (pcdet_sot.inference.tracing.rebuild)
         self.traces = 0   # how many graphs were built (tests, benchmarks)
+        self.eager = {}
         self._lock = threading.RLock()   # the chunk threads of BATCH_THREADS share the graphs
-        self.backbone_applies = isinstance(getattr(model, 'backbone_2d', None), PVTv2Siamese)
-        self.pair_applies = (isinstance(getattr(model, 'neck', None), CrossFPN)
-                             and isinstance(getattr(model, 'head', None), SetPredictionHead)
-                             and [n for n in model.module_topology if n not in model.branch_modules] == ['neck', 'head'])
-        # the traced wrappers, made once (not per frame)
-        self._backbone = _Backbone(model.backbone_2d) if self.backbone_applies else None
-        self._neck_head = _NeckHead(model.neck, model.head) if self.pair_applies else None
+        steps = model.steps()
+        self.grid_steps = [name for name, _, on_branch in steps if on_branch and name not in model.pillar_modules]
+        self.pair_steps = [(name, module) for name, module, on_branch in steps if not on_branch]
+        self._wrappers = {}   # the traced wrappers, made once (not per frame)
+
+    @property
+    def backbone_applies(self):
+        return 'backbone_2d' in self.grid_steps and 'backbone' not in self.eager
+
+    @property
+    def pair_applies(self):
+        return bool(self.pair_steps) and 'neck_head' not in self.eager
+
+    def branch_graphs(self):
+        """``{module name: fn(module, branch) -> branch}``: the grid modules of a branch run by their graphs."""
+        return {name: (lambda module, branch, name=name: self.branch_module(name, module, branch))
+                for name in self.grid_steps if GRAPH_NAMES.get(name, name) not in self.eager}
 
     def build(self, key, wrapper, example):
         """A callable ``graph(*example) -> tuple of tensors`` computing ``wrapper(*example)``
@@ -185,20 +140,55 @@ class DenseGraphs:
 
     def graph_key(self, name, example):
         """Inputs with equal keys run the same graph: here, those of equal shapes."""
-        return name, _shapes(example)
+        return name, shapes(example)
 
-    def _graph(self, name, wrapper, example):
-        key = self.graph_key(name, example)
+    def _wrapper(self, name, steps, input_keys, network=False):
+        key = (name, tuple(input_keys))
+        if key not in self._wrappers:
+            self._wrappers[key] = BatchDictGraph(steps, input_keys, network).eval()
+        return self._wrappers[key]
+
+    def _untraced(self, name, module, reason):
+        """Log once that ``module`` (graph ``name``) runs eager, and why; it is not traced again here."""
+        self.eager[name] = reason
+        if (name, type(module).__qualname__) not in _LOGGED:
+            _LOGGED.add((name, type(module).__qualname__))
+            logger.warning(f'{type(module).__name__} ({name}) is not traced and runs eager: {reason}')
+
+    def _run(self, name, module, wrapper, example, fixed=False, check=None):
+        """The outputs of ``wrapper`` on ``example`` (``{key: value}``) from its graph, built on first
+        use per :meth:`graph_key`; None when the module runs eager. ``fixed``: a TorchScript graph per
+        shape in every engine; ``check(outputs)``: raises :class:`Untraceable` when a new graph is wrong."""
+        if name in self.eager:
+            return None
+        args = example if isinstance(example, tuple) else (example,)
+        own = DenseGraphs if fixed else type(self)
+        key = own.graph_key(self, name, example)
         with self._lock:
             if key in self.graphs:
                 self.graphs.move_to_end(key)
-                return self.graphs[key]
-            graph = self.build(key, wrapper, example)
+                return rebuild(self.layouts[key], self.graphs[key](*args))
+            try:
+                wrapper.eager_layout = None
+                expected = len(wrapper(*args))   # and its layout: a built graph does not run the Python code
+                layout = wrapper.eager_layout = wrapper.layout
+                graph = own.build(self, key, wrapper, example)
+                outputs = graph(*args)
+                if len(outputs) != expected:
+                    raise Untraceable(f'its graph returns {len(outputs)} tensors, its forward {expected}')
+                result = rebuild(layout, outputs)
+                if check is not None:
+                    check(result)
+            except FusionUnavailable:
+                raise
+            except TRACE_ERRORS as error:
+                self._untraced(name, module, f'{type(error).__name__}: {error}')
+                return None
             self.traces += 1
-            self.graphs[key] = graph
+            self.graphs[key], self.layouts[key] = graph, layout
             while len(self.graphs) > MAX_GRAPHS:
-                self.graphs.popitem(last=False)
-            return graph
+                del self.layouts[self.graphs.popitem(last=False)[0]]
+            return result
 
     def prepare(self, batch_sizes=(1,)):
         """Build the graphs a ``track_batch`` of each size needs (the backbone on 2B and on B maps,
@@ -216,43 +206,72 @@ class DenseGraphs:
                     self.pair({'template': {'multi_scale_features': feats}, 'search': {'multi_scale_features': feats},
                                'template_size': torch.ones(size, 3, device=self.device)})
 
+    def branch_module(self, step, module, branch):
+        """In place of ``module(branch)`` for the grid module ``step`` of the branch modules: its graph
+        on the keys of ``model.module_inputs[step]``, its outputs written into ``branch``."""
+        name = GRAPH_NAMES.get(step, step)
+        keys = self.model.module_inputs.get(step, ())
+        missing = [k for k in keys if not _has(branch, k)]
+        if not keys or missing:
+            self._untraced(name, module, f"the branch lacks its inputs {missing}" if keys else
+                           f"{type(self.model).__name__}.module_inputs names no inputs of '{step}'")
+            return module(branch)
+        example = tuple(_get(branch, k) for k in keys)
+        out = self._run(name, module, self._wrapper(name, [(step, module)], keys),
+                        example[0] if len(example) == 1 else example)
+        if out is None:
+            return module(branch)
+        branch.update(out)
+        return branch
+
     def backbone(self, module, branch):
-        """In place of ``module(branch)`` (the backbone of run_branch_modules)."""
-        x = branch['spatial_features']
-        feats = list(self._graph('backbone', self._backbone, x)(x))
-        branch['multi_scale_features'] = feats
-        branch['spatial_features_2d'] = feats[module.output_level]
+        """In place of ``module(branch)`` (the backbone of the model's ``run_branch``)."""
+        return self.branch_module('backbone_2d', module, branch)
+
+    def vfe(self, module, branch):
+        """In place of ``module(branch)``: the VFE's graph on the branch's pillars padded to a power of
+        two (:data:`MIN_PILLARS` at least; padding pillars hold no points), its outputs cut back."""
+        keys = self.model.module_inputs.get('vfe', ())
+        if not keys or not all(_has(branch, k) for k in keys):
+            self._untraced('vfe', module, f'the branch lacks the VFE inputs {list(keys)}')
+            return module(branch)
+        count = int(branch[keys[0]].shape[0])
+        rows = max(MIN_PILLARS, 1 << max(count - 1, 0).bit_length())
+
+        def cut(out):
+            return {k: v[:count] if isinstance(v, torch.Tensor) and v.dim() and v.shape[0] == rows else v
+                    for k, v in out.items()}
+
+        def check(out):
+            eager = module({k: v for k, v in branch.items()})
+            for key, value in cut(out).items():
+                if not isinstance(value, torch.Tensor):
+                    continue
+                if value.shape != eager[key].shape or not torch.allclose(value, eager[key], rtol=1e-5, atol=1e-5):
+                    diff = (value - eager[key]).abs().max().item() if value.shape == eager[key].shape else 'shape'
+                    raise Untraceable(f"its graph on padded pillars gives another '{key}' than its forward "
+                                      f"(max difference {diff}): its output depends on the pillar count")
+
+        example = tuple(_pad(branch[k], rows) for k in keys)
+        out = self._run('vfe', module, self._wrapper('vfe', [('vfe', module)], keys), example, fixed=True,
+                        check=check)
+        if out is None:
+            return module(branch)
+        branch.update(cut(out))
         return branch
 
     def pair(self, batch_dict):
-        """The neck and the head (network and decode) on the pair batch_dict."""
-        t_feats = tuple(batch_dict['template']['multi_scale_features'])
-        s_feats = tuple(batch_dict['search']['multi_scale_features'])
-        key = ('grid_hw', _shapes((t_feats, s_feats), batch=False))
-        with self._lock:
-            if key not in self.grid_hw:   # a python tuple of the head's output, not part of a traced graph
-                self.grid_hw[key] = self._neck_head.network(t_feats, s_feats)['grid_hw']
-        out = dict(zip(HEAD_KEYS, self._graph('neck_head', self._neck_head, (t_feats, s_feats))(t_feats, s_feats)))
-        out['grid_hw'] = self.grid_hw[key]
-        batch_dict['head_outputs'] = out
-        batch_dict.update(self.model.head.decode(out, batch_dict['template_size']))
+        """The pair modules (the neck and the head: network, then its eager ``finish``) on the pair batch_dict."""
+        *_, (last_name, last) = self.pair_steps
+        network = splits(last)
+        keys = []
+        for name, _ in (self.pair_steps[:-1] if network else self.pair_steps):
+            keys += [k for k in self.model.module_inputs.get(name, ()) if _has(batch_dict, k) and k not in keys]
+        example = tuple(_get(batch_dict, k) for k in keys)
+        out = self._run('neck_head', last, self._wrapper('neck_head', self.pair_steps, keys, network), example)
+        if out is None:
+            return self.model.run_pair(batch_dict)
+        if network:
+            return last.finish(batch_dict, out)
+        batch_dict.update(out)
         return batch_dict
-
-
-DENSE_ENGINES = ('torchscript', 'onnxruntime', 'mixed', 'eager')   # TEST.FAST_PATH.DENSE_ENGINE
-
-
-def dense_graphs(engine, model, device, fusion=False, flush_denormal=False):
-    """The :class:`DenseGraphs` of ``engine`` (one of :data:`DENSE_ENGINES` but ``eager``);
-    ``fusion``: oneDNN fusion of the TorchScript graphs (module docstring); ``flush_denormal``:
-    ONNX Runtime's threads flush denormal floats too. ``mixed`` picks an engine per batch size on
-    the CPU; on another device (a GPU) its graphs are all TorchScript, as ONNX Runtime's run on the CPU."""
-    if engine == 'torchscript' or (engine == 'mixed' and torch.device(device).type != 'cpu'):
-        return DenseGraphs(model, device, fusion)
-    if engine in ('onnxruntime', 'mixed'):
-        from .ort_graphs import MixedDenseGraphs, OrtDenseGraphs
-        if engine == 'mixed':
-            return MixedDenseGraphs(model, device, fusion, flush_denormal)
-        return OrtDenseGraphs(model, device, flush_denormal=flush_denormal)
-    builders = [e for e in DENSE_ENGINES if e != 'eager']
-    raise ValueError(f"TEST.FAST_PATH.DENSE_ENGINE {engine!r} builds no graphs; valid: {', '.join(builders)}")

@@ -30,9 +30,8 @@ import torch.nn as nn
 
 from ..datasets.processor.pair import BRANCHES
 from ..datasets.processor.pillarize import Pillarizer, data_info_from_config
-from .graphs import quiet_trace
-from .pfn import pfn_dense
-from .runner import pillar_vfe_family, run_branch_modules, run_pair_modules
+from .pfn import pfn_dense, pillar_vfe_family
+from .tracing import quiet_trace
 
 INPUT_NAMES = ('template_voxels', 'template_num_points', 'template_coords',
                'search_voxels', 'search_num_points', 'search_coords', 'template_size')
@@ -96,7 +95,7 @@ class ExportableTracker(nn.Module):
 
     def __init__(self, model):
         super().__init__()
-        if not (hasattr(model, 'module_topology') and hasattr(model, 'branch_modules')):
+        if not (hasattr(model, 'run_branch') and hasattr(model, 'run_pair')):
             raise TypeError(f'ONNX export needs a Tracker3DTemplate, got {type(model).__name__}')
         if not pillar_vfe_family(model.vfe):
             raise TypeError(f'ONNX export supports PillarVFE-family VFEs, got {type(model.vfe).__name__}')
@@ -123,8 +122,8 @@ class ExportableTracker(nn.Module):
                                        ('search', search_voxels, search_num_points, search_coords)):
             coords4 = torch.cat([torch.zeros_like(coords[:, :1]), coords], dim=1)
             branch = {'voxels': vox, 'voxel_num_points': num, 'voxel_coords': coords4, 'batch_size': 1}
-            batch[name] = run_branch_modules(self.model, branch, replace)
-        batch = run_pair_modules(self.model, batch)
+            batch[name] = self.model.run_branch(branch, replace)
+        batch = self.model.run_pair(batch)
         return batch['pred_boxes'], batch['pred_scores'], batch['has_foreground']
 
 

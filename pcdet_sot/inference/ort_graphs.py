@@ -22,8 +22,9 @@ import io
 import numpy as np
 import torch
 
-from .graphs import DenseGraphs, _shapes, flat_tensors, quiet_trace
+from .graphs import DenseGraphs
 from .onnx_export import OPSET
+from .tracing import flat_tensors, quiet_trace, shapes
 
 STATIC_BATCHES = (1, 2)
 
@@ -87,7 +88,7 @@ class OrtDenseGraphs(DenseGraphs):
         chunk threads run one)."""
         batch = flat_tensors(example)[0].shape[0]
         static = batch in STATIC_BATCHES
-        return name, batch if static else 'dynamic', _shapes(example, batch=static), torch.get_num_threads()
+        return name, batch if static else 'dynamic', shapes(example, batch=static), torch.get_num_threads()
 
     def build(self, key, wrapper, example):
         dynamic = key[1] == 'dynamic'

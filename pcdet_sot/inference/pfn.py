@@ -15,8 +15,15 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..models.vfe.pillar_vfe import PillarVFE
 from .pfn_product import BLOCK_ROWS, fused_product_applies, product_applies, product_max, row_blocks
 from .point_features import pillar_max
+
+
+def pillar_vfe_family(vfe):
+    """PillarVFE or a subclass that keeps its forward (PyramidPillarVFE changes only the encoding):
+    the VFEs whose PFN this module can run."""
+    return isinstance(vfe, PillarVFE) and type(vfe).forward is PillarVFE.forward
 
 
 def _check_eval(layer):

@@ -19,7 +19,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .graphs import frozen_trace
+from .tracing import frozen_trace
 from .point_features import PillarMax
 
 BLOCK_ROWS = 8192   # a (BLOCK_ROWS, 32) float32 block is 1 MB

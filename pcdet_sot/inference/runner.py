@@ -14,23 +14,16 @@ import numpy as np
 import torch
 
 from ..datasets.processor.pair import PairProcessor, load_data_to_device
-from ..models.vfe.pillar_vfe import PillarVFE
 from ..utils.cpu_features import refuse_emulated
 from ..utils.heap import keep_freed_memory
 from .batch_threads import BatchThreads
-from .fast_path import FastPathOptions
-from .graphs import dense_graphs
-from .pfn import pfn_points, pfn_streamed, streams
+from .fast_path import DENSE_ENGINES, FastPathOptions
+from .graphs import DenseGraphs
+from .pfn import pfn_points, pfn_streamed, pillar_vfe_family, streams
 from .point_features import kernel_applies, pfn_input_rows, valid_point_features
 from .quantize import quantize_linear_int8
 
 TEMPLATE_FEATURES = 'multi_scale_features'  # the last branch module's output (docs/architecture.md)
-
-
-def pillar_vfe_family(vfe):
-    """PillarVFE or a subclass that keeps its forward (PyramidPillarVFE changes only the encoding):
-    the VFEs whose PFN :mod:`pcdet_sot.inference.pfn` can run."""
-    return isinstance(vfe, PillarVFE) and type(vfe).forward is PillarVFE.forward
 
 
 def sparse_vfe_applies(vfe):
@@ -67,28 +60,25 @@ def stage(around, name):
 
 
 def run_branch_modules(model, branch, replace=None, around=None, after=None):
-    """A Tracker3DTemplate's branch modules (``model.branch_modules``, in topology order) on one
-    branch dict; ``replace``: ``{name: fn(module, branch) -> branch}`` to run instead of a module;
-    ``after``: ``fn(name, branch) -> branch`` applied to each module's output."""
-    replace = replace or {}
-    for name in model.module_topology:
-        if name in model.branch_modules:
-            module = getattr(model, name)
-            with stage(around, name):
-                branch = replace[name](module, branch) if name in replace else module(branch)
-            branch = after(name, branch) if after is not None else branch
-    return branch
+    """``model.run_branch(branch, replace, around, after)`` (kept for tools/bench/bench_speed.py)."""
+    return model.run_branch(branch, replace, around, after)
 
 
-def run_pair_modules(model, batch_dict, around=None, after=None):
-    """The modules after the branches (neck, head) on the pair batch_dict (``after``: as in
-    :func:`run_branch_modules`)."""
-    for name in model.module_topology:
-        if name not in model.branch_modules:
-            with stage(around, name):
-                batch_dict = getattr(model, name)(batch_dict)
-            batch_dict = after(name, batch_dict) if after is not None else batch_dict
-    return batch_dict
+def dense_graphs(engine, model, device, fusion=False, flush_denormal=False):
+    """The :class:`~pcdet_sot.inference.graphs.DenseGraphs` of ``engine`` (one of
+    :data:`~pcdet_sot.inference.fast_path.DENSE_ENGINES` but ``eager``); ``fusion``: oneDNN fusion
+    of the TorchScript graphs; ``flush_denormal``: ONNX Runtime's threads flush denormal floats
+    too. ``mixed`` picks an engine per batch size on the CPU; on another device (a GPU) its graphs
+    are all TorchScript, as ONNX Runtime's run on the CPU."""
+    if engine == 'torchscript' or (engine == 'mixed' and torch.device(device).type != 'cpu'):
+        return DenseGraphs(model, device, fusion)
+    if engine in ('onnxruntime', 'mixed'):
+        from .ort_graphs import MixedDenseGraphs, OrtDenseGraphs
+        if engine == 'mixed':
+            return MixedDenseGraphs(model, device, fusion, flush_denormal)
+        return OrtDenseGraphs(model, device, flush_denormal=flush_denormal)
+    builders = [e for e in DENSE_ENGINES if e != 'eager']
+    raise ValueError(f"TEST.FAST_PATH.DENSE_ENGINE {engine!r} builds no graphs; valid: {', '.join(builders)}")
 
 
 def float32_tensors(value):
@@ -121,8 +111,8 @@ def stack_branch_dicts(branches):
 class TorchRunner:
     """Runs a tracker network (eval mode) for the online tracker.
 
-    ``model``: a ``Tracker3DTemplate`` (its ``module_topology`` / ``branch_modules`` are run
-    step by step so that the template branch can be skipped and the sparse VFE used), or any module
+    ``model``: a ``Tracker3DTemplate`` (run step by step through its walk, ``run_branch`` /
+    ``run_pair``, so that the template branch can be skipped, the sparse VFE and the graphs used), or any module
     mapping a collated batch_dict to ``pred_boxes`` / ``pred_scores`` / ``has_foreground``
     (then only INFERENCE_MODE, BF16 and INT8 apply, BF16 and INT8 to the whole model). ``timer``:
     optional ``timer(stage name)`` context manager, entered around each module call (CPU
@@ -140,7 +130,7 @@ class TorchRunner:
         self.given_model = model.eval()
         self.options = options if options is not None else FastPathOptions()
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
-        self.stepwise = hasattr(model, 'module_topology') and hasattr(model, 'branch_modules')
+        self.stepwise = all(hasattr(model, a) for a in ('steps', 'run_branch', 'run_pair'))
         self._check_modules()
         if not allow_emulated:
             refuse_emulated(self.device, (('TEST.FAST_PATH.BF16', 'bf16', self.options.bf16),
@@ -225,11 +215,14 @@ class TorchRunner:
 
     # -- the network, step by step ------------------------------------------------------------
     def encode_branch(self, branch):
-        """The branch modules (VFE, scatter, backbone) on one branch dict."""
-        replace = {'vfe': self._vfe_step} if self.use_sparse_vfe else {}
-        if self.graphs is not None and self.graphs.backbone_applies:
-            replace['backbone_2d'] = self.graphs.backbone
-        return run_branch_modules(self.model, branch, replace, self._around, self._after)
+        """The branch modules (VFE, scatter, backbone) on one branch dict: the grid modules by their
+        graphs; the VFE by the valid-points PFN (SPARSE_VFE, the PillarVFE family), else by its graph."""
+        replace = self.graphs.branch_graphs() if self.graphs is not None else {}
+        if self.use_sparse_vfe:
+            replace['vfe'] = self._vfe_step
+        elif self.options.sparse_vfe and self.graphs is not None and 'vfe' not in self.graphs.eager:
+            replace['vfe'] = self.graphs.vfe
+        return self.model.run_branch(branch, replace, self._around, self._after)
 
     def encode_branches(self, branches):
         """The :data:`TEMPLATE_FEATURES` of each branch dict of ``branches``, from one stacked
@@ -334,7 +327,7 @@ class TorchRunner:
                     with stage(self._around, 'neck_head'):
                         batch_dict = self.graphs.pair(batch_dict)
                 else:
-                    batch_dict = run_pair_modules(self.model, batch_dict, self._around, self._after)
+                    batch_dict = self.model.run_pair(batch_dict, around=self._around, after=self._after)
             boxes = batch_dict['pred_boxes'].detach().float().cpu().numpy()
             fg = batch_dict['has_foreground'].detach().cpu().numpy().astype(bool)
             scores = batch_dict['pred_scores'].detach().float().cpu().numpy()

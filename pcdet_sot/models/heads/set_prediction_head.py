@@ -207,7 +207,19 @@ class SetPredictionHead(nn.Module):
                 'grid_hw': (height, width)}
 
     def forward(self, batch_dict):
-        out = self.forward_network(batch_dict['fused_features'])
+        """batch_dict in: ``fused_features`` (list of (B, C, H_l, W_l)); ``gt_boxes`` (B, 7) when
+        training, ``template_size`` (B, 3) in eval. Out: ``head_outputs``; ``loss`` and ``tb_dict``
+        when training, else ``pred_boxes`` (B, 7), ``pred_scores`` (B,), ``has_foreground`` (B,)."""
+        return self.finish(batch_dict, self.network(batch_dict))
+
+    def network(self, batch_dict):
+        """:meth:`forward_network` of ``batch_dict['fused_features']``: the part the fast-path graphs
+        trace (pcdet_sot/inference/graphs.py; :meth:`finish` runs eager)."""
+        return self.forward_network(batch_dict['fused_features'])
+
+    def finish(self, batch_dict, out):
+        """``batch_dict`` with the network's outputs ``out`` as ``head_outputs``, and the loss
+        (training) or the decoded box (eval)."""
         batch_dict['head_outputs'] = out
         if self.training:
             if 'gt_boxes' not in batch_dict:

@@ -16,7 +16,28 @@ num_fused_features, fused_strides     neck
 
 ``vfe``, ``map_to_bev`` and ``backbone_2d`` run on the ``template`` and the ``search`` branch
 dicts with the same weights; ``neck`` and ``head`` run on the top-level batch_dict.
+
+:meth:`Tracker3DTemplate.steps` is the one walk of that topology: ``forward``,
+:meth:`~Tracker3DTemplate.run_branch` / :meth:`~Tracker3DTemplate.run_pair` (which the inference
+runner, the fast-path graphs and the ONNX export call, replacing some modules) all follow it, and
+``module_inputs`` names the batch_dict keys each module reads (what a graph of it is fed):
+
+============ ================================================== ============================
+module       reads                                              writes
+============ ================================================== ============================
+vfe          ``voxels`` (M, P, C), ``voxel_num_points`` (M,),   ``pillar_features`` (M, C')
+             ``voxel_coords`` (M, 4) ``[sample, z, y, x]``
+map_to_bev   ``pillar_features``, ``voxel_coords``, ``batch_size`` ``spatial_features`` (B, C', ny, nx)
+backbone_2d  ``spatial_features``                               ``multi_scale_features``: list of
+                                                                (B, C_l, H_l, W_l)
+neck         ``template.multi_scale_features``,                 ``fused_features``: list of
+             ``search.multi_scale_features``                    (B, C, H_l, W_l)
+head         ``fused_features``, ``template_size`` (B, 3)       ``pred_boxes`` (B, 7),
+                                                                ``pred_scores`` (B,),
+                                                                ``has_foreground`` (B,) bool
+============ ================================================== ============================
 """
+import contextlib
 import logging
 
 import numpy as np
@@ -35,6 +56,12 @@ DATA_INFO_KEYS = ('point_cloud_range', 'voxel_size', 'grid_size', 'num_point_fea
 class Tracker3DTemplate(nn.Module):
     module_topology = ['vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head']
     branch_modules = ('vfe', 'map_to_bev', 'backbone_2d')
+    pillar_modules = ('vfe', 'map_to_bev')   # branch modules whose shapes follow the pillar count
+    module_inputs = {'vfe': ('voxels', 'voxel_num_points', 'voxel_coords'),
+                     'map_to_bev': ('pillar_features', 'voxel_coords', 'batch_size'),
+                     'backbone_2d': ('spatial_features',),
+                     'neck': ('template.multi_scale_features', 'search.multi_scale_features'),
+                     'head': ('fused_features', 'template_size')}   # module docstring
     _sections = {'vfe': ('VFE', 'VFE'), 'map_to_bev': ('MAP_TO_BEV', 'MAP_TO_BEV'),
                  'backbone_2d': ('BACKBONE_2D', 'BACKBONE_2D'), 'neck': ('NECK', 'NECK'), 'head': ('HEAD', 'HEAD')}
     CONFIG_KEYS = {section: Module(family) for section, family in _sections.values()}  # MODEL.VFE, ...
@@ -115,6 +142,35 @@ class Tracker3DTemplate(nn.Module):
                      grid_size=info['grid_size'])
         return module, info
 
+    def steps(self):
+        """The walk: ``(name, module, on_branch)`` in ``module_topology`` order; ``on_branch``: the
+        module runs on each branch dict (``branch_modules``), else on the pair batch_dict."""
+        return [(name, getattr(self, name), name in self.branch_modules) for name in self.module_topology]
+
+    def run_branch(self, branch, replace=None, around=None, after=None):
+        """The branch modules on one branch dict (``template`` or ``search``: ``voxels``,
+        ``voxel_num_points``, ``voxel_coords``, ``batch_size``; adds what each writes, module
+        docstring). ``replace``: ``{name: fn(module, branch) -> branch}`` run instead of a module;
+        ``around(name)``: a context manager entered around each; ``after(name, branch) -> branch``:
+        applied to each module's output."""
+        return self._run_steps(branch, True, replace, around, after)
+
+    def run_pair(self, batch_dict, replace=None, around=None, after=None):
+        """The modules after the branches (neck, head) on the pair batch_dict (``template`` /
+        ``search`` dicts with ``multi_scale_features``, ``template_size`` (B, 3) in eval); the
+        arguments as in :meth:`run_branch`."""
+        return self._run_steps(batch_dict, False, replace, around, after)
+
+    def _run_steps(self, batch_dict, branch, replace, around, after):
+        replace = replace or {}
+        for name, module, on_branch in self.steps():
+            if on_branch != branch:
+                continue
+            with around(name) if around is not None else contextlib.nullcontext():
+                batch_dict = replace[name](module, batch_dict) if name in replace else module(batch_dict)
+            batch_dict = after(name, batch_dict) if after is not None else batch_dict
+        return batch_dict
+
     def forward(self, batch_dict):
         """Run the network on a pair batch (keys in docs/architecture.md).
 
@@ -126,9 +182,8 @@ class Tracker3DTemplate(nn.Module):
         if missing:
             raise KeyError(f"batch_dict lacks {missing}; a pair batch needs batch_size, template, search "
                            f"(+ template_size, search_center, and gt_boxes when training)")
-        for name in self.module_topology:
-            module = getattr(self, name)
-            if name in self.branch_modules:
+        for _, module, on_branch in self.steps():
+            if on_branch:
                 for branch in BRANCHES:
                     batch_dict[branch] = module(batch_dict[branch])
             else:
