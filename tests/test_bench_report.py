@@ -94,6 +94,32 @@ def test_footer_names_the_environment_and_the_command(monkeypatch):
     assert environment(packages=('numpy', 'no-such-package-xyz')) == environment(packages=('numpy',))
 
 
+@pytest.mark.parametrize('flags, expected', [
+    (['avx2'], 'AVX2 yes, AVX-512 no, AVX512-BF16 no, AMX no'),
+    (['avx2', 'avx512f', 'avx512_bf16', 'amx_tile'], 'AVX2 yes, AVX-512 yes, AVX512-BF16 yes, AMX yes'),
+    (['avx512f'], 'AVX2 no, AVX-512 yes, AVX512-BF16 no, AMX no'),
+    (None, 'instruction sets unknown (no /proc/cpuinfo)')])
+def test_the_footers_machine_line_names_the_cpu_and_its_instruction_sets(monkeypatch, flags, expected):
+    """Every speed table's Machine line (the one footer of every benchmark) says which of AVX2 /
+    AVX-512 / AVX512-BF16 / AMX the CPU has: the kernels its fp32 and bf16 timings ran on."""
+    asked = []
+    monkeypatch.setattr('pcdet_sot.utils.machine.cpu_model', lambda: 'Test CPU 9000')
+    monkeypatch.setattr('pcdet_sot.utils.machine.cpu_flags',
+                        lambda wanted: asked.append(wanted) or (None if flags is None else [f for f in wanted if f in flags]))
+    monkeypatch.setattr('bench_report.cpu_model', lambda: 'Test CPU 9000')
+    monkeypatch.setattr('os.cpu_count', lambda: 3)
+    text = footer('x', ' (1 used)')
+    assert text.startswith(f'Machine: Test CPU 9000, 3 cores (1 used), {expected}. Environment: '), text
+    assert asked == [('avx2', 'avx512f', 'avx512_bf16', 'amx_tile')]
+    assert text.count('AVX2') == (flags is not None)   # once, in the shared line
+
+
+def test_bench_tracker_names_the_flags_only_in_the_footer():
+    """bench_tracker added its own flag list beside the footer's; the footer's line is the one place."""
+    source = (REPO / 'tools' / 'bench' / 'bench_tracker.py').read_text()
+    assert 'cpu_flags' not in source
+
+
 def test_publish_prints_and_writes_only_when_asked(tmp_path, capsys):
     bench = tmp_path / 'benchmarks.md'
     publish('## Speed (tools/bench/bench_x.py)', 'body one\n', write=False, bench_file=bench)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from pcdet_sot.config import ROOT_DIR
-from pcdet_sot.utils.machine import cpu_model, environment
+from pcdet_sot.utils.machine import cpu_model, environment, isa_summary
 
 BENCH_FILE = ROOT_DIR / 'docs' / 'benchmarks.md'
 DATE = datetime.date.today().isoformat()  # the day a benchmark ran, in its section
@@ -57,9 +57,11 @@ def command(argv=None):
 
 
 def footer(data, machine_note=''):
-    """The closing lines of a section: machine, environment, data, command and date (paths in the
+    """The closing lines of a section: machine (its model, cores and instruction sets,
+    :func:`~pcdet_sot.utils.machine.isa_summary`), environment, data, command and date (paths in the
     repository or beside it written relative to it: :func:`relative_paths`)."""
-    return (f'Machine: {cpu_model()}, {os.cpu_count()} cores{machine_note}. Environment: {environment()}.\n'
+    return (f'Machine: {cpu_model()}, {os.cpu_count()} cores{machine_note}, {isa_summary()}. '
+            f'Environment: {environment()}.\n'
             f'Data: {relative_paths(data)}.\nCommand: `{relative_paths(command())}`. Date: {DATE}.')
 
 

@@ -57,7 +57,6 @@ from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_lay
 from pcdet_sot.inference.runner import TorchRunner  # noqa: E402
 from pcdet_sot.tracking.builder import build_model, build_processor  # noqa: E402
 from pcdet_sot.tracking.online_tracker import OnlineTracker  # noqa: E402
-from pcdet_sot.utils.machine import cpu_flags  # noqa: E402
 
 from bench_report import add_write_flag, display_path, footer, publish  # noqa: E402
 from gemm_peak import gemm_dtype, gemm_throughput  # noqa: E402
@@ -353,7 +352,7 @@ output layers filled with noise (`pcdet_sot.inference.parity`) so that upstream 
 
 {tables['goals']}
 
-{footer(f'KITTI tracking {scan}', f' ({", ".join(cpu_flags())}), device {device}')}""")
+{footer(f'KITTI tracking {scan}', f', device {device}')}""")
     return '\n'.join(parts)
 
 
