@@ -172,7 +172,7 @@ def test_bench_tracker_measure_runs_end_to_end_on_small_configs(kitti_root, monk
     for a report here: this checks the plumbing of measure -> tabulate -> render)."""
     tool = load_tool('bench/bench_tracker')
     monkeypatch.setattr(tool, 'gemm_throughput',
-                        lambda threads: {(dt, t): 1.0 for dt in ('float32', 'bfloat16', 'int8') for t in threads})
+                        lambda threads: {(dt, t): 1e6 for dt in ('float32', 'bfloat16', 'int8') for t in threads})
     args = tool.parse_args(['--configs', 'cfgs/synthetic_models/pillartrack_small_car.yaml',
                             'cfgs/synthetic_models/smat_small_car.yaml', '--root', str(kitti_root),
                             '--threads', '1', '--frames', '1', '--warmup', '0', '--variants', 'reference', 'fast',

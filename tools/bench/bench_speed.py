@@ -47,7 +47,7 @@ from pcdet_sot.utils.threads import thread_settings  # noqa: E402
 from bench_report import add_write_flag, load_stamp, publish, section  # noqa: E402
 from fixtures import (CAR_CFG, CAR_CKPT, SCAN, SMALL, SYNTHETIC_DATA, conv_spatial_reduction, real_scan,  # noqa: E402
                       short_trained_model, synthetic_tracklets, tracker_of)
-from gemm_peak import gemm_throughput, onednn_fp32_throughput  # noqa: E402
+from gemm_peak import gemm_throughput, onednn_fp32_throughput, percent_of_peak  # noqa: E402
 from tool_utils import KITTI_TRAINING, run_main  # noqa: E402
 from tracker_timing import StageTimer, config_options, eager_modules, run_child  # noqa: E402
 
@@ -260,17 +260,20 @@ def batch_part(args):
     rows = []
     for num, results in measured.items():
         step = {path: results[path]['STEP_MS'] / 1000 for path in paths}
-        share = {path: results[path]['GFLOP'] / step[path] / peak for path in paths[1:]}
+        rate = {path: results[path]['GFLOP'] / step[path] for path in paths[1:]}
+        share = {path: percent_of_peak(f'{num} objects, {path}', rate[path], peak, 2) for path in paths[1:]}
         dense_s = results['one_chunk']['DENSE_MS'] / 1000
-        dense = results['one_chunk']['DENSE_GFLOP'] / dense_s
+        dense_rate = results['one_chunk']['DENSE_GFLOP'] / dense_s
+        dense = percent_of_peak(f'{num} objects, dense network', dense_rate, peak, 2)
+        onednn = percent_of_peak(f'{num} objects, today', rate['today'], onednn_peak, 2, 'oneDNN fp32 GEMM peak')
         rows.append(f"| {num} | {1000 * step['before']:.1f} | {num / step['before']:.0f} | {1000 * step['one_chunk']:.1f} | "
-                    f"{num / step['one_chunk']:.0f} | {100 * share['one_chunk']:.0f} % | {1000 * dense_s:.1f} | "
-                    f"{100 * dense / peak:.0f} % | {1000 * step['today']:.1f} | {num / step['today']:.0f} | "
+                    f"{num / step['one_chunk']:.0f} | {share['one_chunk']:.0f} % | {1000 * dense_s:.1f} | "
+                    f"{dense:.0f} % | {1000 * step['today']:.1f} | {num / step['today']:.0f} | "
                     f"{step['before'] / step['today']:.2f}x | {step['one_chunk'] / step['today']:.2f}x | "
-                    f"{results['today']['GFLOP'] / step['today']:.1f} | {100 * share['today']:.0f} % | "
-                    f"{100 * share['today'] * peak / onednn_peak:.0f} % | {1000 * step['unfused']:.1f} | "
+                    f"{rate['today']:.1f} | {share['today']:.0f} % | "
+                    f"{onednn:.0f} % | {1000 * step['unfused']:.1f} | "
                     f"{step['unfused'] / step['today']:.2f}x | "
-                    f"{1000 * step['ort']:.1f} | {num / step['ort']:.0f} | {100 * share['ort']:.0f} % |")
+                    f"{1000 * step['ort']:.1f} | {num / step['ort']:.0f} | {share['ort']:.0f} % |")
     body = (f'`track_batch` of N trackers (the {len(boxes)} labelled objects of `velodyne/0000/000000.bin`, '
             f'replicated to N) on that scan, 2 torch threads, shipped small Car weights; median of '
             f'{args.batch_rounds} steps after 2 in a fresh process per path and N, and the median of '

@@ -59,7 +59,7 @@ from pcdet_sot.tracking.builder import build_model, build_processor  # noqa: E40
 from pcdet_sot.tracking.online_tracker import OnlineTracker  # noqa: E402
 
 from bench_report import add_write_flag, display_path, footer, publish  # noqa: E402
-from gemm_peak import gemm_dtype, gemm_throughput  # noqa: E402
+from gemm_peak import gemm_dtype, gemm_throughput, percent_of_peak  # noqa: E402
 from tool_utils import KITTI_TRAINING, run_main  # noqa: E402
 from tracker_batch import batch_part, measure_batches  # noqa: E402
 from tracker_timing import Entry, StageTimer, config_options, executed_gflop, load_frame, run_block, sample_of, warm_up  # noqa: E402
@@ -187,12 +187,14 @@ def block_tables(entries, gemm, threads, gflops, device):
         t = ms[(e.config, e.variant)]
         ref = ms.get((e.config, 'reference'))
         gf = gflops[(e.config, e.variant)]
-        peak = gemm[(gemm_dtype(e.variant), threads)]
+        dtype = gemm_dtype(e.variant)
         rate = gf / (t / 1e3)
+        share = percent_of_peak(f'{short(e.config)} {e.variant}', rate, gemm[(dtype, threads)], threads,
+                                f'{dtype} GEMM peak')
         lines.append(f"| {short(e.config)} | {e.variant} | {VARIANTS[e.variant][2]} | {t:.1f} | {1e3 / t:.1f} | "
-                     f"{ref / t:.2f}x | {gf:.2f} | {rate:.1f} | {100 * rate / peak:.0f}% |" if ref else
+                     f"{ref / t:.2f}x | {gf:.2f} | {rate:.1f} | {share:.0f}% |" if ref else
                      f"| {short(e.config)} | {e.variant} | {VARIANTS[e.variant][2]} | {t:.1f} | {1e3 / t:.1f} | - | "
-                     f"{gf:.2f} | {rate:.1f} | {100 * rate / peak:.0f}% |")
+                     f"{gf:.2f} | {rate:.1f} | {share:.0f}% |")
     cfgs = list(dict.fromkeys(e.config for e in entries))
     ratio_lines = []
     if len(cfgs) == 2:

@@ -52,6 +52,23 @@ def best_rate(make_gemm, sizes, repeats):
     return best
 
 
+class AbovePeak(RuntimeError):
+    """A measured rate above the GEMM peak it is held against (:func:`percent_of_peak`)."""
+
+
+def percent_of_peak(row, rate, peak, threads, peak_name='fp32 GEMM peak'):
+    """``100 * rate / peak``: a row's executed GFLOP/s as a share of this machine's GEMM rate at
+    the row's ``threads``. Above 100 % the number is not a share of anything (the row ran on more
+    threads than counted, or its FLOP count or the peak is wrong), so it raises :class:`AbovePeak`
+    naming the row, the rate, the peak and the threads instead of being published."""
+    percent = 100 * rate / peak
+    if percent > 100:
+        raise AbovePeak(f'{row}: {rate:.1f} GFLOP/s on {threads} thread(s) is {percent:.0f} % of the {peak_name} '
+                        f'({peak:.1f} GFLOP/s at {threads} thread(s)); a share above 100 % means the row ran on '
+                        f'more threads than {threads}, or its FLOP count or that peak is wrong')
+    return percent
+
+
 def gemm_dtype(variant):
     """The GEMM a variant's linear layers run on (its % of GEMM peak is against that one)."""
     return 'int8' if 'int8' in variant else 'bfloat16' if 'bf16' in variant else 'float32'

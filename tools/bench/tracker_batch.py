@@ -14,6 +14,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from pcdet_sot.inference.runner import TorchRunner
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch
 
+from gemm_peak import percent_of_peak
 from tracker_timing import config_options, eager_modules, frame_objects
 
 
@@ -71,16 +72,18 @@ def run_batches(entries, points, rounds, warmup, seed=0):
             entries[i].times.append(time.perf_counter() - start)
 
 
-def batch_table(entries, gflops, gemm_rate, short):
+def batch_table(entries, gflops, gemm_rate, threads, short):
     """Markdown rows per (config, N, variant): median ms per step, object-frames / s, GFLOP per
-    step, executed GFLOP/s and its share of ``gemm_rate`` (GFLOP/s); ``short``: config labels."""
+    step, executed GFLOP/s and its share of ``gemm_rate`` (GFLOP/s, the fp32 GEMM rate at
+    ``threads``); ``short``: config labels."""
     lines = ['| config | objects | variant | ms per step | object-frames / s | GFLOP / step | GFLOP/s | '
              '% of GEMM peak |', '|---|---:|---|---:|---:|---:|---:|---:|']
     for e in sorted(entries, key=lambda e: (e.config, e.objects)):
         ms = 1000 * float(np.median(e.times))
         rate = gflops[id(e)] / (ms / 1000)
+        share = percent_of_peak(f'{short(e.config)} {e.variant}, {e.objects} objects', rate, gemm_rate, threads)
         lines.append(f'| {short(e.config)} | {e.objects} | {e.variant} | {ms:.1f} | {1000 * e.objects / ms:.0f} | '
-                     f'{gflops[id(e)]:.2f} | {rate:.1f} | {100 * rate / gemm_rate:.0f}% |')
+                     f'{gflops[id(e)]:.2f} | {rate:.1f} | {share:.0f}% |')
     return '\n'.join(lines)
 
 
@@ -99,7 +102,7 @@ def measure_batches(args, device, configs, variants):
 
 def batch_part(args, batches, gemm_rate, short):
     """The multi-object part of bench_tracker's section."""
-    table = batch_table(batches['entries'], batches['gflops'], gemm_rate, short)
+    table = batch_table(batches['entries'], batches['gflops'], gemm_rate, max(args.threads), short)
     return f"""### Many objects per scan ({max(args.threads)} threads)
 
 `track_batch` of N trackers on the same scan (its {batches['boxes']} labelled objects, replicated to N),
