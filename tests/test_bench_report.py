@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from bench_report import BENCH_FILE, command, display_path, footer, publish, replace_section, write_section
+from bench_report import (BENCH_FILE, TOPICS, command, display_path, footer, heading_span, publish, replace_section,
+                          topic_of, write_section)
 from pcdet_sot.utils.machine import environment
 from tool_utils import load_tool
 
@@ -62,10 +63,78 @@ def test_rewriting_every_section_of_the_real_file_with_its_own_body_changes_noth
     headings = re.findall(r'^## .*$', text, re.M)
     assert headings
     for heading in headings:
-        start = text.index(heading + '\n') + len(heading) + 1
-        nxt = text.find('\n## ', start)
-        body = text[start:] if nxt < 0 else text[start:nxt + 1]
-        assert replace_section(text, heading, body) == text, heading
+        start, end = heading_span(text, heading)
+        assert replace_section(text, heading, text[start + len(heading) + 1:end]) == text, heading
+
+
+GROUPED = """# Benchmarks
+
+intro
+
+# Accuracy
+
+accuracy intro
+
+## A (tools/bench/bench_accuracy.py)
+
+old a
+
+```bash
+# a comment line in a shell block
+run a
+```
+
+# Speed
+
+speed intro
+
+## S (tools/bench/bench_speed.py --parts frame)
+
+s stays
+"""
+
+
+def test_a_section_is_replaced_in_its_group_and_does_not_swallow_the_next_group():
+    out = replace_section(GROUPED, '## A (tools/bench/bench_accuracy.py)', 'new a')
+    assert out == GROUPED.replace(GROUPED[GROUPED.index('old a'):GROUPED.index('# Speed')], 'new a\n\n')
+    assert '# Speed\n\nspeed intro\n\n## S' in out and replace_section(out, '## A (tools/bench/bench_accuracy.py)',
+                                                                         'new a') == out
+    assert replace_section(GROUPED, '## S (tools/bench/bench_speed.py --parts frame)', 's2').endswith('## S (tools/'
+                                                                                                       'bench/bench_speed.py --parts frame)\n\ns2\n')
+
+
+def test_a_new_section_goes_at_the_end_of_its_topic():
+    out = replace_section(GROUPED, '## L (tools/bench/bench_levers.py)', 'levers')
+    assert out.index('## A (') < out.index('## L (tools/bench/bench_levers.py)\n\nlevers\n\n# Speed') < out.index('## S (')
+    summary = replace_section(GROUPED, '## Summary (tools/bench/bench_summary.py)', 'sum')
+    assert '# Benchmarks\n\nintro\n\n## Summary (tools/bench/bench_summary.py)\n\nsum\n\n# Accuracy' in summary
+    # a file without that group, or a heading naming no known tool: at the end, as before
+    assert replace_section(GROUPED, '## Z (tools/z.py)', 'z').endswith('s stays\n\n## Z (tools/z.py)\n\nz\n')
+    assert topic_of('## Z (tools/z.py)') is None and topic_of('## T (tools/bench/bench_train.py)') == 'Speed'
+
+
+def test_every_benchmark_section_has_a_topic_and_sits_in_it():
+    written = set()
+    for path in sorted((REPO / 'tools').rglob('*.py')):
+        text = path.read_text()
+        if 'publish(' in text and 'bench_file=' not in text.split('publish(', 1)[1].split('\n', 1)[0]:
+            written.add(path.relative_to(REPO).as_posix())
+    assert 'tools/bench/bench_speed.py' in written and 'tools/bench/bench_levers.py' in written
+    listed = {tool for tools in TOPICS.values() for tool in tools}
+    assert written - {'tools/bench/bench_report.py'} <= listed, written - listed   # a new tool: add it to TOPICS
+    text = BENCH_FILE.read_text()
+    groups = [line[2:] for line in text.splitlines() if line.startswith('# ')]
+    assert groups == list(TOPICS), groups
+    for topic in TOPICS:
+        start, end = heading_span(text, f'# {topic}')
+        for heading in re.findall(r'^## .*$', text[start:end], re.M):
+            assert topic_of(heading) == topic, (heading, topic)
+
+
+def test_the_benchmarks_file_holds_no_tombstones():
+    prose = [ln for ln in BENCH_FILE.read_text().splitlines() if not ln.startswith('|')]
+    found = [ln for ln in prose if re.search(r'stood here|formerly|\b(is|are|were|was) (removed|moved)\b', ln)]
+    assert not found, found
 
 
 @pytest.mark.parametrize('tool', [f'bench/{name}' for name in ('bench_iou', 'bench_data', 'bench_synthetic', 'bench_nuscenes',

@@ -66,9 +66,20 @@ class Cell:
 # ------------------------------------------------------------------ reading docs/benchmarks.md
 def sections(text, level='## '):
     """``{heading line: body}`` of the ``level`` headings of ``text`` (a body ends at the next
-    heading of that level; call it on a section's body for its ``### `` parts)."""
-    parts = re.split(rf'^(?={re.escape(level)})', text, flags=re.M)
-    return {p.split('\n', 1)[0]: p.split('\n', 1)[1] if '\n' in p else '' for p in parts if p.startswith(level)}
+    heading of that level or above, outside ``` code blocks; call it on a section's body for its
+    ``### `` parts)."""
+    depth, out, heading, fenced = len(level) - 1, {}, None, False
+    for line in text.splitlines(keepends=True):
+        if line.startswith('```'):
+            fenced = not fenced
+        elif not fenced and re.match(r'#{1,%d} ' % depth, line):
+            heading = line.rstrip('\n') if line.startswith(level) else None
+            if heading is not None:
+                out[heading] = ''
+            continue
+        if heading is not None:
+            out[heading] += line
+    return out
 
 
 def find_section(text, prefix):
@@ -100,9 +111,13 @@ def _cells(line):
 
 
 def provenance(body):
-    """``'<machine>, <date>'`` of a section's footer (``Machine: X, N cores`` ... ``Date: D``)."""
+    """``'<machine>, <date>'`` of a section's footer (``Machine: X, N cores`` ... ``Date: D``), or
+    of its first line when that is a stamp (``D, X, ...``: tools/bench/bench_reliability.py)."""
     machine = re.search(r'^Machine: (.*?, \d+ cores)', body, re.M)
     date = re.search(r'Date: (\d{4}-\d{2}-\d{2})', body)
+    stamp = re.match(r'\s*(\d{4}-\d{2}-\d{2}), ([^,\n]+),', body)
+    if not (machine or date) and stamp:
+        return f'{stamp.group(2)}, {stamp.group(1)}'
     return ', '.join(m.group(1) for m in (machine, date) if m) or 'machine and date not stated'
 
 
@@ -160,7 +175,8 @@ def pick_row(doc, prefix, category_part, match, what):
     return Cell(NOT_MEASURED, why=f"{what}: section '{heading}' has no table with the columns {', '.join(match)}")
 
 
-def _cell(picked, columns):
+def picked_cell(picked, columns):
+    """The :class:`Cell` of the ``columns`` of a :func:`pick_row` row (its missing-row Cell as it is)."""
     if isinstance(picked, Cell):
         return picked
     heading, part, header, row = picked
@@ -179,8 +195,8 @@ def accuracy_cells(doc, folder, category, label):
         sub, prefix = category, REPLAY_TABLE
         model = {'tracker': r'\*\*PillarTrack\*\*.*'}   # the bold row: the paper's protocol
         baseline = {'tracker': r'constant_velocity baseline'}
-    return (_cell(pick_row(doc, prefix, sub, model, f'{label} Success / Precision'), ('Success', 'Precision')),
-            _cell(pick_row(doc, prefix, sub, baseline, f'{label} constant-velocity Success'), ('Success',)))
+    return (picked_cell(pick_row(doc, prefix, sub, model, f'{label} Success / Precision'), ('Success', 'Precision')),
+            picked_cell(pick_row(doc, prefix, sub, baseline, f'{label} constant-velocity Success'), ('Success',)))
 
 
 def speed_cell(doc, folder, category, label):
@@ -189,9 +205,9 @@ def speed_cell(doc, folder, category, label):
     what, short = f'{label} ms per frame', SHORT_CLASS.get(category, category)
     if folder == 'synthetic':
         match = {'config': f'PillarTrack small {short}', 'weights': 'shipped', 'scans': 'synthetic.*'}
-        return _cell(pick_row(doc, FRAME_SPEED, None, match, what), ('today ms',))
+        return picked_cell(pick_row(doc, FRAME_SPEED, None, match, what), ('today ms',))
     match = {'checkpoint': f'KITTI-replay {short}.*', 'flush denormals': 'on'}
-    return _cell(pick_row(doc, SPELLS_SPEED, None, match, what), ('median ms',))
+    return picked_cell(pick_row(doc, SPELLS_SPEED, None, match, what), ('median ms',))
 
 
 def shipped_checkpoints(root=ROOT_DIR):
@@ -256,12 +272,13 @@ def zoo_block(doc, root=ROOT_DIR):
     return '\n'.join(lines + ['', END])
 
 
-def replace_block(readme_text, block):
-    """``readme_text`` with the text between (and including) the markers set to ``block``."""
-    start, end = readme_text.find(BEGIN), readme_text.find(END)
-    if start < 0 or end < start:
-        raise ZooError(f'README.md has no model zoo block: put the lines {BEGIN!r} and {END!r} where it goes')
-    return readme_text[:start] + block + readme_text[end + len(END):]
+def replace_block(readme_text, block, begin=BEGIN, end=END, what='model zoo'):
+    """``readme_text`` with the text between (and including) the markers ``begin`` and ``end``
+    (the model zoo's by default) set to ``block``."""
+    start, stop = readme_text.find(begin), readme_text.find(end)
+    if start < 0 or stop < start:
+        raise ZooError(f'README.md has no {what} block: put the lines {begin!r} and {end!r} where it goes')
+    return readme_text[:start] + block + readme_text[stop + len(end):]
 
 
 def main(argv=None):

@@ -12,7 +12,11 @@ SPARSE_VFE            True    the PFN on the valid points only, not on every pad
                               float rounding, the tolerance tests/test_inference_fast_path.py holds);
                               on the CPU its input rows come from one numba pass
                               (:mod:`pcdet_sot.inference.point_features`, bit-equal but for the
-                              distance column) for the VFEs that module names
+                              distance column) for the VFEs that module names;
+                              a VFE outside the PillarVFE family (a plug-in) runs instead as a
+                              TorchScript graph on pillars padded to a power of two, checked
+                              against its forward when built (:mod:`pcdet_sot.inference.graphs`;
+                              eager, logged once, where it cannot be traced)
 CACHE_TEMPLATE        True    keep a tracker's template features while its template is unchanged
                               (template mode ``first``: computed once per tracklet; see
                               :meth:`pcdet_sot.tracking.online_tracker.OnlineTracker.template_key`)

@@ -105,13 +105,13 @@ def pillar_branch(processor, points_list, device='cpu'):
 
 @torch.no_grad()
 def run_branch(model, branch, upto='backbone_2d'):
-    """The model's branch modules (``vfe``, ``map_to_bev``, ``backbone_2d``) in order on one
-    branch dict, stopping after ``upto``; returns the branch dict."""
+    """The model's branch modules (``vfe``, ``map_to_bev``, ``backbone_2d``) on one branch dict in
+    the order of its walk (``Tracker3DTemplate.steps``), stopping after ``upto``; returns the branch dict."""
     if upto not in model.branch_modules:
         raise ValueError(f"upto must be one of the branch modules {model.branch_modules}, got {upto!r}")
-    for name in model.module_topology:
-        if name in model.branch_modules:
-            branch = getattr(model, name)(branch)
+    for name, module, on_branch in model.steps():
+        if on_branch:
+            branch = module(branch)
             if name == upto:
                 break
     return branch

@@ -1,5 +1,6 @@
-"""Reliability figures for docs/reliability.md: the fault inventory, kill -9 during training,
-tracker memory over a long run. Each part writes its own section (date, machine, command).
+"""Reliability figures, the Reliability group of docs/benchmarks.md (docs/reliability.md says what
+they show): the fault inventory, kill -9 during training, tracker memory over a long run. Each part
+writes its own section (date, machine, command).
 
     python tools/bench/bench_reliability.py --write          # all three parts (print only without --write)
     python tools/bench/bench_reliability.py --parts faults   # faults | kill | memory
@@ -33,11 +34,12 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from bench_report import DATE, add_write_flag, publish  # noqa: E402
+from bench_report import BENCH_FILE, DATE, add_write_flag, publish  # noqa: E402
 from pcdet_sot.utils.machine import cpu_model  # noqa: E402
 
-REPORT = ROOT / 'docs' / 'reliability.md'
 PARTS = ('faults', 'kill', 'memory')
+SECTIONS = {part: f'## {title} (tools/bench/bench_reliability.py --parts {part})' for part, title in (
+    ('faults', 'Fault inventory'), ('kill', 'kill -9 during training'), ('memory', 'Tracker memory over a long run'))}
 OUTCOMES = {'error': 'named error', 'fallback': 'documented fallback'}
 THREADS = torch.get_num_threads()  # at start: the fault tests may change it
 
@@ -210,11 +212,11 @@ def main(argv=None):
     if 'faults' in args.parts:
         files, rows = fault_rows()
         failed = sum(r['result'] == 'failed' for r in rows)
-        publish('## Fault inventory', faults_section(files, rows, command), args.write, REPORT)
+        publish(SECTIONS['faults'], faults_section(files, rows, command), args.write, BENCH_FILE)
     if 'kill' in args.parts:
-        publish('## kill -9 during training', kill_section(args.kills, args.seed, command), args.write, REPORT)
+        publish(SECTIONS['kill'], kill_section(args.kills, args.seed, command), args.write, BENCH_FILE)
     if 'memory' in args.parts:
-        publish('## Tracker memory over a long run', memory_section(args.scans, command), args.write, REPORT)
+        publish(SECTIONS['memory'], memory_section(args.scans, command), args.write, BENCH_FILE)
     return failed
 
 

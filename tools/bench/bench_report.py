@@ -2,8 +2,10 @@
 run (:func:`footer`), and its own section of docs/benchmarks.md.
 
 Each benchmark owns one ``## <title>`` section; :func:`write_section` replaces that section
-(up to the next ``## `` heading) or appends it, and leaves every other section as it was. A
-tool prints its section and writes it only with ``--write`` (:func:`add_write_flag`).
+(up to the next ``## `` or ``# `` heading outside code blocks) or, when it is absent, adds it at
+the end of its topic (the ``# <topic>`` group of :data:`TOPICS` that lists the tool its heading
+names), and leaves every other section as it was. A tool prints its section and writes it only
+with ``--write`` (:func:`add_write_flag`).
 """
 import datetime
 import json
@@ -23,19 +25,63 @@ BENCH_FILE = ROOT_DIR / 'docs' / 'benchmarks.md'
 DATE = datetime.date.today().isoformat()  # the day a benchmark ran, in its section
 
 
+# docs/benchmarks.md's groups: '# <topic>' headings, each holding the sections of these tools (the
+# first tool a '## ' heading names); '# Benchmarks', the file's title, holds the summary
+TOPICS = {
+    'Benchmarks': ('tools/bench/bench_summary.py',),
+    'Accuracy': ('tools/bench/bench_accuracy.py', 'tools/bench/bench_replay.py', 'tools/bench/bench_levers.py'),
+    'Speed': ('tools/bench/bench_speed.py', 'tools/bench/bench_contention.py', 'tools/bench/bench_fusion.py',
+              'tools/bench/bench_gemm.py', 'tools/bench/bench_tracker.py', 'tools/bench/bench_train.py',
+              'tools/analysis/count_flops.py', 'tools/bench/bench_iou.py'),
+    'Data': ('tools/bench/bench_data.py', 'tools/bench/bench_nuscenes.py', 'tools/bench/bench_synthetic.py',
+             'tools/bench/replay_fidelity.py'),
+    'Reliability': ('tools/bench/bench_reliability.py',),
+}
+
+
+def topic_of(heading):
+    """The :data:`TOPICS` group of a ``## `` section heading (by the first tool it names), or None."""
+    tool = re.search(r'tools/[\w/]+\.py', heading)
+    return next((topic for topic, tools in TOPICS.items() if tool and tool.group(0) in tools), None)
+
+
+def heading_span(text, heading):
+    """``(start, end)`` offsets of ``heading`` (a whole ``# `` or ``## `` line) and its body in
+    ``text``: up to the next heading of its level or above outside ``` code blocks (a ``# `` line
+    in a shell block is a comment), or the end; None if absent."""
+    level = len(heading) - len(heading.lstrip('#'))
+    found, fenced, pos = None, False, 0
+    for line in text.splitlines(keepends=True):
+        if line.startswith('```'):
+            fenced = not fenced
+        elif not fenced and re.match(r'#{1,%d} ' % level, line):
+            if found is not None:
+                return found, pos
+            if line.rstrip('\n') == heading:
+                found = pos
+        pos += len(line)
+    return None if found is None else (found, len(text))
+
+
 def replace_section(text, heading, body):
     """``text`` with the section ``heading`` (a ``## ...`` line) set to ``body``.
 
-    The old section runs from its heading to the next ``## `` heading (or the end); a missing
-    section is appended. Other sections are kept byte for byte.
+    The old section runs from its heading to the next ``## `` or ``# `` heading (or the end); a
+    missing section goes at the end of its topic's ``# `` group when ``text`` has that group
+    (:func:`topic_of`), else at the end. Other sections are kept byte for byte.
     """
     if not heading.startswith('## ') or '\n' in heading:
         raise ValueError(f"a benchmark section heading is one '## ...' line, got {heading!r}")
     section = f'{heading}\n\n{body.strip()}\n'
-    pattern = re.compile(rf'^{re.escape(heading)}\n.*?(?=^## |\Z)', re.S | re.M)
-    if pattern.search(text):
-        return pattern.sub(lambda _: section + '\n', text, count=1).rstrip('\n') + '\n'
-    return text.rstrip('\n') + '\n\n' + section
+    span = heading_span(text, heading)
+    if span is None:
+        topic = topic_of(heading)
+        group = heading_span(text, f'# {topic}') if topic else None
+        end = group[1] if group else len(text)
+        head, rest = text[:end].rstrip('\n') + '\n\n', text[end:]
+    else:
+        head, rest = text[:span[0]], text[span[1]:]
+    return (head + section + ('\n' + rest if rest else '')).rstrip('\n') + '\n'
 
 
 def write_section(heading, body, bench_file=BENCH_FILE):
