@@ -102,3 +102,19 @@ def test_the_docs_name_no_absolute_path_of_this_machine():
             found += [f'{doc.relative_to(ROOT_DIR)}:{number}: {root}' for root in roots
                       if re.search(rf'(?<![\w./-]){re.escape(root)}(/|\b)', line)]
     assert not found, found
+
+
+def test_the_speed_section_gives_its_parts_in_order_and_types_no_number():
+    text = README.read_text()
+    start = text.index('### Speed and deployment')
+    section = text[start:]
+    summary = load_tool('bench/bench_summary')
+    marks = [summary.BEGIN, '**The defaults are the fast path.**', '| knob | effect | outputs |',
+             'track_batch(trackers', 'python tools/export_onnx.py', 'Threads and environment:\n\n- ']
+    places = [section.find(m) for m in marks]
+    assert -1 not in places and places == sorted(places), dict(zip(marks, places))
+    written = section[section.index(summary.BEGIN):section.index(summary.END)]
+    prose = section.replace(written, '')
+    prose = re.sub(r'```.*?```', '', prose, flags=re.S)   # commands and code
+    assert not re.search(r'\d+(\.\d+)? ?(ms|FPS|x faster|x slower|GFLOP)', prose), 'a typed number: cite a section'
+    assert not re.search(r'^python tools/bench/', section, re.M)   # the benchmark commands are in docs/benchmarks.md
