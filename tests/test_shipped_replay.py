@@ -49,3 +49,21 @@ def test_each_shipped_replay_file_scores_its_fingerprint(kitti_root, tmp_path):
         # (Success moves by 100 / (20 * frames) per crossing)
         one_crossing = 100 / (20 * int(frames)) + 0.006
         assert got[c][1] == int(frames) and got[c][0] == pytest.approx(float(success), abs=one_crossing), c
+
+
+def test_each_shipped_replay_file_is_made_by_its_documented_command():
+    """The training command the tables print for a shipped file (bench_levers.shipped_training)
+    builds the identity the file records: its config, class, MODEL section and search frame."""
+    import shlex
+
+    from pcdet_sot.config import cfg_from_list
+
+    levers = load_tool('bench/bench_levers')
+    for c in levers.CLASSES:
+        tokens = shlex.split(levers.shipped_training(c)[0])
+        cfg_file = ROOT_DIR / tokens[tokens.index('--cfg_file') + 1]
+        cfg = cfg_from_yaml_file(cfg_file)
+        cfg_from_list(tokens[tokens.index('--set') + 1:], cfg)
+        state = load_checkpoint(ROOT_DIR / 'checkpoints' / 'kitti_replay' / f'pillartrack_small_{c}.pth')
+        assert state['model_identity'] == model_identity(set_experiment_names(cfg, cfg_file)), c
+        assert state['epoch'] <= int(tokens[tokens.index('--epochs') + 1]), c

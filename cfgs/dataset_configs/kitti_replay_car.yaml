@@ -8,7 +8,7 @@ DATA_PROCESSOR:
   MAX_NUMBER_OF_VOXELS: {train: 1024, test: 1024}
 # The search frame at the previous box's z (the z range moves with the car, and a road that climbs
 # no longer cuts it), with +-0.4 m of z jitter in the training pairs: chosen on the validation
-# split, docs/benchmarks.md "KITTI replay: Car levers" (tools/bench_levers.py).
+# split, docs/benchmarks.md "KITTI replay: training levers" (tools/bench/bench_levers.py).
 SEARCH_FRAME_Z: previous_box
 POINT_CLOUD_RANGE: [-3.2, -3.2, -2.0, 3.2, 3.2, 2.0]
 SEARCH_OFFSET: [1.6, 1.6, 0.4]

@@ -5,6 +5,9 @@ DATA_CONFIG:
   _BASE_CONFIG_: cfgs/dataset_configs/kitti_replay_ped.yaml
 MODEL:
   _BASE_CONFIG_: cfgs/synthetic_models/small_model_base.yaml
+  HEAD:
+    LOSS_CONFIG:   # z weighs 9, as for Car (kitti_replay_models/pillartrack_small_car.yaml, bench_levers)
+      CODE_WEIGHTS: [1.0, 1.0, 9.0, 1.0, 1.0]
 OPTIMIZATION:
   _BASE_CONFIG_: cfgs/synthetic_models/small_optimization_base.yaml
 TEST:

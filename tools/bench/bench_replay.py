@@ -33,6 +33,7 @@ from pcdet_sot.utils.box_utils import points_in_box  # noqa: E402
 from pcdet_sot.utils.checkpoint import load_checkpoint, model_identity  # noqa: E402
 from bench_report import add_write_flag, footer, interval_text, publish, test_py_records  # noqa: E402
 from tool_utils import KITTI_TRAINING, load_tool, run_main  # noqa: E402
+from bench_levers import shipped_training  # noqa: E402
 from pcdet_sot.tracking import diagnosis  # noqa: E402
 
 SECTION = "## KITTI replay: the paper's table (tools/bench/bench_replay.py)"
@@ -45,16 +46,6 @@ PAPER = {'PillarTrack': {'Car': (74.2, 85.1), 'Pedestrian': (59.7, 84.7), 'Van':
 RENDERS = {'seed 0': ('data/kitti_replay', 0), 'seed 7': ('data/kitti_replay_seed7', 7)}
 TEST_SEQUENCES = (19, 20)
 BASELINES = ('previous', 'constant_velocity')
-# how each shipped file was trained (tools/train.py flags beside --cfg_file, one torch thread, --workers 0
-# --fix_random_seed), and how its epoch was chosen
-TRAINING = {'car': ('--epochs 20 --max_iters_per_epoch 1000 --extra_tag zref20k_zw9 --set OPTIMIZATION.DECAY_STEP_LIST '
-                    '"[14,18]"', 'the best epoch by validation Success (tools/bench/bench_levers.py); the run stopped '
-                    'after epoch 16 of 20'),
-            **{c: ('--epochs 10 --max_iters_per_epoch 500 --extra_tag r5k --set OPTIMIZATION.DECAY_STEP_LIST "[7,9]"',
-                   'the last epoch') for c in ('van', 'cyc')},
-            'ped': ('--epochs 10 --max_iters_per_epoch 500 --extra_tag r5k --set OPTIMIZATION.DECAY_STEP_LIST "[7,9]"',
-                    'the last epoch; the float16 file of 2026-12-15, kept (its float32 checkpoint is not kept, so '
-                    'float16 could not be held to it)')}
 FINGERPRINT_FRAMES = 12   # the first frames of sequence 19: every class has a tracklet from frame 0
 
 
@@ -225,10 +216,13 @@ def main(argv=None):
             goals.append((CLASSES[c], render, vs_cv))
     prints = fingerprint(args.classes)
     lines = paper_table(results) + ['']
+    short = set()   # the classes that miss their goal on a render: diagnosed below, as Car always is
     for category, render, d in goals:
         lo = d['success_interval'][0]
-        verdict = (('goal met' if lo > 5 else 'goal NOT met') + ' (Car: a lower bound above +5)' if category == 'Car'
-                   else ('ahead' if lo > 0 else 'not ahead') + ' of the baseline')
+        met = lo > (5 if category == 'Car' else 0)
+        verdict = (('goal met' if met else 'goal NOT met') + ' (Car: a lower bound above +5)' if category == 'Car'
+                   else ('ahead' if met else 'not ahead') + ' of the baseline')
+        short |= set() if met else {next(c for c, name in CLASSES.items() if name == category)}
         lines.append(f"- {category}, render {render}: PillarTrack - constant velocity {d['success']:+.1f} Success, "
                      f"paired lower 95% bound {lo:+.1f}: **{verdict}**.")
     lines += ['', '| shipped file | dtype | digest | fingerprint: Success on sequence 19, frames 0-'
@@ -238,14 +232,13 @@ def main(argv=None):
         dtype = str(next(v for v in state['model_state'].values() if v.is_floating_point()).dtype).split('.')[-1]
         lines.append(f"| `{shipped_file(c).relative_to(REPO)}` | {dtype} | {state['digest'][:16]} | "
                      f"{prints[c][0]:.2f} ({prints[c][1]}) | {state['exported_from']}, epoch {state['epoch']} | "
-                     f"{TRAINING[c][1]} |")
+                     f"{shipped_training(c)[1]} |")
     lines += ['', 'Training (one torch thread each):', '', '```bash']
-    lines += [f'OMP_NUM_THREADS=1 python tools/train.py --cfg_file {cfg_file(c).relative_to(REPO)} --workers 0 '
-              f'--fix_random_seed {TRAINING[c][0]}' for c in args.classes]
+    lines += [shipped_training(c)[0] for c in args.classes]
     lines += ['```']
     lines += [''] + details
-    if 'car' in args.classes:
-        lines += diagnosis_lines('car', 'seed 0', results[('seed 0', 'car')])
+    for c in [c for c in args.classes if c == 'car' or c in short]:
+        lines += diagnosis_lines(c, 'seed 0', results[('seed 0', c)])
     seeds = ', '.join(f"{render}: `{data_path}` (replay version {stamps[render]['replay_version']}, generator "
                       f"version {stamps[render]['generator_version']})" for render, (data_path, _) in RENDERS.items())
     lines += ['Renders: ' + seeds + '. Made by `python tools/make_replay.py --kitti ../shared/data/kitti_tracking/'
