@@ -128,7 +128,6 @@ TEST_KEYS = {'TEMPLATE_MODE': OneOf('first', 'previous', 'first_and_previous', '
                             'DENSE_ENGINE': str,
                             'ONEDNN_FUSION': bool,
                             'FLUSH_DENORMAL': bool,
-                            'KEEP_HEAP': bool,
                             'BATCH_THREADS': int,
                             'ONE_OBJECT_ONE_THREAD': bool})}
 

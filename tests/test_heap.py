@@ -1,4 +1,4 @@
-"""pcdet_sot.utils.heap: freed memory kept in malloc's heap (TEST.FAST_PATH.KEEP_HEAP)."""
+"""pcdet_sot.utils.heap: freed memory kept in malloc's heap (by every CPU runner)."""
 import os
 import platform
 import subprocess
@@ -44,13 +44,13 @@ def test_freed_memory_stays_in_the_process_only_when_kept():
     assert not default and growth < 50   # malloc's default: a fresh mapping, given back when freed
 
 
-def test_a_cpu_runner_keeps_freed_memory_unless_told_not_to():
+def test_a_cpu_runner_keeps_freed_memory_even_on_the_reference_path():
     code = ("import torch\n"
             "from pcdet_sot.inference.runner import FastPathOptions, TorchRunner\n"
             "from pcdet_sot.utils.heap import freed_memory_kept\n"
             "model = torch.nn.Linear(2, 2)\n"
-            "TorchRunner(model, FastPathOptions(keep_heap=False)); print(freed_memory_kept())\n"
-            "TorchRunner(model, FastPathOptions()); print(freed_memory_kept())\n")
+            "print(freed_memory_kept())\n"
+            "TorchRunner(model, FastPathOptions.reference()); print(freed_memory_kept())\n")
     env = dict(os.environ, PYTHONPATH=str(REPO))
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env, check=True)
     assert out.stdout.split() == ['False', str(GLIBC)]

@@ -59,9 +59,6 @@ FLUSH_DENORMAL        True    ``torch.set_flush_denormal(True)`` when a CPU runn
                               (process-wide): denormal floats, which weights and activations of
                               some checkpoints produce, make each CPU operation on them many
                               times slower (docs/benchmarks.md, slow spells)
-KEEP_HEAP             True    :func:`pcdet_sot.utils.heap.keep_freed_memory` when a CPU runner is
-                              built (process-wide, glibc only): large tensors come from malloc's
-                              heap, not from fresh pages that fault on first write
 BATCH_THREADS         0       a ``predict`` or ``track_batch`` of 2 or more samples split into at
                               most that many chunks run at once, each on its own thread with one
                               torch intra-op thread
@@ -76,6 +73,10 @@ ONE_OBJECT_ONE_THREAD False   a call of a single object also runs on one of thos
                               core); needs BATCH_THREADS (not 1) and 2 or more torch threads,
                               else inert
 ===================== ======= =================================================================
+
+A CPU runner also keeps freed memory in malloc's heap (:func:`pcdet_sot.utils.heap.keep_freed_memory`,
+process-wide, glibc only): large tensors come from the heap, not from fresh pages that fault on
+first write. Not a key: it has no measurement of its own to earn one (the process keeps its peak memory).
 
 Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and the decode,
 :meth:`pcdet_sot.models.heads.SetPredictionHead.fp32_output_layers`).
@@ -98,7 +99,6 @@ class FastPathOptions:
     dense_engine: str = 'torchscript'
     onednn_fusion: bool = True
     flush_denormal: bool = True
-    keep_heap: bool = True
     batch_threads: int = 0
     one_object_one_thread: bool = False
 
@@ -135,7 +135,7 @@ class FastPathOptions:
         """Every step off: the model's own modules under ``torch.no_grad``."""
         return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False,
                    stack_branches=False, dense_engine='eager', onednn_fusion=False, flush_denormal=False,
-                   keep_heap=False, batch_threads=1)
+                   batch_threads=1)
 
 
 RAW_KEYS = {'DENSE_ENGINE': str, 'BATCH_THREADS': int}   # TEST.FAST_PATH keys neither bool nor module lists

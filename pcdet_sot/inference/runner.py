@@ -126,6 +126,8 @@ class TorchRunner:
     ``allow_emulated=True`` (not a config key: for benchmarks that measure that cost) runs them anyway.
     """
 
+    keeps_heap = True   # process-wide; bench_speed's BeforeRunner (malloc's default) sets it False
+
     def __init__(self, model, options=None, device=None, allow_emulated=False):
         self.given_model = model.eval()
         self.options = options if options is not None else FastPathOptions()
@@ -148,7 +150,7 @@ class TorchRunner:
                                     flush) if graphs else None)
         if flush:
             torch.set_flush_denormal(True)
-        if self.options.keep_heap and self.device.type == 'cpu':
+        if self.keeps_heap and self.device.type == 'cpu':
             keep_freed_memory()
         threads = self.options.batch_threads or (torch.get_num_threads() if self.device.type == 'cpu' else 1)
         self.batch_threads = BatchThreads(threads, flush) if threads > 1 else None

@@ -71,9 +71,11 @@ class BeforeRunner(TorchRunner):
     own code has moved on since: the scatter's channels-last map, the neck's and the head's 1x1
     convs as matrix products, attention over a single key without the kernel."""
 
+    keeps_heap = False
+
     def __init__(self, model):
         super().__init__(model, FastPathOptions(stack_branches=False, dense_engine='eager', flush_denormal=False,
-                                                keep_heap=False, batch_threads=1))
+                                                batch_threads=1))
 
     def encode_branch(self, branch):
         with conv_spatial_reduction():

@@ -1,0 +1,20 @@
+"""TEST.FAST_PATH keys removed by issue 31 (no measured gain of their own): a config that still
+sets one fails at load time, naming the key."""
+import pytest
+from easydict import EasyDict
+
+from pcdet_sot.config import ConfigError, cfg_from_yaml_file
+from pcdet_sot.inference.fast_path import FastPathOptions
+
+REMOVED = ['KEEP_HEAP']
+
+
+@pytest.mark.parametrize('key', REMOVED)
+def test_a_config_that_sets_a_removed_key_fails_naming_it(tmp_path, key):
+    path = tmp_path / 'removed.yaml'
+    path.write_text('_BASE_CONFIG_: cfgs/kitti_replay_models/pillartrack_small_car.yaml\n'
+                    f'TEST:\n  FAST_PATH:\n    {key}: True\n')
+    with pytest.raises(ConfigError, match=f'TEST.FAST_PATH.{key}: unknown key'):
+        cfg_from_yaml_file(str(path), EasyDict())
+    with pytest.raises(KeyError, match=key):
+        FastPathOptions.from_config({'FAST_PATH': {key: True}})
