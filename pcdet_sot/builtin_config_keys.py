@@ -121,7 +121,6 @@ TEST_KEYS = {'TEMPLATE_MODE': OneOf('first', 'previous', 'first_and_previous', '
                             'SPARSE_VFE': bool,
                             'CACHE_TEMPLATE': bool,
                             'BF16': bool,
-                            'BF16_MODULES': [str],
                             'INT8': bool,
                             'INT8_MODULES': [str],
                             'STACK_BRANCHES': bool,

@@ -45,7 +45,7 @@ def test_int8_is_refused_without_avx2(small_car_network, cpu):
     cpu(avx512_bf16=True)
     with pytest.raises(EmulatedOnThisCpu, match=r'TEST.FAST_PATH.INT8 True: int8 on this CPU \(.*: no AVX2\) has no '
                                                 r'int8 dot products .*; set TEST.FAST_PATH.INT8 False'):
-        TorchRunner(model, FastPathOptions(int8=True, bf16=True, bf16_modules=('neck',), int8_modules=('head',)))
+        TorchRunner(model, FastPathOptions(int8=True, bf16=True, int8_modules=('backbone_2d',)))
 
 
 @pytest.mark.parametrize('flags', [dict(avx512_bf16=True, avx2=True), dict(amx_tile=True, avx2=True)])
@@ -53,7 +53,7 @@ def test_native_bf16_and_int8_build_as_before(small_car_network, cpu, flags):
     """AVX512-BF16 or AMX: bf16 builds; AVX2 without VNNI: int8 builds (VNNI only makes it faster)."""
     model, _ = small_car_network
     cpu(**flags)
-    runner = TorchRunner(model, FastPathOptions(bf16=True, bf16_modules=('neck',), int8=True, int8_modules=('head',)))
+    runner = TorchRunner(model, FastPathOptions(bf16=True, int8=True, int8_modules=('backbone_2d',)))
     assert runner.options.bf16 and runner.model is not model and runner.graphs is None
 
 

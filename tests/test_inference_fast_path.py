@@ -69,16 +69,15 @@ def test_openpcdet_mode_dense_pfn_keeps_padded_slots_and_sparse_pfn_is_off(filte
 def test_options_from_config():
     assert FastPathOptions.from_config({}) == FastPathOptions()
     assert FastPathOptions.from_config({'FAST_PATH': False}) == FastPathOptions.reference()
-    opts = FastPathOptions.from_config({'FAST_PATH': {'BF16': True, 'BF16_MODULES': ['head'], 'SPARSE_VFE': False}})
-    assert opts.bf16 and opts.bf16_modules == ('head',) and not opts.sparse_vfe and opts.cache_template
+    opts = FastPathOptions.from_config({'FAST_PATH': {'BF16': True, 'SPARSE_VFE': False}})
+    assert opts.bf16 and not opts.sparse_vfe and opts.cache_template
     with pytest.raises(KeyError, match='valid: INFERENCE_MODE'):
         FastPathOptions.from_config({'FAST_PATH': {'FUSED_PFN': True}})
     opts = FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'INT8_MODULES': ['head']}})
     assert opts.int8 and opts.int8_modules == ('head',) and not opts.bf16
     assert not FastPathOptions().int8 and not FastPathOptions.reference().int8
     # int8 and bf16 on different modules is fine; on the same module (the defaults overlap) it is not
-    FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'INT8_MODULES': ['head'], 'BF16': True,
-                                               'BF16_MODULES': ['neck']}})
+    FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'INT8_MODULES': ['backbone_2d'], 'BF16': True}})
     with pytest.raises(ValueError, match=r"INT8 and TEST.FAST_PATH.BF16 both apply to \['neck', 'head'\]"):
         FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'BF16': True}})
 
@@ -171,12 +170,12 @@ def test_bf16_autocasts_the_chosen_modules(real_frame, network, native_bf16):
     np.testing.assert_array_equal(boxes[0, 3:6], np.asarray(real_frame[1][3:6], np.float32))
 
 
-def test_bf16_modules_hand_float32_to_the_next_module(real_frame, network, native_bf16):
-    """BF16 on the neck only: the head (fp32, or int8) gets float32 features."""
+def test_bf16_after_an_fp32_or_int8_backbone(real_frame, network, native_bf16):
+    """BF16 on neck and head, after an fp32 or int8 backbone: finite boxes and scores."""
     cfg, model, processor = network
     sample = _samples(processor, *real_frame, count=2)
-    for options in (FastPathOptions(bf16=True, bf16_modules=('neck',)),
-                    FastPathOptions(bf16=True, bf16_modules=('neck',), int8=True, int8_modules=('head',))):
+    for options in (FastPathOptions(bf16=True),
+                    FastPathOptions(bf16=True, int8=True, int8_modules=('backbone_2d',))):
         boxes, fg, scores, _ = TorchRunner(model, options).predict(sample)
         assert np.isfinite(boxes).all() and np.isfinite(scores).all(), options
 
@@ -243,7 +242,7 @@ def test_int8_errors(network, native_bf16):
 
     whole = WholeModel(model)
     with pytest.raises(ValueError, match='INT8 and TEST.FAST_PATH.BF16 both apply to the whole WholeModel'):
-        TorchRunner(whole, FastPathOptions(int8=True, int8_modules=('head',), bf16=True, bf16_modules=('neck',)))
+        TorchRunner(whole, FastPathOptions(int8=True, int8_modules=('backbone_2d',), bf16=True))
     assert _quantized(TorchRunner(whole, FastPathOptions(int8=True)).model.inner.vfe)  # everything, the VFE too
 
 

@@ -79,13 +79,12 @@ TEST:
     INFERENCE_MODE: True          # exact
     SPARSE_VFE: True              # PFN on the valid points only, not the padded slots (float rounding)
     CACHE_TEMPLATE: True          # exact; reuses template features while the template is unchanged
-    BF16: False                   # bfloat16 autocast of BF16_MODULES: faster, not exact; refused on a CPU without
+    BF16: False                   # bfloat16 autocast of neck and head: faster, not exact; refused on a CPU without
                                   # AVX512-BF16 / AMX, which emulates it (~10x slower: pcdet_sot/utils/cpu_features.py)
-    BF16_MODULES: [neck, head]    # the backbone's convolutions are slower in bf16 on CPUs without AMX
     INT8: False                   # int8 dynamic quantization of the Linear layers of INT8_MODULES (CPU only, a copy
                                   # of the model; the head's box / class output layers stay fp32): faster, not exact;
                                   # refused on an x86 CPU without AVX2 (VNNI not needed)
-    INT8_MODULES: [backbone_2d, neck, head]  # each measured faster in int8; with BF16 also on, no module in both lists
+    INT8_MODULES: [backbone_2d, neck, head]  # each measured faster in int8; with BF16 also on, neither neck nor head
     STACK_BRANCHES: True          # template and search through the branch modules as one batch (float rounding)
     DENSE_ENGINE: torchscript     # backbone and neck + head as graphs: torchscript, onnxruntime or mixed (ONNX Runtime
                                   # for one tracker's frame, TorchScript for larger batches and on a GPU), eager

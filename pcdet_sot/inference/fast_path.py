@@ -21,20 +21,19 @@ CACHE_TEMPLATE        True    keep a tracker's template features while its templ
                               (template mode ``first``: computed once per tracklet; see
                               :meth:`pcdet_sot.tracking.online_tracker.OnlineTracker.template_key`)
                               (exact)
-BF16                  False   ``torch.autocast`` to bfloat16 of the modules in BF16_MODULES
+BF16                  False   ``torch.autocast`` to bfloat16 of the neck and the head (:data:`BF16_MODULES`;
+                              the backbone's convolutions are left out: slower in bf16 without AMX)
                               (approximate); on a CPU without AVX512-BF16 or AMX refused
                               (:mod:`pcdet_sot.utils.cpu_features`: emulated there, about 10x
                               slower than fp32)
-BF16_MODULES          neck,   which modules BF16 applies to (the backbone's convolutions are left
-                      head    out by default)
 INT8                  False   int8 dynamic quantization of the ``nn.Linear`` layers of the
                               modules in INT8_MODULES, on a copy of the model made once per
                               runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate);
                               on an x86 CPU without AVX2 refused (no int8 dot products for fbgemm;
                               VNNI not required, :mod:`pcdet_sot.utils.cpu_features`)
 INT8_MODULES          all 3   which modules INT8 applies to; default ``backbone_2d, neck, head``
-                              With INT8 and BF16 both on,
-                              no module may be in both lists
+                              With INT8 and BF16 both on, neither
+                              neck nor head may be in the list
 STACK_BRANCHES        True    the template and search branches (same grid) through the branch
                               modules as one batch of 2B maps, not two calls of B: half the
                               per-call cost of the many small ops (equal up to float rounding;
@@ -84,6 +83,7 @@ Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and 
 from dataclasses import dataclass, fields
 
 DENSE_ENGINES = ('torchscript', 'onnxruntime', 'mixed', 'eager')   # TEST.FAST_PATH.DENSE_ENGINE (runner.dense_graphs)
+BF16_MODULES = ('neck', 'head')   # the modules TEST.FAST_PATH.BF16 autocasts
 
 
 @dataclass(frozen=True)
@@ -92,7 +92,6 @@ class FastPathOptions:
     sparse_vfe: bool = True
     cache_template: bool = True
     bf16: bool = False
-    bf16_modules: tuple = ('neck', 'head')
     int8: bool = False
     int8_modules: tuple = ('backbone_2d', 'neck', 'head')
     stack_branches: bool = True
@@ -109,10 +108,11 @@ class FastPathOptions:
         if self.dense_engine not in DENSE_ENGINES:
             raise ValueError(f"TEST.FAST_PATH.DENSE_ENGINE {self.dense_engine!r} is not an engine; valid: "
                              f"{', '.join(DENSE_ENGINES)}")
-        both = [m for m in self.int8_modules if m in self.bf16_modules] if self.int8 and self.bf16 else []
+        both = [m for m in self.int8_modules if m in BF16_MODULES] if self.int8 and self.bf16 else []
         if both:
-            raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to {both} (INT8_MODULES and '
-                             f'BF16_MODULES): a module runs in int8 or in bf16, not both; remove it from one list')
+            raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to {both} (INT8_MODULES; BF16 '
+                             f'autocasts {", ".join(BF16_MODULES)}): a module runs in int8 or in bf16, not both; '
+                             f'remove it from INT8_MODULES')
 
     @classmethod
     def from_config(cls, test_cfg=None):

@@ -17,7 +17,7 @@ from ..datasets.processor.pair import PairProcessor, load_data_to_device
 from ..utils.cpu_features import refuse_emulated
 from ..utils.heap import keep_freed_memory
 from .batch_threads import BatchThreads
-from .fast_path import DENSE_ENGINES, FastPathOptions
+from .fast_path import BF16_MODULES, DENSE_ENGINES, FastPathOptions
 from .graphs import DenseGraphs
 from .pfn import pfn_points, pfn_streamed, pillar_vfe_family, streams
 from .point_features import kernel_applies, pfn_input_rows, valid_point_features
@@ -173,10 +173,10 @@ class TorchRunner:
         self._local.timer = value
 
     def _check_modules(self):
-        """BF16_MODULES / INT8_MODULES name modules of the model (stepwise models only)."""
+        """BF16's modules and INT8_MODULES are modules of the model (stepwise models only)."""
         if not self.stepwise:
             return
-        for key, on, names in (('BF16_MODULES', self.options.bf16, self.options.bf16_modules),
+        for key, on, names in (('BF16 (the neck and the head)', self.options.bf16, BF16_MODULES),
                                ('INT8_MODULES', self.options.int8, self.options.int8_modules)):
             unknown = [n for n in names if n not in self.given_model.module_topology]
             if on and unknown:
@@ -189,8 +189,8 @@ class TorchRunner:
                              f'device is {self.device}; set TEST.FAST_PATH.INT8 False or run on the CPU')
         if not self.stepwise and self.options.bf16:
             raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to the whole '
-                             f'{type(model).__name__} (not a step-by-step tracker: INT8_MODULES and BF16_MODULES '
-                             f'do not apply); turn one off')
+                             f'{type(model).__name__} (not a step-by-step tracker: INT8_MODULES and the neck '
+                             f'and head of BF16 do not apply); turn one off')
         return quantize_linear_int8(model, self.options.int8_modules if self.stepwise else None)
 
     def signature(self):
@@ -209,7 +209,7 @@ class TorchRunner:
 
     def _in_bf16(self, name):
         """Whether the module ``name`` (``'network'``: the whole model) runs under bf16 autocast."""
-        return self.options.bf16 and (name in self.options.bf16_modules or name == 'network')
+        return self.options.bf16 and (name in BF16_MODULES or name == 'network')
 
     def _after(self, name, batch):
         """A BF16 module hands float32 on: the next module may run outside autocast (fp32, int8)."""

@@ -19,8 +19,7 @@ default: + template and search stacked in one batch, + graphs of the dense modul
 ``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the Linear layers of backbone, neck
 and head), ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first``
 ``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` / ``first:fast+ort_graphs`` (the
-template branch is then computed once per tracklet); not by default: ``fast+bf16_all`` (bf16 autocast of every module, the
-backbone included).
+template branch is then computed once per tracklet).
 
 With ``--objects`` (default 1 8 32 128 with ``--small``): the multi-object table, ``track_batch``
 of N trackers on the scan at the largest thread count, per config and ``--batch_variants``
@@ -84,9 +83,7 @@ VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     'first:fast': ('torch', {}, FIRST),
     'first:fast+int8': ('torch', dict(int8=True), FIRST),
     'first:fast+ort_graphs': ('torch', dict(dense_engine='onnxruntime'), FIRST),
-    'fast+bf16_all': ('torch', dict(bf16=True, bf16_modules=('vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head')), FP),
 }
-DEFAULT_VARIANTS = [v for v in VARIANTS if v != 'fast+bf16_all']
 BATCH_VARIANTS = ('fast', 'fast+ort_graphs')   # the multi-object table's
 STAGES = ('crop', 'pillarize', 'vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head', 'neck_head', 'network', 'other')
 STAGE_TITLES = ('crop', 'pillarize', 'VFE', 'scatter', 'backbone', 'neck', 'head + decode',
@@ -365,7 +362,7 @@ def parse_args(argv=None):
     parser.add_argument('--small', action='store_true',
                         help='the small synthetic configs (random weights, as the paper-size ones), '
                              'in their own section')
-    parser.add_argument('--variants', nargs='+', default=DEFAULT_VARIANTS, choices=list(VARIANTS))
+    parser.add_argument('--variants', nargs='+', default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument('--frames', type=int, default=30, help='timed rounds (one frame per tracker each)')
     parser.add_argument('--warmup', type=int, default=5)
     parser.add_argument('--threads', type=int, nargs='+', default=[1, 2], help='torch / ORT intra-op threads')
