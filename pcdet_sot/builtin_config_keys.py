@@ -122,7 +122,6 @@ TEST_KEYS = {'TEMPLATE_MODE': OneOf('first', 'previous', 'first_and_previous', '
                             'CACHE_TEMPLATE': bool,
                             'BF16': bool,
                             'INT8': bool,
-                            'INT8_MODULES': [str],
                             'STACK_BRANCHES': bool,
                             'DENSE_ENGINE': str,
                             'ONEDNN_FUSION': bool,

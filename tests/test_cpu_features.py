@@ -45,7 +45,7 @@ def test_int8_is_refused_without_avx2(small_car_network, cpu):
     cpu(avx512_bf16=True)
     with pytest.raises(EmulatedOnThisCpu, match=r'TEST.FAST_PATH.INT8 True: int8 on this CPU \(.*: no AVX2\) has no '
                                                 r'int8 dot products .*; set TEST.FAST_PATH.INT8 False'):
-        TorchRunner(model, FastPathOptions(int8=True, bf16=True, int8_modules=('backbone_2d',)))
+        TorchRunner(model, FastPathOptions(int8=True))
 
 
 @pytest.mark.parametrize('flags', [dict(avx512_bf16=True, avx2=True), dict(amx_tile=True, avx2=True)])
@@ -53,8 +53,8 @@ def test_native_bf16_and_int8_build_as_before(small_car_network, cpu, flags):
     """AVX512-BF16 or AMX: bf16 builds; AVX2 without VNNI: int8 builds (VNNI only makes it faster)."""
     model, _ = small_car_network
     cpu(**flags)
-    runner = TorchRunner(model, FastPathOptions(bf16=True, int8=True, int8_modules=('backbone_2d',)))
-    assert runner.options.bf16 and runner.model is not model and runner.graphs is None
+    bf16, int8 = TorchRunner(model, FastPathOptions(bf16=True)), TorchRunner(model, FastPathOptions(int8=True))
+    assert bf16.options.bf16 and bf16.graphs is None and int8.model is not model and int8.graphs is None
 
 
 def test_allow_emulated_runs_them_anyway(small_car_network, cpu):

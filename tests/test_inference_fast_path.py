@@ -15,6 +15,7 @@ from pcdet_sot.datasets import KittiTrackingDataset
 from pcdet_sot.inference.parity import (box_differences, jittered_samples, randomize_untrained_layers,
                                        reference_outputs, runner_parity)
 from pcdet_sot.inference.pfn import pfn_dense, pfn_valid_points
+from pcdet_sot.inference.quantize import quantize_linear_int8
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, pillar_vfe_family, sparse_vfe_applies
 from pcdet_sot.models.model_utils.dummy_inputs import random_branch
 from pcdet_sot.models.vfe import PillarVFE, PyramidPillarVFE
@@ -73,11 +74,10 @@ def test_options_from_config():
     assert opts.bf16 and not opts.sparse_vfe and opts.cache_template
     with pytest.raises(KeyError, match='valid: INFERENCE_MODE'):
         FastPathOptions.from_config({'FAST_PATH': {'FUSED_PFN': True}})
-    opts = FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'INT8_MODULES': ['head']}})
-    assert opts.int8 and opts.int8_modules == ('head',) and not opts.bf16
+    opts = FastPathOptions.from_config({'FAST_PATH': {'INT8': True}})
+    assert opts.int8 and not opts.bf16
     assert not FastPathOptions().int8 and not FastPathOptions.reference().int8
-    # int8 and bf16 on different modules is fine; on the same module (the defaults overlap) it is not
-    FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'INT8_MODULES': ['backbone_2d'], 'BF16': True}})
+    # int8 and bf16 both apply to the neck and the head: not both
     with pytest.raises(ValueError, match=r"INT8 and TEST.FAST_PATH.BF16 both apply to \['neck', 'head'\]"):
         FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'BF16': True}})
 
@@ -170,14 +170,12 @@ def test_bf16_autocasts_the_chosen_modules(real_frame, network, native_bf16):
     np.testing.assert_array_equal(boxes[0, 3:6], np.asarray(real_frame[1][3:6], np.float32))
 
 
-def test_bf16_after_an_fp32_or_int8_backbone(real_frame, network, native_bf16):
-    """BF16 on neck and head, after an fp32 or int8 backbone: finite boxes and scores."""
+def test_bf16_batch_of_two(real_frame, network, native_bf16):
+    """BF16 on neck and head, a batch of 2: finite boxes and scores."""
     cfg, model, processor = network
-    sample = _samples(processor, *real_frame, count=2)
-    for options in (FastPathOptions(bf16=True),
-                    FastPathOptions(bf16=True, int8=True, int8_modules=('backbone_2d',))):
-        boxes, fg, scores, _ = TorchRunner(model, options).predict(sample)
-        assert np.isfinite(boxes).all() and np.isfinite(scores).all(), options
+    boxes, fg, scores, _ = TorchRunner(model, FastPathOptions(bf16=True)).predict(_samples(processor, *real_frame,
+                                                                                          count=2))
+    assert np.isfinite(boxes).all() and np.isfinite(scores).all()
 
 
 # -- int8 ----------------------------------------------------------------------------------------
@@ -212,7 +210,6 @@ def test_int8_quantizes_a_copy_once(real_frame, network):
     # runners advance trackers together only with the same int8 setting (track_batch's check)
     assert runner.signature() == TorchRunner(model, FastPathOptions(int8=True)).signature()
     assert runner.signature() != TorchRunner(model).signature()
-    assert runner.signature() != TorchRunner(model, FastPathOptions(int8=True, int8_modules=('head',))).signature()
     points, box = real_frame
     trackers = [OnlineTracker(model, processor, runner=r) for r in (runner, TorchRunner(model))]
     for t in trackers:
@@ -225,12 +222,8 @@ def test_int8_errors(network, native_bf16):
     cfg, model, processor = network
     with pytest.raises(ValueError, match='INT8: dynamic int8 quantization runs on the CPU only'):
         TorchRunner(model, FastPathOptions(int8=True), device='cuda')
-    with pytest.raises(ValueError, match=r"INT8_MODULES: unknown modules \['backbone'\]; the model's modules: vfe"):
-        TorchRunner(model, FastPathOptions(int8=True, int8_modules=('backbone',)))
-    with pytest.raises(ValueError, match="INT8_MODULES: module 'map_to_bev' has no nn.Linear"):
-        TorchRunner(model, FastPathOptions(int8=True, int8_modules=('map_to_bev', 'head')))
-    with pytest.raises(ValueError, match='INT8_MODULES is empty'):
-        TorchRunner(model, FastPathOptions(int8=True, int8_modules=()))
+    with pytest.raises(ValueError, match='INT8: no nn.Linear layer to quantize in map_to_bev'):
+        quantize_linear_int8(model, ('map_to_bev',))
 
     class WholeModel(nn.Module):  # not step by step: INT8 / BF16 apply to the whole network
         def __init__(self, inner):
@@ -241,8 +234,6 @@ def test_int8_errors(network, native_bf16):
             return self.inner(batch_dict)
 
     whole = WholeModel(model)
-    with pytest.raises(ValueError, match='INT8 and TEST.FAST_PATH.BF16 both apply to the whole WholeModel'):
-        TorchRunner(whole, FastPathOptions(int8=True, int8_modules=('backbone_2d',), bf16=True))
     assert _quantized(TorchRunner(whole, FastPathOptions(int8=True)).model.inner.vfe)  # everything, the VFE too
 
 

@@ -81,10 +81,9 @@ TEST:
     CACHE_TEMPLATE: True          # exact; reuses template features while the template is unchanged
     BF16: False                   # bfloat16 autocast of neck and head: faster, not exact; refused on a CPU without
                                   # AVX512-BF16 / AMX, which emulates it (~10x slower: pcdet_sot/utils/cpu_features.py)
-    INT8: False                   # int8 dynamic quantization of the Linear layers of INT8_MODULES (CPU only, a copy
-                                  # of the model; the head's box / class output layers stay fp32): faster, not exact;
-                                  # refused on an x86 CPU without AVX2 (VNNI not needed)
-    INT8_MODULES: [backbone_2d, neck, head]  # each measured faster in int8; with BF16 also on, neither neck nor head
+    INT8: False                   # int8 dynamic quantization of the Linear layers of backbone, neck and head (CPU only,
+                                  # a copy of the model; the head's box / class output layers stay fp32): faster, not
+                                  # exact; refused on an x86 CPU without AVX2 (VNNI not needed); not with BF16
     STACK_BRANCHES: True          # template and search through the branch modules as one batch (float rounding)
     DENSE_ENGINE: torchscript     # backbone and neck + head as graphs: torchscript, onnxruntime or mixed (ONNX Runtime
                                   # for one tracker's frame, TorchScript for larger batches and on a GPU), eager

@@ -27,13 +27,12 @@ BF16                  False   ``torch.autocast`` to bfloat16 of the neck and the
                               (:mod:`pcdet_sot.utils.cpu_features`: emulated there, about 10x
                               slower than fp32)
 INT8                  False   int8 dynamic quantization of the ``nn.Linear`` layers of the
-                              modules in INT8_MODULES, on a copy of the model made once per
-                              runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate);
-                              on an x86 CPU without AVX2 refused (no int8 dot products for fbgemm;
-                              VNNI not required, :mod:`pcdet_sot.utils.cpu_features`)
-INT8_MODULES          all 3   which modules INT8 applies to; default ``backbone_2d, neck, head``
-                              With INT8 and BF16 both on, neither
-                              neck nor head may be in the list
+                              backbone, the neck and the head (:data:`INT8_MODULES`), on a copy
+                              of the model made once per runner (:mod:`pcdet_sot.inference.quantize`;
+                              CPU only; approximate); on an x86 CPU without AVX2 refused (no int8
+                              dot products for fbgemm; VNNI not required,
+                              :mod:`pcdet_sot.utils.cpu_features`); not with BF16 (both apply to
+                              the neck and the head)
 STACK_BRANCHES        True    the template and search branches (same grid) through the branch
                               modules as one batch of 2B maps, not two calls of B: half the
                               per-call cost of the many small ops (equal up to float rounding;
@@ -84,6 +83,7 @@ from dataclasses import dataclass, fields
 
 DENSE_ENGINES = ('torchscript', 'onnxruntime', 'mixed', 'eager')   # TEST.FAST_PATH.DENSE_ENGINE (runner.dense_graphs)
 BF16_MODULES = ('neck', 'head')   # the modules TEST.FAST_PATH.BF16 autocasts
+INT8_MODULES = ('backbone_2d', 'neck', 'head')   # those whose Linear layers TEST.FAST_PATH.INT8 quantizes
 
 
 @dataclass(frozen=True)
@@ -93,7 +93,6 @@ class FastPathOptions:
     cache_template: bool = True
     bf16: bool = False
     int8: bool = False
-    int8_modules: tuple = ('backbone_2d', 'neck', 'head')
     stack_branches: bool = True
     dense_engine: str = 'torchscript'
     onednn_fusion: bool = True
@@ -108,11 +107,10 @@ class FastPathOptions:
         if self.dense_engine not in DENSE_ENGINES:
             raise ValueError(f"TEST.FAST_PATH.DENSE_ENGINE {self.dense_engine!r} is not an engine; valid: "
                              f"{', '.join(DENSE_ENGINES)}")
-        both = [m for m in self.int8_modules if m in BF16_MODULES] if self.int8 and self.bf16 else []
-        if both:
-            raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to {both} (INT8_MODULES; BF16 '
-                             f'autocasts {", ".join(BF16_MODULES)}): a module runs in int8 or in bf16, not both; '
-                             f'remove it from INT8_MODULES')
+        if self.int8 and self.bf16:
+            both = [m for m in INT8_MODULES if m in BF16_MODULES]
+            raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to {both}: a module runs in '
+                             f'int8 or in bf16, not both; turn one off')
 
     @classmethod
     def from_config(cls, test_cfg=None):
@@ -126,8 +124,7 @@ class FastPathOptions:
             renamed = ' (TORCHSCRIPT is now DENSE_ENGINE: torchscript, onnxruntime or eager)' \
                 if 'TORCHSCRIPT' in unknown else ''
             raise KeyError(f"unknown TEST.FAST_PATH keys {unknown}{renamed}; valid: {', '.join(keys)}")
-        kwargs = {keys[k]: (tuple(v) if k.endswith('_MODULES') else v if k in RAW_KEYS else bool(v))
-                  for k, v in value.items()}
+        kwargs = {keys[k]: v if k in RAW_KEYS else bool(v) for k, v in value.items()}
         return cls(**kwargs)
 
     @classmethod
@@ -138,6 +135,6 @@ class FastPathOptions:
                    batch_threads=1)
 
 
-RAW_KEYS = {'DENSE_ENGINE': str, 'BATCH_THREADS': int}   # TEST.FAST_PATH keys neither bool nor module lists
-FAST_PATH_KEYS = (bool, {f.name.upper(): [str] if f.name.endswith('_modules') else RAW_KEYS.get(f.name.upper(), bool)
+RAW_KEYS = {'DENSE_ENGINE': str, 'BATCH_THREADS': int}   # TEST.FAST_PATH keys that are not bool
+FAST_PATH_KEYS = (bool, {f.name.upper(): RAW_KEYS.get(f.name.upper(), bool)
                          for f in fields(FastPathOptions)})  # TEST.FAST_PATH (pcdet_sot.config_schema)

@@ -46,19 +46,13 @@ def quantize_linear_int8(model, module_names=None):
     """A deep copy of ``model`` (eval mode) with the layers of :func:`int8_linear_names` int8
     dynamically quantized; ``model`` is left as it is.
 
-    Raises ValueError naming ``TEST.FAST_PATH.INT8_MODULES`` when one of ``module_names`` has
-    no Linear layer to quantize (int8 would silently do nothing there).
+    Raises ValueError when none of ``module_names`` has a Linear layer to quantize (int8 would
+    silently do nothing).
     """
-    if module_names is not None and not len(module_names):
-        raise ValueError('TEST.FAST_PATH.INT8 is True but TEST.FAST_PATH.INT8_MODULES is empty; list modules '
-                         '(e.g. [backbone_2d, neck, head]) or set INT8 False')
     names = int8_linear_names(model, module_names)
-    for root in (module_names or ()):
-        if not any(n.split('.')[0] == root for n in names):
-            raise ValueError(f"TEST.FAST_PATH.INT8_MODULES: module '{root}' has no nn.Linear layer to quantize "
-                             f"(int8 applies to Linear layers only); remove it from the list")
     if not names:
-        raise ValueError('TEST.FAST_PATH.INT8: the model has no nn.Linear layer to quantize')
+        where = ', '.join(module_names) if module_names is not None else 'the model'
+        raise ValueError(f'TEST.FAST_PATH.INT8: no nn.Linear layer to quantize in {where}')
     quantized = copy.deepcopy(model).eval()
     with warnings.catch_warnings():
         # torch.ao.quantization (eager-mode dynamic quantization) announces on import and on every

@@ -17,7 +17,7 @@ from ..datasets.processor.pair import PairProcessor, load_data_to_device
 from ..utils.cpu_features import refuse_emulated
 from ..utils.heap import keep_freed_memory
 from .batch_threads import BatchThreads
-from .fast_path import BF16_MODULES, DENSE_ENGINES, FastPathOptions
+from .fast_path import BF16_MODULES, DENSE_ENGINES, INT8_MODULES, FastPathOptions
 from .graphs import DenseGraphs
 from .pfn import pfn_points, pfn_streamed, pillar_vfe_family, streams
 from .point_features import kernel_applies, pfn_input_rows, valid_point_features
@@ -173,11 +173,11 @@ class TorchRunner:
         self._local.timer = value
 
     def _check_modules(self):
-        """BF16's modules and INT8_MODULES are modules of the model (stepwise models only)."""
+        """The modules of BF16 and INT8 are modules of the model (stepwise models only)."""
         if not self.stepwise:
             return
         for key, on, names in (('BF16 (the neck and the head)', self.options.bf16, BF16_MODULES),
-                               ('INT8_MODULES', self.options.int8, self.options.int8_modules)):
+                               ('INT8 (the backbone, the neck and the head)', self.options.int8, INT8_MODULES)):
             unknown = [n for n in names if n not in self.given_model.module_topology]
             if on and unknown:
                 raise ValueError(f"TEST.FAST_PATH.{key}: unknown modules {unknown}; the model's modules: "
@@ -187,15 +187,11 @@ class TorchRunner:
         if self.device.type != 'cpu':
             raise ValueError(f'TEST.FAST_PATH.INT8: dynamic int8 quantization runs on the CPU only, the runner '
                              f'device is {self.device}; set TEST.FAST_PATH.INT8 False or run on the CPU')
-        if not self.stepwise and self.options.bf16:
-            raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to the whole '
-                             f'{type(model).__name__} (not a step-by-step tracker: INT8_MODULES and the neck '
-                             f'and head of BF16 do not apply); turn one off')
-        return quantize_linear_int8(model, self.options.int8_modules if self.stepwise else None)
+        return quantize_linear_int8(model, INT8_MODULES if self.stepwise else None)
 
     def signature(self):
         """Runners with equal signatures can advance trackers together (``track_batch``): same
-        given model, options (INT8 and its modules included) and device."""
+        given model, options (INT8 included) and device."""
         return type(self), id(self.given_model), self.options, self.device
 
     def _around(self, name):
