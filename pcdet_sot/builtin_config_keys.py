@@ -126,8 +126,7 @@ TEST_KEYS = {'TEMPLATE_MODE': OneOf('first', 'previous', 'first_and_previous', '
                             'DENSE_ENGINE': str,
                             'ONEDNN_FUSION': bool,
                             'FLUSH_DENORMAL': bool,
-                            'BATCH_THREADS': int,
-                            'ONE_OBJECT_ONE_THREAD': bool})}
+                            'BATCH_THREADS': int})}
 
 OPTIMIZATION_KEYS = {'OPTIMIZER': str,
                      'LR': float,

@@ -223,15 +223,15 @@ def test_bench_tracker_writes_only_what_it_measured():
 
 
 def test_bench_tracker_variants_apply_on_top_of_the_configs_fast_path():
-    """A variant changes only its own settings: the small configs' ONE_OBJECT_ONE_THREAD stays."""
+    """A variant changes only its own settings: the small configs' DENSE_ENGINE mixed stays."""
     from pcdet_sot.config import cfg_from_yaml_file
 
     tool = load_tool('bench/bench_tracker')
     small, paper = (cfg_from_yaml_file(REPO / c) for c in (tool.SMALL_CONFIGS[0], tool.DEFAULT_CONFIGS[0]))
-    for name in ('reference', 'fast', 'fast+ort_graphs'):
+    for name in ('fast', 'first:no_cache'):
         overrides = tool.VARIANTS[name][1]
         opts = tool.config_options(small, **overrides)
-        assert opts.one_object_one_thread and not tool.config_options(paper, **overrides).one_object_one_thread
+        assert opts.dense_engine == 'mixed' and tool.config_options(paper, **overrides).dense_engine == 'torchscript'
         assert all(getattr(opts, key) == value for key, value in overrides.items())
     assert tool.config_options(small, **tool.VARIANTS['fast+ort_graphs'][1]).dense_engine == 'onnxruntime'
 
@@ -289,8 +289,7 @@ def test_bench_contention_times_a_fresh_tracker_process_and_names_its_section(ki
     module = load_tool('bench/bench_contention')
     assert module.SECTION.startswith('## ') and 'tools/bench/bench_contention.py' in module.SECTION
     assert module.publish is publish
-    for one_thread in (False, True):   # one fresh process each, the pcdet_sot default policy
-        assert 0 < module.contention_run('2', None, 2, one_thread) < 10_000
+    assert 0 < module.contention_run('2', None, 2) < 10_000   # a fresh process, the pcdet_sot default policy
     commands = module.wall_commands(2, REPO / 'output' / 'unused')
     for _, argv in commands:   # the user commands it times exist and take those flags
         assert (REPO / argv[0]).exists() and '--max_tracklets' in argv

@@ -84,7 +84,7 @@ def test_options_from_config():
 
 MODEL_CFGS = sorted(str(p.relative_to(ROOT_DIR)) for p in (ROOT_DIR / 'cfgs').glob('*_models/*.yaml')
                     if re.search(r'^(MODEL|_BASE_CONFIG_):', p.read_text(), re.M))   # not the section fragments
-SMALL_FAST_PATH = {'ONE_OBJECT_ONE_THREAD': True, 'DENSE_ENGINE': 'mixed'}   # what the small configs change
+SMALL_FAST_PATH = {'DENSE_ENGINE': 'mixed'}   # what the small configs change
 
 
 @pytest.mark.parametrize('cfg_file', MODEL_CFGS)

@@ -90,4 +90,3 @@ TEST:
     ONEDNN_FUSION: True           # TorchScript graphs from 2 maps / 4 pairs built with oneDNN Graph fusion (float rounding)
     FLUSH_DENORMAL: True          # denormal floats flushed to zero on the CPU (process-wide)
     BATCH_THREADS: 0              # chunks of a batch run at once on their own threads; 0: torch's thread count, 1: off
-    ONE_OBJECT_ONE_THREAD: False  # a single object's call on one of those threads, one intra-op thread

@@ -9,5 +9,4 @@ OPTIMIZATION:
   _BASE_CONFIG_: cfgs/synthetic_models/small_optimization_base.yaml
 TEST:
   FAST_PATH:   # the small network: cfgs/synthetic_models/small_test_base.yaml says why
-    ONE_OBJECT_ONE_THREAD: True
     DENSE_ENGINE: mixed

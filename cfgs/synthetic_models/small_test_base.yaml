@@ -3,11 +3,7 @@
 # In the LiDAR frame of the synthetic ego (4-13 m/s) objects move ~0.6 m per scan, mostly the
 # ego's own motion: search at the constant-velocity guess (docs/benchmarks.md has both models).
 MOTION_MODEL: constant_velocity
-# One object per call runs on one torch intra-op thread: the small networks' operations are too
-# small to share between threads (their frame took several times as long on two threads as
-# on one; docs/benchmarks.md, a busy core). track_batch of many objects still uses every thread.
 FAST_PATH:
-  ONE_OBJECT_ONE_THREAD: True
   # ONNX Runtime for one tracker's frame (its per-operation cost on these small maps is lower),
   # TorchScript for track_batch's larger batches (docs/benchmarks.md, the small-model sections);
   # needs the onnx extra (pip install -e ".[onnx]")

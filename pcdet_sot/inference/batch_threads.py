@@ -75,12 +75,6 @@ class BatchThreads:
         wait(futures)   # every chunk ends before an error of one is raised
         return [future.result() for future in futures]
 
-    def call(self, fn, *args):
-        """``fn(*args)`` on a worker (on this thread when it is one)."""
-        if getattr(self._worker, 'active', False):
-            return fn(*args)
-        return self._start().submit(fn, *args).result()
-
     def close(self):
         """Stop the workers (a later :meth:`map` starts new ones)."""
         with self._lock:

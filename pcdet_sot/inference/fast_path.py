@@ -63,13 +63,6 @@ BATCH_THREADS         0       a ``predict`` or ``track_batch`` of 2 or more samp
                               (:mod:`pcdet_sot.inference.batch_threads`; the same results);
                               0: torch's thread count when the runner is built, on the CPU
                               (1 elsewhere); 1: off
-ONE_OBJECT_ONE_THREAD False   a call of a single object also runs on one of those threads, with
-                              one intra-op thread, instead of on the caller's threads: for
-                              networks whose operations are too small to share between threads
-                              (the small configs set it: their frame took several times
-                              as long on two threads as on one, docs/benchmarks.md, a busy
-                              core); needs BATCH_THREADS (not 1) and 2 or more torch threads,
-                              else inert
 ===================== ======= =================================================================
 
 A CPU runner also keeps freed memory in malloc's heap (:func:`pcdet_sot.utils.heap.keep_freed_memory`,
@@ -98,7 +91,6 @@ class FastPathOptions:
     onednn_fusion: bool = True
     flush_denormal: bool = True
     batch_threads: int = 0
-    one_object_one_thread: bool = False
 
     def __post_init__(self):
         if isinstance(self.batch_threads, bool) or not isinstance(self.batch_threads, int) or self.batch_threads < 0:

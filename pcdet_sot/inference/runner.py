@@ -157,11 +157,6 @@ class TorchRunner:
         self._local = threading.local()
 
     @property
-    def one_object_one_thread(self):
-        """Whether a single object runs on a worker (``ONE_OBJECT_ONE_THREAD``, with worker threads)."""
-        return self.options.one_object_one_thread and self.batch_threads is not None
-
-    @property
     def timer(self):
         """The stage timer of the calling thread (None: untimed). The chunk threads of
         BATCH_THREADS run untimed: a chunked :meth:`predict` is one ``batch_threads`` stage of the
@@ -276,8 +271,6 @@ class TorchRunner:
             self.model.eval()
         if self.batch_threads is None:
             return self._predict_chunk(0, num, samples, keys, caches, collate)
-        if num == 1 and self.one_object_one_thread:
-            return self._run_single(self._predict_chunk, 0, num, samples, keys, caches, collate)
         with stage(self._around, 'batch_threads'):
             parts = self.batch_threads.map(self._predict_chunk, num, samples, keys, caches, collate)
         if len(parts) == 1:
@@ -285,30 +278,13 @@ class TorchRunner:
         return (*(np.concatenate([part[i] for part in parts]) for i in range(3)),
                 [entry for part in parts for entry in part[3]])
 
-    def _run_single(self, fn, *args):
-        """``fn(*args)`` for one object under ``ONE_OBJECT_ONE_THREAD``: on a BATCH_THREADS worker
-        (one intra-op thread), timed by the caller's stage timer."""
-        timer = self.timer
-
-        def timed():
-            self.timer = timer
-            try:
-                return fn(*args)
-            finally:
-                self.timer = None
-        return self.batch_threads.call(timed)
-
     def prepare(self, batch_sizes=(1,)):
         """Build the dense graphs that ``track_batch`` of each size needs now
-        (:meth:`~pcdet_sot.inference.graphs.DenseGraphs.prepare`), batch 1 on the thread it will
-        run on (ONNX Runtime sessions keep the thread count they are built with)."""
+        (:meth:`~pcdet_sot.inference.graphs.DenseGraphs.prepare`)."""
         if self.graphs is None:
             return
         for size in batch_sizes:
-            if size == 1 and self.one_object_one_thread:
-                self.batch_threads.call(self.graphs.prepare, (1,))
-            else:
-                self.graphs.prepare((size,))
+            self.graphs.prepare((size,))
 
     def _predict_chunk(self, start, stop, samples, keys, caches, collate):
         """:meth:`predict` of ``samples[start:stop]``."""

@@ -4,9 +4,7 @@ PyTorch's CPU build runs its intra-op threads on GNU OpenMP. By default an OpenM
 waits at the end of a parallel region keeps spinning on its core; when another process wants
 that core, every operation of a many-small-ops network waits for a descheduled spinner, and a
 frame that takes tens of milliseconds takes a second (docs/benchmarks.md, "Small-model speed:
-a busy core"). With ``OMP_WAIT_POLICY=PASSIVE`` waiting threads sleep instead; the small
-configs also run a single object on one intra-op thread (``TEST.FAST_PATH.ONE_OBJECT_ONE_THREAD``),
-since their sleeping threads would otherwise wake for each of hundreds of small operations.
+a busy core"). With ``OMP_WAIT_POLICY=PASSIVE`` waiting threads sleep instead.
 
 ``import pcdet_sot`` sets ``OMP_WAIT_POLICY=PASSIVE`` when it is not set and torch is not loaded
 yet (OpenMP reads it once, when torch loads its runtime); the tools import pcdet_sot first for

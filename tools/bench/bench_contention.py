@@ -44,8 +44,7 @@ torch.set_num_threads(int(sys.argv[1]))
 cfg = cfg_from_yaml_file(f.CAR_CFG)
 model = build_model(cfg, ROOT_DIR / f.CAR_CKPT, torch.device('cpu'))
 points, boxes, names = f.real_scan(cfg)
-options = config_options(cfg, one_object_one_thread=sys.argv[3] == 'on')   # otherwise the config's TEST.FAST_PATH
-tracker = f.tracker_of(cfg, model, TorchRunner(model, options))
+tracker = f.tracker_of(cfg, model, TorchRunner(model, config_options(cfg)))
 tracker.init(points, boxes[names.index('Van')])
 for _ in range(3):
     tracker.track(points)
@@ -54,9 +53,8 @@ for _ in range(int(sys.argv[2])):
     start = time.perf_counter(); tracker.track(points); times.append(time.perf_counter() - start)
 print('MEDIAN_MS', 1000 * float(np.median(times)))
 '''
-# (torch threads, OMP_WAIT_POLICY (None: pcdet_sot's default), TEST.FAST_PATH.ONE_OBJECT_ONE_THREAD)
-CONTENTION_SETTINGS = (('1', None, False), ('2', None, True), ('2', 'unset', False), ('2', 'PASSIVE', False),
-                       ('2', 'ACTIVE', False))
+# (torch threads, OMP_WAIT_POLICY (None: pcdet_sot's default))
+CONTENTION_SETTINGS = (('1', None), ('2', 'unset'), ('2', 'PASSIVE'), ('2', 'ACTIVE'))
 
 
 @contextlib.contextmanager
@@ -70,32 +68,29 @@ def busy_core():
         loop.wait()
 
 
-def contention_run(threads, policy, frames, one_thread=False):
+def contention_run(threads, policy, frames):
     env = {k: v for k, v in os.environ.items() if k not in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS')}
     if policy not in (None, 'unset'):
         env['OMP_WAIT_POLICY'] = policy
     code = CHILD
     if policy is None:   # the default of a pcdet_sot process
         code = code.replace("if os.environ.get('OMP_WAIT_POLICY') is None:", 'if False:')
-    return run_child(code, [threads, str(frames), 'on' if one_thread else 'off'],
-                     f'contention child ({threads} threads, {policy}, one object one thread {one_thread})', env)['MEDIAN_MS']
+    return run_child(code, [threads, str(frames)], f'contention child ({threads} threads, {policy})', env)['MEDIAN_MS']
 
 
 def contention_part(args):
     rows = []
-    for threads, policy, one_thread in CONTENTION_SETTINGS:
-        idle = contention_run(threads, policy, args.contention_frames, one_thread)
+    for threads, policy in CONTENTION_SETTINGS:
+        idle = contention_run(threads, policy, args.contention_frames)
         with busy_core():
-            busy = contention_run(threads, policy, args.contention_frames, one_thread)
+            busy = contention_run(threads, policy, args.contention_frames)
         shown = {None: 'PASSIVE (pcdet_sot default)', 'unset': 'unset (torch imported first)'}.get(policy, policy)
-        rows.append(f"| {threads} | {shown} | {'on' if one_thread else 'off'} | {busy / idle:.2f}x |")
+        rows.append(f"| {threads} | {shown} | {busy / idle:.2f}x |")
     body = (f'The shipped small Car model on the Van of `velodyne/0000/000000.bin`, batch 1: the median time per '
             f'frame over {args.contention_frames} frames beside a busy core over that idle, one fresh process per '
             f'row and setting; *busy*: beside a `while True: pass` process that the tool starts and stops (the '
-            f'frame time itself is the *today* column of `{FRAME_SECTION}`). *One object, one thread*: '
-            f'`TEST.FAST_PATH.ONE_OBJECT_ONE_THREAD` (the small configs set it: the frame runs on one worker '
-            f'thread with one intra-op thread). {load_stamp()}.')
-    per_frame = section(body, ['>torch threads', 'OMP_WAIT_POLICY', 'one object, one thread', '>busy / idle'],
+            f'frame time itself is the *today* column of `{FRAME_SECTION}`). {load_stamp()}.')
+    per_frame = section(body, ['>torch threads', 'OMP_WAIT_POLICY', '>busy / idle'],
                         rows, SCAN)
     return per_frame + '\n\n' + wall_times(args)
 

@@ -307,7 +307,7 @@ Runtime: `DENSE_ENGINE: onnxruntime`),
 (+ int8 dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
 Runtime, fixed pillar budget, fp32, worker threads not spinning between runs); `first:*` use
 template mode `first`, where the template branch runs once per tracklet with the cache. Each variant's
-settings apply on top of its config's `TEST.FAST_PATH` (the small configs' `ONE_OBJECT_ONE_THREAD`).
+settings apply on top of its config's `TEST.FAST_PATH`.
 GFLOP / frame: `torch.utils.flop_counter` on one frame of that variant (matmuls, convolutions,
 attention, an int8 Linear as the Linear it replaces; the ONNX graph counted on its PyTorch twin);
 % of GEMM peak: against the best square GEMM (fp32 `torch.matmul`; bf16 for bf16 variants; for

@@ -22,7 +22,7 @@ from pcdet_sot.models.model_utils import flops as _flops  # noqa: F401  (registe
 
 def config_options(cfg, **overrides):
     """``cfg``'s ``TEST.FAST_PATH`` changed by ``overrides`` only: a benchmark path as a user of
-    that config gets it (the small configs' ONE_OBJECT_ONE_THREAD kept)."""
+    that config gets it (the small configs' DENSE_ENGINE kept where the variant does not set it)."""
     return dataclasses.replace(FastPathOptions.from_config(cfg.TEST), **overrides)
 
 
