@@ -125,7 +125,6 @@ TEST_KEYS = {'TEMPLATE_MODE': OneOf('first', 'previous', 'first_and_previous', '
                             'STACK_BRANCHES': bool,
                             'DENSE_ENGINE': str,
                             'ONEDNN_FUSION': bool,
-                            'FLUSH_DENORMAL': bool,
                             'BATCH_THREADS': int})}
 
 OPTIMIZATION_KEYS = {'OPTIMIZER': str,

@@ -125,14 +125,13 @@ def test_stacked_and_per_branch_network_outputs_agree(small_car_network):
     np.testing.assert_allclose(stacked[2], plain[2], atol=1e-5)
 
 
-def test_a_cpu_runner_flushes_denormals_unless_told_not_to(small_car_network):
+def test_a_cpu_runner_flushes_denormals_the_reference_path_too(small_car_network):
     model, _ = small_car_network
     try:
         torch.set_flush_denormal(False)
         tiny = torch.tensor([1e-39], dtype=torch.float32)   # below float32's smallest normal (1.2e-38)
-        TorchRunner(model, FastPathOptions(flush_denormal=False))
         assert (tiny * 1.0).item() != 0.0
-        TorchRunner(model, FastPathOptions())
+        TorchRunner(model, FastPathOptions.reference())
         assert (tiny * 1.0).item() == 0.0
     finally:
         torch.set_flush_denormal(False)

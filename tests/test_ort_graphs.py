@@ -130,8 +130,11 @@ def test_ort_sessions_flush_denormals_when_the_runner_does(small_car_network):
     """torch.set_flush_denormal sets the calling thread only: ONNX Runtime's own threads are told."""
     model, processor = small_car_network
     sample = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 1)
+    class Unflushed(TorchRunner):   # bench_speed's unflushed paths
+        flushes_denormals = False
+
     for flush in (True, False):
-        runner = TorchRunner(model, FastPathOptions(dense_engine='mixed', flush_denormal=flush))
+        runner = (TorchRunner if flush else Unflushed)(model, FastPathOptions(dense_engine='mixed'))
         runner.predict(sample)
         options = next(iter(runner.graphs.graphs.values())).session.get_session_options()
         if flush:

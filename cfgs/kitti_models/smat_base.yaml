@@ -88,5 +88,4 @@ TEST:
     DENSE_ENGINE: torchscript     # backbone and neck + head as graphs: torchscript, onnxruntime or mixed (ONNX Runtime
                                   # for one tracker's frame, TorchScript for larger batches and on a GPU), eager
     ONEDNN_FUSION: True           # TorchScript graphs from 2 maps / 4 pairs built with oneDNN Graph fusion (float rounding)
-    FLUSH_DENORMAL: True          # denormal floats flushed to zero on the CPU (process-wide)
     BATCH_THREADS: 0              # chunks of a batch run at once on their own threads; 0: torch's thread count, 1: off

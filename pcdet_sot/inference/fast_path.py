@@ -53,10 +53,6 @@ ONEDNN_FUSION         True    TorchScript graphs of 2 or more maps (backbone) / 
                               8192 or more points as such a product in blocks
                               (:mod:`pcdet_sot.inference.pfn_product`); CPU builds with oneDNN;
                               equal up to float rounding
-FLUSH_DENORMAL        True    ``torch.set_flush_denormal(True)`` when a CPU runner is built
-                              (process-wide): denormal floats, which weights and activations of
-                              some checkpoints produce, make each CPU operation on them many
-                              times slower (docs/benchmarks.md, slow spells)
 BATCH_THREADS         0       a ``predict`` or ``track_batch`` of 2 or more samples split into at
                               most that many chunks run at once, each on its own thread with one
                               torch intra-op thread
@@ -65,9 +61,15 @@ BATCH_THREADS         0       a ``predict`` or ``track_batch`` of 2 or more samp
                               (1 elsewhere); 1: off
 ===================== ======= =================================================================
 
-A CPU runner also keeps freed memory in malloc's heap (:func:`pcdet_sot.utils.heap.keep_freed_memory`,
-process-wide, glibc only): large tensors come from the heap, not from fresh pages that fault on
-first write. Not a key: it has no measurement of its own to earn one (the process keeps its peak memory).
+A CPU runner also, with no key:
+
+* flushes denormal floats to zero (``torch.set_flush_denormal(True)``, process-wide, and in its
+  worker threads and ONNX Runtime sessions): denormals, which weights and activations of some
+  checkpoints produce, make each CPU operation on them many times slower (docs/benchmarks.md,
+  slow spells, where the shipped checkpoints' medians are within 10 % off and on);
+* keeps freed memory in malloc's heap (:func:`pcdet_sot.utils.heap.keep_freed_memory`,
+  process-wide, glibc only): large tensors come from the heap, not from fresh pages that fault on
+  first write (no measurement of its own; the process keeps its peak memory).
 
 Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and the decode,
 :meth:`pcdet_sot.models.heads.SetPredictionHead.fp32_output_layers`).
@@ -89,7 +91,6 @@ class FastPathOptions:
     stack_branches: bool = True
     dense_engine: str = 'torchscript'
     onednn_fusion: bool = True
-    flush_denormal: bool = True
     batch_threads: int = 0
 
     def __post_init__(self):
@@ -123,8 +124,7 @@ class FastPathOptions:
     def reference(cls):
         """Every step off: the model's own modules under ``torch.no_grad``."""
         return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False,
-                   stack_branches=False, dense_engine='eager', onednn_fusion=False, flush_denormal=False,
-                   batch_threads=1)
+                   stack_branches=False, dense_engine='eager', onednn_fusion=False, batch_threads=1)
 
 
 RAW_KEYS = {'DENSE_ENGINE': str, 'BATCH_THREADS': int}   # TEST.FAST_PATH keys that are not bool

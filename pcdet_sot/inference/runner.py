@@ -127,6 +127,7 @@ class TorchRunner:
     """
 
     keeps_heap = True   # process-wide; bench_speed's BeforeRunner (malloc's default) sets it False
+    flushes_denormals = True   # process-wide; bench_speed sets it False for its unflushed paths
 
     def __init__(self, model, options=None, device=None, allow_emulated=False):
         self.given_model = model.eval()
@@ -145,7 +146,7 @@ class TorchRunner:
         self.caches_template = self.options.cache_template and self.stepwise
         self.stacks_branches = self.options.stack_branches and self.stepwise
         graphs = self.options.dense_engine != 'eager' and self.stepwise and not (self.options.bf16 or self.options.int8)
-        flush = self.options.flush_denormal and self.device.type == 'cpu'
+        flush = self.flushes_denormals and self.device.type == 'cpu'
         self.graphs = (dense_graphs(self.options.dense_engine, self.model, self.device, self.options.onednn_fusion,
                                     flush) if graphs else None)
         if flush:

@@ -18,8 +18,8 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
   share of this machine's fp32 GEMM rate (tools/bench/gemm_peak.py) at the same thread count;
   today's default (``BATCH_THREADS``: chunks on 2 threads) beside one chunk on 2 intra-op threads.
 * **spells**: time of every frame of synthetic test tracklets for several checkpoints (shipped,
-  random, after one short epoch of training, a float16 export), with and without
-  ``TEST.FAST_PATH.FLUSH_DENORMAL``: the slow spells of denormal floats.
+  random, after one short epoch of training, a float16 export), with and without denormals
+  flushed (``TorchRunner.flushes_denormals``, on in every CPU runner): the slow spells of denormal floats.
 
 Beside a busy core (goal 4): tools/bench/bench_contention.py.
 """
@@ -71,11 +71,10 @@ class BeforeRunner(TorchRunner):
     own code has moved on since: the scatter's channels-last map, the neck's and the head's 1x1
     convs as matrix products, attention over a single key without the kernel."""
 
-    keeps_heap = False
+    keeps_heap = flushes_denormals = False
 
     def __init__(self, model):
-        super().__init__(model, FastPathOptions(stack_branches=False, dense_engine='eager', flush_denormal=False,
-                                                batch_threads=1))
+        super().__init__(model, FastPathOptions(stack_branches=False, dense_engine='eager', batch_threads=1))
 
     def encode_branch(self, branch):
         with conv_spatial_reduction():
@@ -88,8 +87,14 @@ class BeforeRunner(TorchRunner):
 
 
 class AfterRunner(TorchRunner):
+    """``options`` with denormals flushed or not (``flush``; process-wide: set again on every call)."""
+
+    def __init__(self, model, options, flush=True):
+        self.flushes_denormals = flush
+        super().__init__(model, options)
+
     def predict(self, *args, **kwargs):
-        torch.set_flush_denormal(self.options.flush_denormal)
+        torch.set_flush_denormal(self.flushes_denormals)
         return super().predict(*args, **kwargs)
 
 
@@ -329,7 +334,7 @@ def spells_part(args):
         model = short_trained_model(cfg, args.short_epoch) if ckpt == SHORT_TRAINING else \
             build_model(cfg, ckpt, torch.device('cpu'))
         for flush in (False, True):
-            runner = AfterRunner(model, config_options(cfg, flush_denormal=flush))
+            runner = AfterRunner(model, config_options(cfg), flush)
             runner.prepare((1,))   # as build_tracker does: no graph is built while tracking
             times = []
             for scans, box in tracklets:
@@ -348,7 +353,8 @@ def spells_part(args):
                     f"{ms.max():.1f} | {np.median(ms) / base:.2f}x | {slow} of {len(ms)} |")
     body = (f'Every frame of the {len(tracklets)} longest Car tracklets of the synthetic test split (generator '
             f'data made by the tool when absent), 1 torch thread, each checkpoint with '
-            f'`TEST.FAST_PATH.FLUSH_DENORMAL` off and on. *Slow frames*: over 1.5x the median of the shipped '
+            f'denormal flushing (`TorchRunner.flushes_denormals`, on in every CPU runner) off and on. '
+            f'*Slow frames*: over 1.5x the median of the shipped '
             f'checkpoint with flushing on ({base:.1f} ms). {load_stamp()}.')
     return section(body, ['checkpoint', 'flush denormals', '>median ms', '>p99 ms', '>max ms',
                                    '>median / shipped', '>slow frames'], rows,
