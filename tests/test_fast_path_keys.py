@@ -6,7 +6,7 @@ from easydict import EasyDict
 from pcdet_sot.config import ConfigError, cfg_from_yaml_file
 from pcdet_sot.inference.fast_path import FastPathOptions
 
-REMOVED = ['KEEP_HEAP', 'BF16_MODULES', 'INT8_MODULES', 'ONE_OBJECT_ONE_THREAD', 'FLUSH_DENORMAL']
+REMOVED = ['KEEP_HEAP', 'BF16_MODULES', 'INT8_MODULES', 'ONE_OBJECT_ONE_THREAD', 'FLUSH_DENORMAL', 'INFERENCE_MODE']
 
 
 @pytest.mark.parametrize('key', REMOVED)

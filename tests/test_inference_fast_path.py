@@ -72,7 +72,7 @@ def test_options_from_config():
     assert FastPathOptions.from_config({'FAST_PATH': False}) == FastPathOptions.reference()
     opts = FastPathOptions.from_config({'FAST_PATH': {'BF16': True, 'SPARSE_VFE': False}})
     assert opts.bf16 and not opts.sparse_vfe and opts.cache_template
-    with pytest.raises(KeyError, match='valid: INFERENCE_MODE'):
+    with pytest.raises(KeyError, match='valid: SPARSE_VFE'):
         FastPathOptions.from_config({'FAST_PATH': {'FUSED_PFN': True}})
     opts = FastPathOptions.from_config({'FAST_PATH': {'INT8': True}})
     assert opts.int8 and not opts.bf16

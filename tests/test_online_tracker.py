@@ -284,7 +284,7 @@ def test_track_batch_refuses_trackers_whose_runners_differ(processor):
 
     net = CentroidNet()
     a = OnlineTracker(net, processor)
-    b = OnlineTracker(net, processor, runner=TorchRunner(net, FastPathOptions(inference_mode=False)))
+    b = OnlineTracker(net, processor, runner=TorchRunner(net, FastPathOptions(cache_template=False)))
     centres, scans = moving_scans(2)
     for t in (a, b):
         t.init(scans[0], car_box(centres[0]))

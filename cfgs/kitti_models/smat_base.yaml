@@ -76,7 +76,6 @@ TEST:
   ONNX_FILE: null                 # tools/export_onnx.py output; null: export in memory when the tracker is built
   ONNX_THREADS: null              # ONNX Runtime intra-op threads (null: its default)
   FAST_PATH:                      # pcdet_sot/inference/runner.py; docs/benchmarks.md has each step's gain
-    INFERENCE_MODE: True          # exact
     SPARSE_VFE: True              # PFN on the valid points only, not the padded slots (float rounding)
     CACHE_TEMPLATE: True          # exact; reuses template features while the template is unchanged
     BF16: False                   # bfloat16 autocast of neck and head: faster, not exact; refused on a CPU without

@@ -1,12 +1,11 @@
 """The inference fast path's settings (:class:`FastPathOptions`), ``TEST.FAST_PATH`` of a model
 config (all keys optional; ``FAST_PATH: False`` turns every step off: the model's modules run
-one by one as in its ``forward``, under ``torch.no_grad``); :mod:`pcdet_sot.inference.runner`
+one by one as in its ``forward``); :mod:`pcdet_sot.inference.runner`
 carries them out:
 
 ===================== ======= =================================================================
 key                   default what it does
 ===================== ======= =================================================================
-INFERENCE_MODE        True    ``torch.inference_mode`` instead of ``no_grad`` (exact)
 SPARSE_VFE            True    the PFN on the valid points only, not on every padded slot
                               (:func:`pcdet_sot.inference.pfn.pfn_valid_points`; equal up to
                               float rounding, the tolerance tests/test_inference_fast_path.py holds);
@@ -61,7 +60,8 @@ BATCH_THREADS         0       a ``predict`` or ``track_batch`` of 2 or more samp
                               (1 elsewhere); 1: off
 ===================== ======= =================================================================
 
-A CPU runner also, with no key:
+Every runner calls the network under ``torch.inference_mode`` (exact; no key: bench_tracker
+measured 1.03-1.09x over ``torch.no_grad`` at 1 thread). A CPU runner also, with no key:
 
 * flushes denormal floats to zero (``torch.set_flush_denormal(True)``, process-wide, and in its
   worker threads and ONNX Runtime sessions): denormals, which weights and activations of some
@@ -83,7 +83,6 @@ INT8_MODULES = ('backbone_2d', 'neck', 'head')   # those whose Linear layers TES
 
 @dataclass(frozen=True)
 class FastPathOptions:
-    inference_mode: bool = True
     sparse_vfe: bool = True
     cache_template: bool = True
     bf16: bool = False
@@ -122,8 +121,8 @@ class FastPathOptions:
 
     @classmethod
     def reference(cls):
-        """Every step off: the model's own modules under ``torch.no_grad``."""
-        return cls(inference_mode=False, sparse_vfe=False, cache_template=False, bf16=False, int8=False,
+        """Every step off: the model's own modules, one by one."""
+        return cls(sparse_vfe=False, cache_template=False, bf16=False, int8=False,
                    stack_branches=False, dense_engine='eager', onednn_fusion=False, batch_threads=1)
 
 

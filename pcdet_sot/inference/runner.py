@@ -114,7 +114,7 @@ class TorchRunner:
     ``model``: a ``Tracker3DTemplate`` (run step by step through its walk, ``run_branch`` /
     ``run_pair``, so that the template branch can be skipped, the sparse VFE and the graphs used), or any module
     mapping a collated batch_dict to ``pred_boxes`` / ``pred_scores`` / ``has_foreground``
-    (then only INFERENCE_MODE, BF16 and INT8 apply, BF16 and INT8 to the whole model). ``timer``:
+    (then only BF16 and INT8 apply, to the whole model). ``timer``:
     optional ``timer(stage name)`` context manager, entered around each module call (CPU
     timings: no CUDA synchronisation), ``'network'`` for a whole-model call.
 
@@ -292,7 +292,7 @@ class TorchRunner:
         samples, keys, caches = samples[start:stop], keys[start:stop], caches[start:stop]
         batch_dict = load_data_to_device(collate(samples), self.device)
         entries = [None] * len(samples)
-        with torch.inference_mode() if self.options.inference_mode else torch.no_grad():
+        with torch.inference_mode():
             if not self.stepwise:
                 with self._around('network'):
                     batch_dict = self.model(batch_dict)

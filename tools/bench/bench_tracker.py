@@ -12,7 +12,7 @@ reported. Per frame the stages are timed too (crop, pillarize, VFE, scatter, bac
 head with decode; "other" = collate, tensor conversion, tracker bookkeeping).
 
 Variants (cumulative fast-path steps, see pcdet_sot/inference/runner.py): ``reference`` (no
-fast path), ``+inference_mode``, ``+sparse_vfe``, ``+template_cache``, ``fast`` (the config's
+fast path; ``torch.inference_mode`` as every runner), ``+sparse_vfe``, ``+template_cache``, ``fast`` (the config's
 default: + template and search stacked in one batch, + graphs of the dense modules by its
 ``DENSE_ENGINE``), each on top of the config's ``TEST.FAST_PATH``,
 ``fast+ort_graphs`` (those graphs run by ONNX Runtime, ``DENSE_ENGINE: onnxruntime``),
@@ -68,11 +68,10 @@ SMALL_SECTION = '## Tracker speed, the small configs (tools/bench/bench_tracker.
 DEFAULT_CONFIGS = ('cfgs/kitti_models/pillartrack_car.yaml', 'cfgs/kitti_models/smat_car.yaml')
 SMALL_CONFIGS = ('cfgs/synthetic_models/pillartrack_small_car.yaml', 'cfgs/synthetic_models/smat_small_car.yaml')
 FP, FIRST = 'first_and_previous', 'first'
-OFF = dict(inference_mode=False, sparse_vfe=False, cache_template=False, stack_branches=False, dense_engine='eager')
+OFF = dict(sparse_vfe=False, cache_template=False, stack_branches=False, dense_engine='eager')
 VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     'reference': ('torch', OFF, FP),
-    '+inference_mode': ('torch', dict(OFF, inference_mode=True), FP),
-    '+sparse_vfe': ('torch', dict(OFF, inference_mode=True, sparse_vfe=True), FP),
+    '+sparse_vfe': ('torch', dict(OFF, sparse_vfe=True), FP),
     '+template_cache': ('torch', dict(stack_branches=False, dense_engine='eager'), FP),
     'fast': ('torch', {}, FP),
     'fast+ort_graphs': ('torch', dict(dense_engine='onnxruntime'), FP),
@@ -298,7 +297,7 @@ def render(args, device, measured, tables):
 crop + pillarize + network + decode; {args.warmup} warm-up frames, then {args.frames} rounds in which
 every (config, variant) tracks one frame in turn (random order per round): medians per frame. Variants
 are cumulative fast-path steps (`TEST.FAST_PATH`, pcdet_sot/inference/runner.py): `reference`
-(none), `+inference_mode`, `+sparse_vfe` (PFN on the valid points only), `+template_cache`, `fast`
+(none but `torch.inference_mode`), `+sparse_vfe` (PFN on the valid points only), `+template_cache`, `fast`
 (the config's default: + template and search stacked in one batch, + graphs of backbone and
 neck + head by its `DENSE_ENGINE`: TorchScript for the paper-size configs, `mixed` for the small
 ones, whose graphs of one object run in ONNX Runtime), `fast+ort_graphs` (those graphs run by ONNX
