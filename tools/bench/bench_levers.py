@@ -72,7 +72,7 @@ class ClassLevers:
     baseline_sets: list
     levers: dict = field(default_factory=dict)   # row name -> Lever
     shipped: str = None      # the tag of the lever whose best epoch ships; None: the current recipe's file stays
-    oracles: bool = False    # the oracle runs of the baseline and the best run
+    oracles: bool = False    # the oracle runs of the baseline and the shipped run
     baseline_flags: list = field(default_factory=lambda: schedule(10, (7, 9), 500))   # how the current file was trained
 
     def cfg(self, key):
@@ -261,7 +261,7 @@ def class_section(key, rerun):
     plot(key, curves, baseline)
     oracles = []
     if spec.oracles:
-        name = max(curves, key=lambda n: success(curves[n][best_epoch(curves[n])]))   # the run that ships
+        name = next(n for n, lv in spec.levers.items() if lv.tag == spec.shipped)   # the run that ships
         lever, best = spec.levers[name], best_epoch(curves[name])
         ckpt = RUNS / f'pillartrack_small_{key}' / lever.tag / 'ckpt' / f'checkpoint_epoch_{best}.pth'
         oracles = oracle_lines(key, [('current recipe', baseline_file(key), spec.baseline_sets, 'current_recipe'),

@@ -213,17 +213,18 @@ def main(argv=None):
             results[(render, c)] = records
             lines, vs_cv = class_lines(c, render, records)
             details += lines + ['']
-            goals.append((CLASSES[c], render, vs_cv))
+            goals.append((c, render, vs_cv))
     prints = fingerprint(args.classes)
     lines = paper_table(results) + ['']
     short = set()   # the classes that miss their goal on a render: diagnosed below, as Car always is
-    for category, render, d in goals:
+    for c, render, d in goals:
         lo = d['success_interval'][0]
-        met = lo > (5 if category == 'Car' else 0)
-        verdict = (('goal met' if met else 'goal NOT met') + ' (Car: a lower bound above +5)' if category == 'Car'
+        met = lo > (5 if c == 'car' else 0)
+        verdict = (('goal met' if met else 'goal NOT met') + ' (Car: a lower bound above +5)' if c == 'car'
                    else ('ahead' if met else 'not ahead') + ' of the baseline')
-        short |= set() if met else {next(c for c, name in CLASSES.items() if name == category)}
-        lines.append(f"- {category}, render {render}: PillarTrack - constant velocity {d['success']:+.1f} Success, "
+        if not met:
+            short.add(c)
+        lines.append(f"- {CLASSES[c]}, render {render}: PillarTrack - constant velocity {d['success']:+.1f} Success, "
                      f"paired lower 95% bound {lo:+.1f}: **{verdict}**.")
     lines += ['', '| shipped file | dtype | digest | fingerprint: Success on sequence 19, frames 0-'
                   f'{FINGERPRINT_FRAMES - 1} (frames) | exported from | chosen |', '|---|---|---|---:|---|---|']
