@@ -44,6 +44,10 @@ from pathlib import Path
 
 from .config import ConfigError
 
+# removed keys and what replaced them (issue 31): the load error says so instead of listing the valid keys
+REPLACED_KEYS = {f'TEST.FAST_PATH.{old}': f'replaced by TEST.FAST_PATH.{new}' for old, new in
+                 (('BF16', 'PRECISION bf16'), ('INT8', 'PRECISION int8'))}
+
 LOGGER = logging.getLogger(__name__)
 CODE_SET_KEYS = ('ROOT_DIR', 'LOCAL_RANK', 'TAG', 'EXP_GROUP_PATH')  # written by the code, not by files
 TABLE_FILE = Path(__file__).with_name('builtin_config_keys.py')
@@ -234,6 +238,7 @@ class _Check:
             else:
                 close = difflib.get_close_matches(str(key), [str(k) for k in keys], n=1)
                 hint = f'did you mean {close[0]}?' if close else f"valid keys: {', '.join(sorted(map(str, keys)))}"
+                hint = REPLACED_KEYS.get('.'.join(map(str, path + (key,))), hint)
                 self.error(path + (key,), f"unknown key{' of ' + owner if owner else ''} (no module reads it); {hint}")
 
     def module(self, value, spec, path):

@@ -65,7 +65,7 @@ def small_car_network():
 
 @pytest.fixture
 def native_bf16(monkeypatch):
-    """This CPU counted as having AVX512-BF16 (pcdet_sot.utils.cpu_features), so that BF16 builds:
+    """This CPU counted as having AVX512-BF16 (pcdet_sot.utils.cpu_features), so that PRECISION bf16 builds:
     for tests of what bf16 computes, not of its speed, also on CPUs that would emulate it."""
     import torch
 

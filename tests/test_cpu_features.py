@@ -1,5 +1,6 @@
-"""BF16 / INT8 and training's --use_amp check the CPU (pcdet_sot/utils/cpu_features.py): the fast
-path refuses what this CPU would emulate, training falls back to fp32 with a warning."""
+"""TEST.FAST_PATH.PRECISION and training's --use_amp check the CPU (pcdet_sot/utils/cpu_features.py):
+the fast path refuses what this CPU would emulate (int8 without VNNI: a warning), training falls
+back to fp32 with a warning."""
 import logging
 
 import pytest
@@ -9,7 +10,7 @@ from easydict import EasyDict
 from pcdet_sot.inference import build_runner
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
 from pcdet_sot.utils import cpu_features
-from pcdet_sot.utils.cpu_features import EmulatedOnThisCpu, refuse_emulated, training_autocast
+from pcdet_sot.utils.cpu_features import EmulatedOnThisCpu, check_precision, training_autocast
 
 SUPPORT = ('_is_avx512_bf16_supported', '_is_amx_tile_supported', '_is_avx2_supported', '_is_vnni_supported')
 
@@ -24,28 +25,28 @@ def cpu(monkeypatch):
     return set_flags
 
 
-BF16_REFUSED = (r'TEST.FAST_PATH.BF16 True: bf16 on this CPU \(.*: no AVX512-BF16, no AMX\) is emulated, about 10x '
-                r'slower than fp32 \(1471 ms against 144 ms per frame .*; set TEST.FAST_PATH.BF16 False')
+BF16_REFUSED = (r'TEST.FAST_PATH.PRECISION bf16: bf16 on this CPU \(.*: no AVX512-BF16, no AMX\) is emulated, about '
+                r'10x slower than fp32 \(1471 ms against 144 ms per frame .*; set TEST.FAST_PATH.PRECISION fp32')
 
 
 def test_bf16_is_refused_where_the_cpu_would_emulate_it(small_car_network, cpu):
     model, _ = small_car_network
     cpu(avx2=True, vnni=True)
     with pytest.raises(EmulatedOnThisCpu, match=BF16_REFUSED):
-        TorchRunner(model, FastPathOptions(bf16=True))
+        TorchRunner(model, FastPathOptions(precision='bf16'))
     with pytest.raises(EmulatedOnThisCpu, match=BF16_REFUSED):   # from a config's TEST.FAST_PATH
-        build_runner(EasyDict(TEST={'FAST_PATH': {'BF16': True}}), model)
+        build_runner(EasyDict(TEST={'FAST_PATH': {'PRECISION': 'bf16'}}), model)
     # the rest of the fast path does not depend on bf16: it builds, and so does int8 (AVX2)
     assert TorchRunner(model).graphs is not None
-    assert TorchRunner(model, FastPathOptions(int8=True)).model is not model
+    assert TorchRunner(model, FastPathOptions(precision='int8')).model is not model
 
 
 def test_int8_is_refused_without_avx2(small_car_network, cpu):
     model, _ = small_car_network
     cpu(avx512_bf16=True)
-    with pytest.raises(EmulatedOnThisCpu, match=r'TEST.FAST_PATH.INT8 True: int8 on this CPU \(.*: no AVX2\) has no '
-                                                r'int8 dot products .*; set TEST.FAST_PATH.INT8 False'):
-        TorchRunner(model, FastPathOptions(int8=True))
+    with pytest.raises(ValueError, match=r'TEST.FAST_PATH.PRECISION int8: int8 on this CPU \(.*: no AVX2\) has no '
+                                         r'int8 dot products .*; set TEST.FAST_PATH.PRECISION fp32'):
+        TorchRunner(model, FastPathOptions(precision='int8'))
 
 
 @pytest.mark.parametrize('flags', [dict(avx512_bf16=True, avx2=True), dict(amx_tile=True, avx2=True)])
@@ -53,25 +54,41 @@ def test_native_bf16_and_int8_build_as_before(small_car_network, cpu, flags):
     """AVX512-BF16 or AMX: bf16 builds; AVX2 without VNNI: int8 builds (VNNI only makes it faster)."""
     model, _ = small_car_network
     cpu(**flags)
-    bf16, int8 = TorchRunner(model, FastPathOptions(bf16=True)), TorchRunner(model, FastPathOptions(int8=True))
+    bf16, int8 = TorchRunner(model, FastPathOptions(precision='bf16')), TorchRunner(model, FastPathOptions(precision='int8'))
     assert bf16.options.bf16 and bf16.graphs is None and int8.model is not model and int8.graphs is None
+
+
+def test_int8_without_vnni_builds_with_a_warning_of_its_cost(small_car_network, cpu, caplog):
+    """AVX2 without VNNI: int8 is not emulated, but slower than fp32 on the small configs there: a warning."""
+    model, _ = small_car_network
+    cpu(avx2=True)
+    with caplog.at_level(logging.WARNING, logger='pcdet_sot'):
+        assert TorchRunner(model, FastPathOptions(precision='int8')).model is not model
+    assert [r.levelno for r in caplog.records] == [logging.WARNING]
+    assert 'PRECISION int8 on this CPU' in caplog.text and 'no VNNI' in caplog.text and '2.2x-3.4x slower' in caplog.text
+    caplog.clear()
+    cpu(avx2=True, vnni=True)
+    with caplog.at_level(logging.WARNING, logger='pcdet_sot'):
+        TorchRunner(model, FastPathOptions(precision='int8'))
+        TorchRunner(model)
+    assert not caplog.records
 
 
 def test_allow_emulated_runs_them_anyway(small_car_network, cpu):
     """The override of code that measures the emulated cost (tools/bench/bench_tracker.py), not a config key."""
     model, _ = small_car_network
     cpu()
-    runner = TorchRunner(model, FastPathOptions(bf16=True), allow_emulated=True)
+    runner = TorchRunner(model, FastPathOptions(precision='bf16'), allow_emulated=True)
     assert runner.options.bf16 and runner._in_bf16('neck')
 
 
 def test_only_the_cpu_is_checked(cpu):
     cpu()
-    settings = (('TEST.FAST_PATH.BF16', 'bf16', True), ('TEST.FAST_PATH.INT8', 'int8', True))
-    assert refuse_emulated('cuda', settings) is None
-    with pytest.raises(EmulatedOnThisCpu, match='TEST.FAST_PATH.BF16 True'):
-        refuse_emulated('cpu', settings)
-    assert refuse_emulated('cpu', (('TEST.FAST_PATH.BF16', 'bf16', False),)) is None
+    logger = logging.getLogger('pcdet_sot.test_cpu_features')
+    assert check_precision('cuda', 'bf16', logger) is None and check_precision('cuda', 'int8', logger) is None
+    with pytest.raises(EmulatedOnThisCpu, match='TEST.FAST_PATH.PRECISION bf16'):
+        check_precision('cpu', 'bf16', logger)
+    assert check_precision('cpu', 'fp32', logger) is None
 
 
 def test_training_autocast_falls_back_to_fp32_with_a_warning(cpu, caplog):

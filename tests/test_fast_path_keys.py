@@ -18,3 +18,15 @@ def test_a_config_that_sets_a_removed_key_fails_naming_it(tmp_path, key):
         cfg_from_yaml_file(str(path), EasyDict())
     with pytest.raises(KeyError, match=key):
         FastPathOptions.from_config({'FAST_PATH': {key: True}})
+
+
+@pytest.mark.parametrize('key, value', [('BF16', 'bf16'), ('INT8', 'int8')])
+def test_a_replaced_key_fails_naming_what_replaced_it(tmp_path, key, value):
+    path = tmp_path / 'replaced.yaml'
+    path.write_text('_BASE_CONFIG_: cfgs/kitti_replay_models/pillartrack_small_car.yaml\n'
+                    f'TEST:\n  FAST_PATH:\n    {key}: True\n')
+    with pytest.raises(ConfigError, match=f'TEST.FAST_PATH.{key}: unknown key .*replaced by '
+                                          f'TEST.FAST_PATH.PRECISION {value}'):
+        cfg_from_yaml_file(str(path), EasyDict())
+    with pytest.raises(KeyError, match=f'{key}: replaced by TEST.FAST_PATH.PRECISION {value}'):
+        FastPathOptions.from_config({'FAST_PATH': {key: True}})

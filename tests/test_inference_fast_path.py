@@ -70,16 +70,15 @@ def test_openpcdet_mode_dense_pfn_keeps_padded_slots_and_sparse_pfn_is_off(filte
 def test_options_from_config():
     assert FastPathOptions.from_config({}) == FastPathOptions()
     assert FastPathOptions.from_config({'FAST_PATH': False}) == FastPathOptions.reference()
-    opts = FastPathOptions.from_config({'FAST_PATH': {'BF16': True, 'SPARSE_VFE': False}})
-    assert opts.bf16 and not opts.sparse_vfe and opts.cache_template
+    opts = FastPathOptions.from_config({'FAST_PATH': {'PRECISION': 'bf16', 'SPARSE_VFE': False}})
+    assert opts.bf16 and not opts.int8 and not opts.sparse_vfe and opts.cache_template
     with pytest.raises(KeyError, match='valid: SPARSE_VFE'):
         FastPathOptions.from_config({'FAST_PATH': {'FUSED_PFN': True}})
-    opts = FastPathOptions.from_config({'FAST_PATH': {'INT8': True}})
+    opts = FastPathOptions.from_config({'FAST_PATH': {'PRECISION': 'int8'}})
     assert opts.int8 and not opts.bf16
-    assert not FastPathOptions().int8 and not FastPathOptions.reference().int8
-    # int8 and bf16 both apply to the neck and the head: not both
-    with pytest.raises(ValueError, match=r"INT8 and TEST.FAST_PATH.BF16 both apply to \['neck', 'head'\]"):
-        FastPathOptions.from_config({'FAST_PATH': {'INT8': True, 'BF16': True}})
+    assert FastPathOptions().precision == FastPathOptions.reference().precision == 'fp32'
+    with pytest.raises(ValueError, match="PRECISION 'fp16' is not a precision; valid: fp32, bf16, int8"):
+        FastPathOptions(precision='fp16')
 
 
 MODEL_CFGS = sorted(str(p.relative_to(ROOT_DIR)) for p in (ROOT_DIR / 'cfgs').glob('*_models/*.yaml')
@@ -157,7 +156,7 @@ def test_bf16_autocasts_the_chosen_modules(real_frame, network, native_bf16):
              model.head.register_forward_hook(lambda m, i, o: head_out.update(o['head_outputs']))]
     try:
         sample = _samples(processor, *real_frame, count=1)
-        boxes, _, _, _ = TorchRunner(model, FastPathOptions(bf16=True)).predict(sample)
+        boxes, _, _, _ = TorchRunner(model, FastPathOptions(precision='bf16')).predict(sample)
     finally:
         for h in hooks:
             h.remove()
@@ -173,7 +172,7 @@ def test_bf16_autocasts_the_chosen_modules(real_frame, network, native_bf16):
 def test_bf16_batch_of_two(real_frame, network, native_bf16):
     """BF16 on neck and head, a batch of 2: finite boxes and scores."""
     cfg, model, processor = network
-    boxes, fg, scores, _ = TorchRunner(model, FastPathOptions(bf16=True)).predict(_samples(processor, *real_frame,
+    boxes, fg, scores, _ = TorchRunner(model, FastPathOptions(precision='bf16')).predict(_samples(processor, *real_frame,
                                                                                           count=2))
     assert np.isfinite(boxes).all() and np.isfinite(scores).all()
 
@@ -194,7 +193,7 @@ def test_int8_quantizes_a_copy_once(real_frame, network):
     assert types and set(types.values()) == {nn.Linear}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always')
-        runner = TorchRunner(model, FastPathOptions(int8=True))
+        runner = TorchRunner(model, FastPathOptions(precision='int8'))
     assert not [w for w in caught if 'quantiz' in str(w.message)], [str(w.message)[:80] for w in caught]
     quantized = runner.model
     runner.predict(_samples(processor, *real_frame, count=2))
@@ -208,7 +207,7 @@ def test_int8_quantizes_a_copy_once(real_frame, network):
     assert not _quantized(quantized.vfe)
     assert all(type(layer) is nn.Linear for layer in quantized.head.fp32_output_layers())
     # runners advance trackers together only with the same int8 setting (track_batch's check)
-    assert runner.signature() == TorchRunner(model, FastPathOptions(int8=True)).signature()
+    assert runner.signature() == TorchRunner(model, FastPathOptions(precision='int8')).signature()
     assert runner.signature() != TorchRunner(model).signature()
     points, box = real_frame
     trackers = [OnlineTracker(model, processor, runner=r) for r in (runner, TorchRunner(model))]
@@ -221,7 +220,7 @@ def test_int8_quantizes_a_copy_once(real_frame, network):
 def test_int8_errors(network, native_bf16):
     cfg, model, processor = network
     with pytest.raises(ValueError, match='INT8: dynamic int8 quantization runs on the CPU only'):
-        TorchRunner(model, FastPathOptions(int8=True), device='cuda')
+        TorchRunner(model, FastPathOptions(precision='int8'), device='cuda')
     with pytest.raises(ValueError, match='INT8: no nn.Linear layer to quantize in map_to_bev'):
         quantize_linear_int8(model, ('map_to_bev',))
 
@@ -234,7 +233,7 @@ def test_int8_errors(network, native_bf16):
             return self.inner(batch_dict)
 
     whole = WholeModel(model)
-    assert _quantized(TorchRunner(whole, FastPathOptions(int8=True)).model.inner.vfe)  # everything, the VFE too
+    assert _quantized(TorchRunner(whole, FastPathOptions(precision='int8')).model.inner.vfe)  # everything, the VFE too
 
 
 @pytest.fixture(scope='module')
@@ -253,7 +252,7 @@ def test_int8_boxes_are_close_to_fp32(real_frame, trained):
     model, processor = trained
     samples = _samples(processor, *real_frame, count=8)
     ref_boxes, ref_fg, ref_scores = reference_outputs(model, samples)
-    runner = TorchRunner(model, FastPathOptions(int8=True))
+    runner = TorchRunner(model, FastPathOptions(precision='int8'))
     outs = [runner.predict([s]) for s in samples]
     boxes = np.concatenate([o[0] for o in outs])
     centre = np.abs(boxes[:, :3] - ref_boxes[:, :3]).max(axis=1)

@@ -182,8 +182,8 @@ def test_torchscript_graphs_agree_with_the_eager_modules_and_are_traced_once_per
 
 def test_torchscript_is_off_under_bf16_and_int8(small_car_network, native_bf16):
     model, _ = small_car_network
-    assert TorchRunner(model, FastPathOptions(bf16=True)).graphs is None
-    assert TorchRunner(model, FastPathOptions(int8=True)).graphs is None
+    assert TorchRunner(model, FastPathOptions(precision='bf16')).graphs is None
+    assert TorchRunner(model, FastPathOptions(precision='int8')).graphs is None
 
 
 def test_prepare_builds_the_batch_1_graphs_so_tracking_builds_none(small_car_network):

@@ -81,7 +81,7 @@ def test_dense_engine_values_and_the_renamed_key_are_named(small_car_network):
     assert FastPathOptions.from_config({'FAST_PATH': {'DENSE_ENGINE': 'onnxruntime'}}) == ORT
     assert FastPathOptions.reference().dense_engine == 'eager'
     assert TorchRunner(model, FastPathOptions(dense_engine='eager')).graphs is None
-    assert TorchRunner(model, FastPathOptions(dense_engine='onnxruntime', int8=True)).graphs is None
+    assert TorchRunner(model, FastPathOptions(dense_engine='onnxruntime', precision='int8')).graphs is None
     with pytest.raises(ValueError, match='onnxruntime runs on the CPU, the runner device is cuda'):
         dense_graphs('onnxruntime', model, 'cuda')
     assert type(dense_graphs('mixed', model, 'cuda')) is DenseGraphs   # the small configs' engine on a GPU

@@ -78,11 +78,11 @@ TEST:
   FAST_PATH:                      # pcdet_sot/inference/runner.py; docs/benchmarks.md has each step's gain
     SPARSE_VFE: True              # PFN on the valid points only, not the padded slots (float rounding)
     CACHE_TEMPLATE: True          # exact; reuses template features while the template is unchanged
-    BF16: False                   # bfloat16 autocast of neck and head: faster, not exact; refused on a CPU without
-                                  # AVX512-BF16 / AMX, which emulates it (~10x slower: pcdet_sot/utils/cpu_features.py)
-    INT8: False                   # int8 dynamic quantization of the Linear layers of backbone, neck and head (CPU only,
-                                  # a copy of the model; the head's box / class output layers stay fp32): faster, not
-                                  # exact; refused on an x86 CPU without AVX2 (VNNI not needed); not with BF16
+    PRECISION: fp32               # fp32; bf16: autocast of neck and head, refused on a CPU without AVX512-BF16 / AMX,
+                                  # which emulates it (~10x slower: pcdet_sot/utils/cpu_features.py); int8: dynamic
+                                  # quantization of the Linear layers of backbone, neck and head (CPU only, a copy of
+                                  # the model; the head's box / class output layers stay fp32), refused on an x86 CPU
+                                  # without AVX2, a warning without VNNI; bf16 and int8: faster, not exact, no graphs
     STACK_BRANCHES: True          # template and search through the branch modules as one batch (float rounding)
     DENSE_ENGINE: torchscript     # backbone and neck + head as graphs: torchscript, onnxruntime or mixed (ONNX Runtime
                                   # for one tracker's frame, TorchScript for larger batches and on a GPU), eager

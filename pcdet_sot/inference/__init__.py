@@ -2,7 +2,7 @@
 
 - :mod:`.runner`: the PyTorch runner and its fast path (``TEST.FAST_PATH``);
 - :mod:`.pfn`: the eval-time PFN (BatchNorm folded, valid points only / dense);
-- :mod:`.quantize`: int8 dynamic quantization of the Linear layers (``TEST.FAST_PATH.INT8``);
+- :mod:`.quantize`: int8 dynamic quantization of the Linear layers (``TEST.FAST_PATH.PRECISION: int8``);
 - :mod:`.onnx_export`: ONNX export for a fixed pillar budget (``tools/export_onnx.py``);
 - :mod:`.onnx_runner`: the ONNX Runtime runner (``TEST.BACKEND: onnx``).
 

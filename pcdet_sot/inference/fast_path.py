@@ -20,18 +20,19 @@ CACHE_TEMPLATE        True    keep a tracker's template features while its templ
                               (template mode ``first``: computed once per tracklet; see
                               :meth:`pcdet_sot.tracking.online_tracker.OnlineTracker.template_key`)
                               (exact)
-BF16                  False   ``torch.autocast`` to bfloat16 of the neck and the head (:data:`BF16_MODULES`;
-                              the backbone's convolutions are left out: slower in bf16 without AMX)
-                              (approximate); on a CPU without AVX512-BF16 or AMX refused
-                              (:mod:`pcdet_sot.utils.cpu_features`: emulated there, about 10x
-                              slower than fp32)
-INT8                  False   int8 dynamic quantization of the ``nn.Linear`` layers of the
-                              backbone, the neck and the head (:data:`INT8_MODULES`), on a copy
-                              of the model made once per runner (:mod:`pcdet_sot.inference.quantize`;
-                              CPU only; approximate); on an x86 CPU without AVX2 refused (no int8
-                              dot products for fbgemm; VNNI not required,
-                              :mod:`pcdet_sot.utils.cpu_features`); not with BF16 (both apply to
-                              the neck and the head)
+PRECISION             fp32    the precision of the neck and the head, and with it of the dense modules:
+                              ``fp32``; ``bf16``: ``torch.autocast`` to bfloat16 of the neck and the
+                              head (:data:`BF16_MODULES`; the backbone's convolutions are left out:
+                              slower in bf16 without AMX) (approximate); ``int8``: int8 dynamic
+                              quantization of the ``nn.Linear`` layers of the backbone, the neck and
+                              the head (:data:`INT8_MODULES`), on a copy of the model made once per
+                              runner (:mod:`pcdet_sot.inference.quantize`; CPU only; approximate).
+                              The CPU is checked when the runner is built
+                              (:mod:`pcdet_sot.utils.cpu_features`): ``bf16`` without AVX512-BF16 or
+                              AMX is refused (emulated there, about 10x slower than fp32); ``int8``
+                              without AVX2 is refused (no int8 dot products for fbgemm), without VNNI
+                              it runs with a warning (slower than fp32 graphs on the small configs,
+                              faster on the paper-size ones); not ``fp32``: no dense graphs (eager)
 STACK_BRANCHES        True    the template and search branches (same grid) through the branch
                               modules as one batch of 2B maps, not two calls of B: half the
                               per-call cost of the many small ops (equal up to float rounding;
@@ -44,7 +45,7 @@ DENSE_ENGINE          (below) the backbone and the neck + head network as graphs
                               per-operation cost, docs/benchmarks.md), ``mixed`` (ONNX Runtime for
                               one tracker's frame, TorchScript for larger batches; on a GPU all
                               TorchScript; the small configs set it) or ``eager`` (no graphs);
-                              graphs only with BF16 and INT8 off, else eager
+                              graphs only with PRECISION fp32, else eager
 ONEDNN_FUSION         True    TorchScript graphs of 2 or more maps (backbone) / 4 or more pairs (neck
                               + head) built with oneDNN Graph fusion: their Linear layers as
                               oneDNN products with the activation or residual add fused in
@@ -71,22 +72,24 @@ measured 1.03-1.09x over ``torch.no_grad`` at 1 thread). A CPU runner also, with
   process-wide, glibc only): large tensors come from the heap, not from fresh pages that fault on
   first write (no measurement of its own; the process keeps its peak memory).
 
-Under BF16 and INT8 the head's box arithmetic stays fp32 (its output layers and the decode,
+Under PRECISION bf16 and int8 the head's box arithmetic stays fp32 (its output layers and the decode,
 :meth:`pcdet_sot.models.heads.SetPredictionHead.fp32_output_layers`).
 """
 from dataclasses import dataclass, fields
 
+from ..config_schema import REPLACED_KEYS, OneOf
+
 DENSE_ENGINES = ('torchscript', 'onnxruntime', 'mixed', 'eager')   # TEST.FAST_PATH.DENSE_ENGINE (runner.dense_graphs)
-BF16_MODULES = ('neck', 'head')   # the modules TEST.FAST_PATH.BF16 autocasts
-INT8_MODULES = ('backbone_2d', 'neck', 'head')   # those whose Linear layers TEST.FAST_PATH.INT8 quantizes
+PRECISIONS = ('fp32', 'bf16', 'int8')   # TEST.FAST_PATH.PRECISION
+BF16_MODULES = ('neck', 'head')   # the modules PRECISION bf16 autocasts
+INT8_MODULES = ('backbone_2d', 'neck', 'head')   # those whose Linear layers PRECISION int8 quantizes
 
 
 @dataclass(frozen=True)
 class FastPathOptions:
     sparse_vfe: bool = True
     cache_template: bool = True
-    bf16: bool = False
-    int8: bool = False
+    precision: str = 'fp32'
     stack_branches: bool = True
     dense_engine: str = 'torchscript'
     onednn_fusion: bool = True
@@ -99,10 +102,17 @@ class FastPathOptions:
         if self.dense_engine not in DENSE_ENGINES:
             raise ValueError(f"TEST.FAST_PATH.DENSE_ENGINE {self.dense_engine!r} is not an engine; valid: "
                              f"{', '.join(DENSE_ENGINES)}")
-        if self.int8 and self.bf16:
-            both = [m for m in INT8_MODULES if m in BF16_MODULES]
-            raise ValueError(f'TEST.FAST_PATH.INT8 and TEST.FAST_PATH.BF16 both apply to {both}: a module runs in '
-                             f'int8 or in bf16, not both; turn one off')
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"TEST.FAST_PATH.PRECISION {self.precision!r} is not a precision; valid: "
+                             f"{', '.join(PRECISIONS)}")
+
+    @property
+    def bf16(self):
+        return self.precision == 'bf16'
+
+    @property
+    def int8(self):
+        return self.precision == 'int8'
 
     @classmethod
     def from_config(cls, test_cfg=None):
@@ -115,6 +125,8 @@ class FastPathOptions:
         if unknown:
             renamed = ' (TORCHSCRIPT is now DENSE_ENGINE: torchscript, onnxruntime or eager)' \
                 if 'TORCHSCRIPT' in unknown else ''
+            renamed += ''.join(f' ({k}: {REPLACED_KEYS[f"TEST.FAST_PATH.{k}"]})' for k in unknown
+                               if f'TEST.FAST_PATH.{k}' in REPLACED_KEYS)
             raise KeyError(f"unknown TEST.FAST_PATH keys {unknown}{renamed}; valid: {', '.join(keys)}")
         kwargs = {keys[k]: v if k in RAW_KEYS else bool(v) for k, v in value.items()}
         return cls(**kwargs)
@@ -122,10 +134,10 @@ class FastPathOptions:
     @classmethod
     def reference(cls):
         """Every step off: the model's own modules, one by one."""
-        return cls(sparse_vfe=False, cache_template=False, bf16=False, int8=False,
+        return cls(sparse_vfe=False, cache_template=False, precision='fp32',
                    stack_branches=False, dense_engine='eager', onednn_fusion=False, batch_threads=1)
 
 
-RAW_KEYS = {'DENSE_ENGINE': str, 'BATCH_THREADS': int}   # TEST.FAST_PATH keys that are not bool
+RAW_KEYS = {'PRECISION': OneOf(*PRECISIONS), 'DENSE_ENGINE': str, 'BATCH_THREADS': int}   # the keys that are not bool
 FAST_PATH_KEYS = (bool, {f.name.upper(): RAW_KEYS.get(f.name.upper(), bool)
                          for f in fields(FastPathOptions)})  # TEST.FAST_PATH (pcdet_sot.config_schema)

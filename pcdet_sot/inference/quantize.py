@@ -1,4 +1,4 @@
-"""Dynamic int8 quantization of a tracker network's Linear layers (``TEST.FAST_PATH.INT8``).
+"""Dynamic int8 quantization of a tracker network's Linear layers (``TEST.FAST_PATH.PRECISION: int8``).
 
 :func:`quantize_linear_int8` returns a quantized *copy* of the model (the caller's model keeps its
 float layers): every ``nn.Linear`` of the chosen top-level modules becomes a
@@ -52,7 +52,7 @@ def quantize_linear_int8(model, module_names=None):
     names = int8_linear_names(model, module_names)
     if not names:
         where = ', '.join(module_names) if module_names is not None else 'the model'
-        raise ValueError(f'TEST.FAST_PATH.INT8: no nn.Linear layer to quantize in {where}')
+        raise ValueError(f'TEST.FAST_PATH.PRECISION int8: no nn.Linear layer to quantize in {where}')
     quantized = copy.deepcopy(model).eval()
     with warnings.catch_warnings():
         # torch.ao.quantization (eager-mode dynamic quantization) announces on import and on every

@@ -8,13 +8,14 @@ so the ONNX Runtime runner (:mod:`pcdet_sot.inference.onnx_runner`) can stand in
 """
 import contextlib
 import functools
+import logging
 import threading
 
 import numpy as np
 import torch
 
 from ..datasets.processor.pair import PairProcessor, load_data_to_device
-from ..utils.cpu_features import refuse_emulated
+from ..utils.cpu_features import check_precision
 from ..utils.heap import keep_freed_memory
 from .batch_threads import BatchThreads
 from .fast_path import BF16_MODULES, DENSE_ENGINES, INT8_MODULES, FastPathOptions
@@ -24,6 +25,7 @@ from .point_features import kernel_applies, pfn_input_rows, valid_point_features
 from .quantize import quantize_linear_int8
 
 TEMPLATE_FEATURES = 'multi_scale_features'  # the last branch module's output (docs/architecture.md)
+logger = logging.getLogger(__name__)
 
 
 def sparse_vfe_applies(vfe):
@@ -114,15 +116,16 @@ class TorchRunner:
     ``model``: a ``Tracker3DTemplate`` (run step by step through its walk, ``run_branch`` /
     ``run_pair``, so that the template branch can be skipped, the sparse VFE and the graphs used), or any module
     mapping a collated batch_dict to ``pred_boxes`` / ``pred_scores`` / ``has_foreground``
-    (then only BF16 and INT8 apply, to the whole model). ``timer``:
+    (then only PRECISION applies, to the whole model). ``timer``:
     optional ``timer(stage name)`` context manager, entered around each module call (CPU
     timings: no CUDA synchronisation), ``'network'`` for a whole-model call.
 
-    :attr:`model` is the network run: ``model`` itself, or with INT8 its int8 copy (made here,
+    :attr:`model` is the network run: ``model`` itself, or with PRECISION int8 its int8 copy (made here,
     once; ``model`` keeps its float layers); :attr:`given_model` is always ``model``.
 
-    BF16 / INT8 on a CPU that would emulate them raise
-    :class:`pcdet_sot.utils.cpu_features.EmulatedOnThisCpu` (why, and what it would cost);
+    PRECISION bf16 / int8 on a CPU that would emulate them raise
+    :class:`pcdet_sot.utils.cpu_features.EmulatedOnThisCpu`, a ValueError (why, and what it would
+    cost); int8 without VNNI logs a warning (:func:`~pcdet_sot.utils.cpu_features.check_precision`);
     ``allow_emulated=True`` (not a config key: for benchmarks that measure that cost) runs them anyway.
     """
 
@@ -135,9 +138,7 @@ class TorchRunner:
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
         self.stepwise = all(hasattr(model, a) for a in ('steps', 'run_branch', 'run_pair'))
         self._check_modules()
-        if not allow_emulated:
-            refuse_emulated(self.device, (('TEST.FAST_PATH.BF16', 'bf16', self.options.bf16),
-                                          ('TEST.FAST_PATH.INT8', 'int8', self.options.int8)))
+        check_precision(self.device, self.options.precision, logger, allow_emulated)
         self.model = self._int8_copy(model) if self.options.int8 else model
         self.use_sparse_vfe = self.options.sparse_vfe and self.stepwise and sparse_vfe_applies(model.vfe)
         self.uses_point_kernel = self.use_sparse_vfe and self.device.type == 'cpu' and kernel_applies(model.vfe)
@@ -145,7 +146,7 @@ class TorchRunner:
                                            fused_product=self.options.onednn_fusion)
         self.caches_template = self.options.cache_template and self.stepwise
         self.stacks_branches = self.options.stack_branches and self.stepwise
-        graphs = self.options.dense_engine != 'eager' and self.stepwise and not (self.options.bf16 or self.options.int8)
+        graphs = self.options.dense_engine != 'eager' and self.stepwise and self.options.precision == 'fp32'
         flush = self.flushes_denormals and self.device.type == 'cpu'
         self.graphs = (dense_graphs(self.options.dense_engine, self.model, self.device, self.options.onednn_fusion,
                                     flush) if graphs else None)
@@ -169,11 +170,12 @@ class TorchRunner:
         self._local.timer = value
 
     def _check_modules(self):
-        """The modules of BF16 and INT8 are modules of the model (stepwise models only)."""
+        """The modules of PRECISION bf16 and int8 are modules of the model (stepwise models only)."""
         if not self.stepwise:
             return
-        for key, on, names in (('BF16 (the neck and the head)', self.options.bf16, BF16_MODULES),
-                               ('INT8 (the backbone, the neck and the head)', self.options.int8, INT8_MODULES)):
+        for key, on, names in (('PRECISION bf16 (the neck and the head)', self.options.bf16, BF16_MODULES),
+                               ('PRECISION int8 (the backbone, the neck and the head)', self.options.int8,
+                                INT8_MODULES)):
             unknown = [n for n in names if n not in self.given_model.module_topology]
             if on and unknown:
                 raise ValueError(f"TEST.FAST_PATH.{key}: unknown modules {unknown}; the model's modules: "
@@ -181,17 +183,17 @@ class TorchRunner:
 
     def _int8_copy(self, model):
         if self.device.type != 'cpu':
-            raise ValueError(f'TEST.FAST_PATH.INT8: dynamic int8 quantization runs on the CPU only, the runner '
-                             f'device is {self.device}; set TEST.FAST_PATH.INT8 False or run on the CPU')
+            raise ValueError(f'TEST.FAST_PATH.PRECISION int8: dynamic int8 quantization runs on the CPU only, the '
+                             f'runner device is {self.device}; set TEST.FAST_PATH.PRECISION fp32 or run on the CPU')
         return quantize_linear_int8(model, INT8_MODULES if self.stepwise else None)
 
     def signature(self):
         """Runners with equal signatures can advance trackers together (``track_batch``): same
-        given model, options (INT8 included) and device."""
+        given model, options (PRECISION included) and device."""
         return type(self), id(self.given_model), self.options, self.device
 
     def _around(self, name):
-        """Timer and (for the BF16 modules) autocast around one module call."""
+        """Timer and (for the bf16 modules) autocast around one module call."""
         stack = contextlib.ExitStack()
         if self.timer is not None:
             stack.enter_context(self.timer(name))
@@ -204,7 +206,7 @@ class TorchRunner:
         return self.options.bf16 and (name in BF16_MODULES or name == 'network')
 
     def _after(self, name, batch):
-        """A BF16 module hands float32 on: the next module may run outside autocast (fp32, int8)."""
+        """A bf16 module hands float32 on: the next module may run outside autocast (fp32, int8)."""
         return float32_tensors(batch) if self._in_bf16(name) else batch
 
     # -- the network, step by step ------------------------------------------------------------

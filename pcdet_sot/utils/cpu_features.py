@@ -1,6 +1,7 @@
-"""Whether this CPU runs bf16 and int8 natively: the one check behind ``TEST.FAST_PATH.BF16`` /
-``TEST.FAST_PATH.INT8`` (:class:`pcdet_sot.inference.runner.TorchRunner` refuses them, raising
-:class:`EmulatedOnThisCpu`) and ``tools/train.py --use_amp`` / ``OPTIMIZATION.USE_AMP`` (bf16
+"""Whether this CPU runs bf16 and int8 natively: the one check behind ``TEST.FAST_PATH.PRECISION``
+(:class:`pcdet_sot.inference.runner.TorchRunner` calls :func:`check_precision` when it is built:
+it refuses what this CPU would emulate, raising :class:`EmulatedOnThisCpu`, and warns where int8
+runs without VNNI) and ``tools/train.py --use_amp`` / ``OPTIMIZATION.USE_AMP`` (bf16
 autocast on the CPU: :func:`training_autocast` falls back to fp32 with a logged warning).
 
 - bf16 is native with AVX512-BF16 or AMX (``torch.cpu._is_avx512_bf16_supported()``,
@@ -9,8 +10,10 @@ autocast on the CPU: :func:`training_autocast` falls back to fp32 with a logged 
   144 ms in fp32 (1 thread; issue 31).
 - int8 (dynamic quantization of the Linear layers, fbgemm) is native from AVX2 on
   (``torch.cpu._is_avx2_supported()``: its int8 dot products; AVX512-VNNI / AVX-VNNI,
-  ``torch.cpu._is_vnni_supported()``, only make them faster). On that AVX2 EPYC the paper-size
-  model ran 116.8 ms in int8 against 143.9 ms in fp32 TorchScript graphs, so VNNI is not required.
+  ``torch.cpu._is_vnni_supported()``, only make them faster). Without VNNI it runs with a
+  warning (:data:`INT8_NO_VNNI_COST`): it is not emulated, and on that AVX2 EPYC the paper-size
+  model ran in int8 as fast as in fp32 graphs or faster, the small configs 2.2x-3.4x slower: the
+  cost depends on the model, not on the CPU alone, so it is not refused.
 
 Only x86 CPUs are checked (the flags are x86 ones; on ARM, int8 runs QNNPACK's NEON kernels), and
 only the CPU: a CUDA device is never checked.
@@ -22,6 +25,11 @@ import torch
 BF16_COST = ('about 10x slower than fp32 (1471 ms against 144 ms per frame for the paper-size pillartrack_car '
              'on an AVX2-only AMD EPYC, 1 thread; README, Speed and deployment)')
 INT8_COST = 'its cost is not measured here; on an AVX2 CPU the paper-size model ran 116.8 ms in int8 against 143.9 ms'
+INT8_NO_VNNI_COST = ('on an AVX2-only AMD EPYC (1 thread, interleaved with fp32, random weights) the paper-size '
+                     'pillartrack_car ran as fast as fp32 graphs or faster (268 against 277 ms per frame beside '
+                     'other jobs; 116.8 against 143.9 ms in issue 31), the small configs 2.2x-3.4x slower '
+                     '(pillartrack_small_car 37.1 against 16.6 ms, smat_small_car 66.5 against 19.7 ms): keep fp32 '
+                     'there unless int8 measures faster for your model (tools/bench/bench_tracker.py)')
 
 
 def is_x86():
@@ -35,6 +43,11 @@ def cpu_name():
 def native_bf16():
     """Whether this CPU has bf16 instructions (AVX512-BF16 or AMX); True off x86 (not checked)."""
     return not is_x86() or torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+
+
+def has_vnni():
+    """Whether this CPU has VNNI int8 dot products (AVX512-VNNI / AVX-VNNI); True off x86 (not checked)."""
+    return not is_x86() or torch.cpu._is_vnni_supported()
 
 
 def native_int8():
@@ -55,20 +68,24 @@ def emulated(dtype):
     raise ValueError(f"dtype {dtype!r}: the CPU check knows 'bf16' and 'int8'")
 
 
-class EmulatedOnThisCpu(RuntimeError):
-    """A bf16 / int8 setting this CPU would emulate (:func:`refuse_emulated`)."""
+class EmulatedOnThisCpu(ValueError):
+    """A precision this CPU would emulate (:func:`check_precision`)."""
 
 
-def refuse_emulated(device, settings):
-    """Raise :class:`EmulatedOnThisCpu` for the first ``(key, dtype, on)`` of ``settings`` that is
-    on and that this CPU would emulate; nothing on a device other than the CPU."""
-    if torch.device(device).type != 'cpu':
+def check_precision(device, precision, logger, allow_emulated=False, key='TEST.FAST_PATH.PRECISION'):
+    """Raise :class:`EmulatedOnThisCpu` when ``precision`` (``fp32``, ``bf16`` or ``int8``) would be
+    emulated on this CPU (unless ``allow_emulated``: benchmarks that measure that cost); warn on
+    ``logger`` for int8 without VNNI. Nothing on a device other than the CPU."""
+    if torch.device(device).type != 'cpu' or precision == 'fp32':
         return
-    for key, dtype, on in settings:
-        reason = emulated(dtype) if on else None
-        if reason:
-            raise EmulatedOnThisCpu(f'{key} True: {reason}; set {key} False (or run on a CPU with native {dtype}; '
-                                    f'TorchRunner(..., allow_emulated=True) runs it anyway, to measure that cost)')
+    reason = emulated(precision)
+    if reason and not allow_emulated:
+        raise EmulatedOnThisCpu(f'{key} {precision}: {reason}; set {key} fp32 (or run on a CPU with native '
+                                f'{precision}; TorchRunner(..., allow_emulated=True) runs it anyway, to measure '
+                                f'that cost)')
+    if precision == 'int8' and not reason and not has_vnni():
+        logger.warning(f'{key} int8 on this CPU ({cpu_name()}: AVX2, no VNNI): the int8 products run without VNNI '
+                       f'dot products, and the dense modules eager (no graphs); {INT8_NO_VNNI_COST}')
 
 
 def training_autocast(device, use_amp, logger):

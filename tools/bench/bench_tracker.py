@@ -75,12 +75,12 @@ VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     '+template_cache': ('torch', dict(stack_branches=False, dense_engine='eager'), FP),
     'fast': ('torch', {}, FP),
     'fast+ort_graphs': ('torch', dict(dense_engine='onnxruntime'), FP),
-    'fast+bf16': ('torch', dict(bf16=True), FP),
-    'fast+int8': ('torch', dict(int8=True), FP),
+    'fast+bf16': ('torch', dict(precision='bf16'), FP),
+    'fast+int8': ('torch', dict(precision='int8'), FP),
     'onnx': ('onnx', None, FP),
     'first:no_cache': ('torch', dict(cache_template=False), FIRST),
     'first:fast': ('torch', {}, FIRST),
-    'first:fast+int8': ('torch', dict(int8=True), FIRST),
+    'first:fast+int8': ('torch', dict(precision='int8'), FIRST),
     'first:fast+ort_graphs': ('torch', dict(dense_engine='onnxruntime'), FIRST),
 }
 BATCH_VARIANTS = ('fast', 'fast+ort_graphs')   # the multi-object table's

@@ -3,7 +3,7 @@
 The counter sees matmuls, convolutions and attention kernels; normalisations, activations,
 softmax and indexing are not counted (the usual convention of MAC tables). PyTorch has no
 formula for the CPU attention kernel, so the one of the CUDA kernels is registered for it, nor
-for the int8 dynamic Linear (``TEST.FAST_PATH.INT8``), which counts as the Linear it replaces.
+for the int8 dynamic Linear (``TEST.FAST_PATH.PRECISION: int8``), which counts as the Linear it replaces.
 """
 import math
 
