@@ -122,7 +122,6 @@ TEST_KEYS = {'TEMPLATE_MODE': OneOf('first', 'previous', 'first_and_previous', '
                             'PRECISION': OneOf('fp32', 'bf16', 'int8'),
                             'STACK_BRANCHES': bool,
                             'DENSE_ENGINE': str,
-                            'ONEDNN_FUSION': bool,
                             'BATCH_THREADS': int})}
 
 OPTIMIZATION_KEYS = {'OPTIMIZER': str,

@@ -45,8 +45,10 @@ from pathlib import Path
 from .config import ConfigError
 
 # removed keys and what replaced them (issue 31): the load error says so instead of listing the valid keys
-REPLACED_KEYS = {f'TEST.FAST_PATH.{old}': f'replaced by TEST.FAST_PATH.{new}' for old, new in
-                 (('BF16', 'PRECISION bf16'), ('INT8', 'PRECISION int8'))}
+REPLACED_KEYS = {'TEST.FAST_PATH.BF16': 'replaced by TEST.FAST_PATH.PRECISION bf16',
+                 'TEST.FAST_PATH.INT8': 'replaced by TEST.FAST_PATH.PRECISION int8',
+                 'TEST.FAST_PATH.ONEDNN_FUSION': 'folded into TEST.FAST_PATH.DENSE_ENGINE: torchscript fuses from '
+                                                 '2 maps / 4 pairs, onnxruntime and eager do not'}
 
 LOGGER = logging.getLogger(__name__)
 CODE_SET_KEYS = ('ROOT_DIR', 'LOCAL_RANK', 'TAG', 'EXP_GROUP_PATH')  # written by the code, not by files

@@ -89,7 +89,7 @@ SMALL_FAST_PATH = {'DENSE_ENGINE': 'mixed'}   # what the small configs change
 @pytest.mark.parametrize('cfg_file', MODEL_CFGS)
 def test_every_fast_path_key_can_be_set_from_the_command_line(cfg_file):
     """--set only changes keys a config holds: the base config lists every TEST.FAST_PATH key, with
-    the option's default (the README tells users to --set DENSE_ENGINE, ONEDNN_FUSION, ...), and
+    the option's default (the README tells users to --set DENSE_ENGINE, PRECISION, ...), and
     the small configs change only SMALL_FAST_PATH."""
     cfg = cfg_from_yaml_file(ROOT_DIR / cfg_file)
     held = cfg.TEST.FAST_PATH
@@ -100,10 +100,10 @@ def test_every_fast_path_key_can_be_set_from_the_command_line(cfg_file):
         default = SMALL_FAST_PATH.get(key, getattr(defaults, field.name)) if 'small' in cfg_file else \
             getattr(defaults, field.name)
         assert (tuple(held[key]) if isinstance(default, tuple) else held[key]) == default, key
-    cfg_from_list(['TEST.FAST_PATH.DENSE_ENGINE', 'onnxruntime', 'TEST.FAST_PATH.ONEDNN_FUSION', 'False',
+    cfg_from_list(['TEST.FAST_PATH.DENSE_ENGINE', 'onnxruntime', 'TEST.FAST_PATH.PRECISION', 'int8',
                    'TEST.FAST_PATH.BATCH_THREADS', '1'], cfg)
     opts = FastPathOptions.from_config(cfg.TEST)
-    assert (opts.dense_engine, opts.onednn_fusion, opts.batch_threads) == ('onnxruntime', False, 1)
+    assert (opts.dense_engine, opts.precision, opts.batch_threads) == ('onnxruntime', 'int8', 1)
 
 
 @pytest.fixture(scope='module')

@@ -1,4 +1,4 @@
-"""oneDNN Graph fusion of the TorchScript dense graphs (``TEST.FAST_PATH.ONEDNN_FUSION``,
+"""oneDNN Graph fusion of the TorchScript dense graphs (every CPU runner, ``TorchRunner.fuses``,
 pcdet_sot/inference/graphs.py): which graphs are fused, that they run fused on the inputs the
 tracker hands them, that they equal the unfused graphs, and that the global switch is put back."""
 import pytest
@@ -88,13 +88,13 @@ def test_the_global_fusion_switch_is_put_back(small_car_network, before):
 def test_a_graph_that_does_not_fuse_raises(small_car_network, monkeypatch):
     model, _ = small_car_network
     monkeypatch.setattr(graphs_module.torch.jit, 'enable_onednn_fusion', lambda enabled: None)   # nothing fuses
-    with pytest.raises(RuntimeError, match='ONEDNN_FUSION: False'), torch.inference_mode():
+    with pytest.raises(RuntimeError, match='DENSE_ENGINE onnxruntime or eager'), torch.inference_mode():
         run_backbone(DenseGraphs(model, 'cpu', fusion=True), model, scatter_maps(model, 2))
 
 
-def test_the_option_reaches_the_graphs(small_car_network):
+def test_every_cpu_runner_fuses_and_the_attribute_reaches_the_graphs(small_car_network):
     model, _ = small_car_network
-    assert TorchRunner(model).graphs.fusion
-    off = FastPathOptions.from_config({'FAST_PATH': {'ONEDNN_FUSION': False}})
-    assert not off.onednn_fusion and not TorchRunner(model, off).graphs.fusion
+    assert TorchRunner(model).graphs.fusion and TorchRunner(model, FastPathOptions(dense_engine='mixed')).graphs.fusion
+    unfused = type('Unfused', (TorchRunner,), {'fuses': False})   # bench_speed's unfused path
+    assert not unfused(model).graphs.fusion and not unfused(model)._vfe_step.keywords['fused_product']
     assert not DenseGraphs(model, 'meta', fusion=True).fusion   # CPU only

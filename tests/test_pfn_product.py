@@ -1,6 +1,6 @@
 """The last PFN layer of many points as a oneDNN-fused product over blocks of rows
 (pcdet_sot.inference.pfn_product): the plain layer's values, its rows past the last block
-included, and the runner's use of it by TEST.FAST_PATH.ONEDNN_FUSION."""
+included, and the runner's use of it (TorchRunner.fuses, on in every runner)."""
 import numpy as np
 import pytest
 import torch
@@ -64,7 +64,7 @@ def test_the_runner_uses_it_by_the_fusion_option(small_car_network, monkeypatch,
     calls = []
     real = pfn_product.product_max
     monkeypatch.setattr('pcdet_sot.inference.pfn.product_max', lambda *a: calls.append(1) or real(*a))
-    runner = TorchRunner(model, FastPathOptions(onednn_fusion=fusion, batch_threads=1))
+    runner = type('Runner', (TorchRunner,), {'fuses': fusion})(model, FastPathOptions(batch_threads=1))
     vfe = model.vfe
     rng = np.random.default_rng(0)
     branch = {'voxels': torch.from_numpy(rng.normal(0, 1, (BLOCK_ROWS // 4, 8, 4)).astype(np.float32)),

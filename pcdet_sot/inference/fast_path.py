@@ -46,13 +46,6 @@ DENSE_ENGINE          (below) the backbone and the neck + head network as graphs
                               one tracker's frame, TorchScript for larger batches; on a GPU all
                               TorchScript; the small configs set it) or ``eager`` (no graphs);
                               graphs only with PRECISION fp32, else eager
-ONEDNN_FUSION         True    TorchScript graphs of 2 or more maps (backbone) / 4 or more pairs (neck
-                              + head) built with oneDNN Graph fusion: their Linear layers as
-                              oneDNN products with the activation or residual add fused in
-                              (:mod:`pcdet_sot.inference.graphs`), and the last PFN layer of
-                              8192 or more points as such a product in blocks
-                              (:mod:`pcdet_sot.inference.pfn_product`); CPU builds with oneDNN;
-                              equal up to float rounding
 BATCH_THREADS         0       a ``predict`` or ``track_batch`` of 2 or more samples split into at
                               most that many chunks run at once, each on its own thread with one
                               torch intra-op thread
@@ -63,6 +56,14 @@ BATCH_THREADS         0       a ``predict`` or ``track_batch`` of 2 or more samp
 
 Every runner calls the network under ``torch.inference_mode`` (exact; no key: bench_tracker
 measured 1.03-1.09x over ``torch.no_grad`` at 1 thread). A CPU runner also, with no key:
+
+* builds its TorchScript graphs of 2 or more maps (backbone) / 4 or more pairs (neck + head) with
+  oneDNN Graph fusion: their Linear layers as oneDNN products with the activation or residual add
+  fused in (:mod:`pcdet_sot.inference.graphs`), and runs the last PFN layer of 8192 or more points
+  as such a product in blocks (:mod:`pcdet_sot.inference.pfn_product`); CPU builds with oneDNN;
+  equal up to float rounding (docs/benchmarks.md, oneDNN fusion per graph: 0.59-0.72x of the
+  unfused backbone from 2 maps, 0.87x-0.62x of the neck + head from 8 pairs, 0.45x of the PFN
+  product; many objects per scan: today 1.22-1.48x over unfused from 8 objects);
 
 * flushes denormal floats to zero (``torch.set_flush_denormal(True)``, process-wide, and in its
   worker threads and ONNX Runtime sessions): denormals, which weights and activations of some
@@ -92,7 +93,6 @@ class FastPathOptions:
     precision: str = 'fp32'
     stack_branches: bool = True
     dense_engine: str = 'torchscript'
-    onednn_fusion: bool = True
     batch_threads: int = 0
 
     def __post_init__(self):
@@ -135,7 +135,7 @@ class FastPathOptions:
     def reference(cls):
         """Every step off: the model's own modules, one by one."""
         return cls(sparse_vfe=False, cache_template=False, precision='fp32',
-                   stack_branches=False, dense_engine='eager', onednn_fusion=False, batch_threads=1)
+                   stack_branches=False, dense_engine='eager', batch_threads=1)
 
 
 RAW_KEYS = {'PRECISION': OneOf(*PRECISIONS), 'DENSE_ENGINE': str, 'BATCH_THREADS': int}   # the keys that are not bool

@@ -11,7 +11,7 @@ but moved headings past that bound on random weights, and made the neck + head s
 is not used (torch.compile, which torch 2.13 points to instead, took minutes to build). The VFE
 and the scatter, whose shapes follow the point count, and the head's decode stay eager.
 
-With ``TEST.FAST_PATH.ONEDNN_FUSION`` (on by default; CPU builds of torch with oneDNN), the
+On the CPU (builds of torch with oneDNN; no key: TorchRunner.fuses), the
 graphs of a batch from :data:`FUSION_MIN_BATCH` on are built with oneDNN Graph fusion
 (``torch.jit.enable_onednn_fusion``, set only while such a graph is traced and run its first
 times, under this module's lock): its Linear layers then run as oneDNN matrix products with

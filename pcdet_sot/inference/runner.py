@@ -131,6 +131,7 @@ class TorchRunner:
 
     keeps_heap = True   # process-wide; bench_speed's BeforeRunner (malloc's default) sets it False
     flushes_denormals = True   # process-wide; bench_speed sets it False for its unflushed paths
+    fuses = True   # oneDNN fusion of the TorchScript graphs and the PFN product; bench_speed's unfused path: False
 
     def __init__(self, model, options=None, device=None, allow_emulated=False):
         self.given_model = model.eval()
@@ -143,13 +144,13 @@ class TorchRunner:
         self.use_sparse_vfe = self.options.sparse_vfe and self.stepwise and sparse_vfe_applies(model.vfe)
         self.uses_point_kernel = self.use_sparse_vfe and self.device.type == 'cpu' and kernel_applies(model.vfe)
         self._vfe_step = functools.partial(sparse_vfe_forward, point_kernel=self.uses_point_kernel,
-                                           fused_product=self.options.onednn_fusion)
+                                           fused_product=self.fuses)
         self.caches_template = self.options.cache_template and self.stepwise
         self.stacks_branches = self.options.stack_branches and self.stepwise
         graphs = self.options.dense_engine != 'eager' and self.stepwise and self.options.precision == 'fp32'
         flush = self.flushes_denormals and self.device.type == 'cpu'
-        self.graphs = (dense_graphs(self.options.dense_engine, self.model, self.device, self.options.onednn_fusion,
-                                    flush) if graphs else None)
+        self.graphs = dense_graphs(self.options.dense_engine, self.model, self.device, self.fuses, flush) \
+            if graphs else None
         if flush:
             torch.set_flush_denormal(True)
         if self.keeps_heap and self.device.type == 'cpu':

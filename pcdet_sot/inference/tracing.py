@@ -73,8 +73,9 @@ def frozen_trace(module, example, fuse=False, name='graph'):
         finally:
             torch.jit.enable_onednn_fusion(previous)
     if fuse and not fused:
-        raise FusionUnavailable(f'TEST.FAST_PATH.ONEDNN_FUSION: the {name} graph of {shapes(example)} ran without '
-                                f'oneDNN fusion groups (this torch build does not fuse it); set ONEDNN_FUSION: False')
+        raise FusionUnavailable(f'oneDNN fusion: the {name} graph of {shapes(example)} ran without oneDNN fusion '
+                                f'groups (this torch build does not fuse it); set TEST.FAST_PATH.DENSE_ENGINE '
+                                f'onnxruntime or eager (no oneDNN fusion)')
     return graph
 
 

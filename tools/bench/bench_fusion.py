@@ -4,7 +4,7 @@
 
 The evidence for ``FUSION_MIN_BATCH`` (pcdet_sot/inference/graphs.py) and ``BLOCK_ROWS``
 (pcdet_sot/inference/pfn_product.py): the shipped small Car network's backbone graph on N maps
-and neck + head graph on N pairs, built unfused and fused (``TEST.FAST_PATH.ONEDNN_FUSION``),
+and neck + head graph on N pairs, built unfused and fused (as every CPU runner, ``TorchRunner.fuses``),
 alone; and the PFN layer's product on N rows, plain (``addmm`` and the activation) and as the
 fused graph. 1 thread (what each chunk of ``track_batch`` runs on), the forms interleaved,
 median ms. The fused backbone of one map is not built: torch 2.13's fusion corrupted the heap

@@ -207,8 +207,11 @@ b.batch_child(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]))
 '''
 
 
-BATCH_PATHS = {'today': {}, 'one_chunk': {'batch_threads': 1}, 'unfused': {'onednn_fusion': False},
-               'ort': {'dense_engine': 'onnxruntime'}}
+BATCH_PATHS = {'today': {}, 'one_chunk': {'batch_threads': 1}, 'unfused': {}, 'ort': {'dense_engine': 'onnxruntime'}}
+
+
+class UnfusedRunner(TorchRunner):
+    fuses = False   # the dense graphs and the PFN product without oneDNN fusion (no key: TorchRunner.fuses)
 
 
 def batch_child(path, num, rounds):
@@ -220,7 +223,8 @@ def batch_child(path, num, rounds):
     torch.set_num_threads(2)
     cfg = cfg_from_yaml_file(CAR_CFG)
     model = build_model(cfg, ROOT_DIR / CAR_CKPT, torch.device('cpu'))
-    runner = BeforeRunner(model) if path == 'before' else TorchRunner(model, config_options(cfg, **BATCH_PATHS[path]))
+    runner = BeforeRunner(model) if path == 'before' else \
+        (UnfusedRunner if path == 'unfused' else TorchRunner)(model, config_options(cfg, **BATCH_PATHS[path]))
     points, boxes, _ = real_scan(cfg)
     processor = build_processor(cfg.DATA_CONFIG)
     trackers = [OnlineTracker(model, processor, runner=runner) for _ in range(num)]
@@ -294,8 +298,8 @@ def batch_part(args):
             f'that path over its time, against the fp32 GEMM rate at 2 threads, {peak:.1f} GFLOP/s (the better '
             f'of its measurements before and after the paths, as tools/bench/bench_tracker.py). *Dense '
             f'network*: the backbone and neck + head graphs alone within the one-chunk step (their time, '
-            f'their flops over it). *Unfused*: today with `TEST.FAST_PATH.ONEDNN_FUSION False` (the dense '
-            f'graphs without oneDNN fusion). *ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime` '
+            f'their flops over it). *Unfused*: today with `TorchRunner.fuses` False (the dense '
+            f'graphs and the PFN product without oneDNN fusion). *ORT graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE onnxruntime` '
             f'(every batch size\'s graphs run by ONNX Runtime). '
             f'The GEMM rate is torch.matmul\'s (MKL); oneDNN, which runs the fused graphs\' Linear layers, '
             f'multiplies at {onednn_peak:.1f} GFLOP/s here (tools/bench/gemm_peak.py `onednn_fp32_throughput`), and '

@@ -77,7 +77,7 @@ def gemm_dtype(variant):
 def onednn_fp32_throughput(threads, sizes=(1024, 2048), repeats=7):
     """GFLOP/s of fp32 (n, n) x (n, n) products as oneDNN runs them: a frozen traced ``nn.Linear``
     with oneDNN fusion (:func:`pcdet_sot.inference.graphs.frozen_trace`), the form of the fused
-    dense graphs' layers (``TEST.FAST_PATH.ONEDNN_FUSION``); median of ``repeats``, best size."""
+    dense graphs' layers (oneDNN fusion, every CPU runner); median of ``repeats``, best size."""
     torch.set_num_threads(threads)
 
     def linear(n):

@@ -186,7 +186,7 @@ class SetPredictionHead(nn.Module):
 
         # float32, as all box arithmetic below. The raw values plus the origins, written as the
         # subtraction of the negated origins (the same values): torch 2.13's oneDNN fusion
-        # (TEST.FAST_PATH.ONEDNN_FUSION) fails to compile a Linear followed by the add of a constant
+        # (the CPU runner's TorchScript graphs) fails to compile a Linear followed by the add of a constant
         enc_coords = self.regress(self.enc_reg, memory) - (-self.proposal_origins(height, width))
         enc_logits = self.fp32_output(self.enc_cls, memory)
 
