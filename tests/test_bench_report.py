@@ -228,7 +228,7 @@ def test_bench_tracker_variants_apply_on_top_of_the_configs_fast_path():
 
     tool = load_tool('bench/bench_tracker')
     small, paper = (cfg_from_yaml_file(REPO / c) for c in (tool.SMALL_CONFIGS[0], tool.DEFAULT_CONFIGS[0]))
-    for name in ('fast', 'first:no_cache'):
+    for name in ('fast', 'first:no_cache', 'fast-stack_branches'):   # the last: STACK_BRANCHES' isolated row
         overrides = tool.VARIANTS[name][1]
         opts = tool.config_options(small, **overrides)
         assert opts.dense_engine == 'mixed' and tool.config_options(paper, **overrides).dense_engine == 'torchscript'

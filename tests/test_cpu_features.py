@@ -54,7 +54,8 @@ def test_native_bf16_and_int8_build_as_before(small_car_network, cpu, flags):
     """AVX512-BF16 or AMX: bf16 builds; AVX2 without VNNI: int8 builds (VNNI only makes it faster)."""
     model, _ = small_car_network
     cpu(**flags)
-    bf16, int8 = TorchRunner(model, FastPathOptions(precision='bf16')), TorchRunner(model, FastPathOptions(precision='int8'))
+    bf16 = TorchRunner(model, FastPathOptions(precision='bf16'))
+    int8 = TorchRunner(model, FastPathOptions(precision='int8'))
     assert bf16.options.bf16 and bf16.graphs is None and int8.model is not model and int8.graphs is None
 
 
@@ -65,7 +66,8 @@ def test_int8_without_vnni_builds_with_a_warning_of_its_cost(small_car_network, 
     with caplog.at_level(logging.WARNING, logger='pcdet_sot'):
         assert TorchRunner(model, FastPathOptions(precision='int8')).model is not model
     assert [r.levelno for r in caplog.records] == [logging.WARNING]
-    assert 'PRECISION int8 on this CPU' in caplog.text and 'no VNNI' in caplog.text and '2.2x-3.4x slower' in caplog.text
+    assert 'PRECISION int8 on this CPU' in caplog.text and 'no VNNI' in caplog.text
+    assert '2.2x-3.4x slower' in caplog.text
     caplog.clear()
     cpu(avx2=True, vnni=True)
     with caplog.at_level(logging.WARNING, logger='pcdet_sot'):

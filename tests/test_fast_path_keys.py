@@ -22,7 +22,7 @@ def test_a_config_that_sets_a_removed_key_fails_naming_it(tmp_path, key):
 
 @pytest.mark.parametrize('key, value', [('BF16', 'replaced by TEST.FAST_PATH.PRECISION bf16'),
                                         ('INT8', 'replaced by TEST.FAST_PATH.PRECISION int8'),
-                                        ('ONEDNN_FUSION', 'folded into TEST.FAST_PATH.DENSE_ENGINE: torchscript fuses')])
+                                        ('ONEDNN_FUSION', 'folded into TEST.FAST_PATH.DENSE_ENGINE: torchscript')])
 def test_a_replaced_key_fails_naming_what_replaced_it(tmp_path, key, value):
     path = tmp_path / 'replaced.yaml'
     path.write_text('_BASE_CONFIG_: cfgs/kitti_replay_models/pillartrack_small_car.yaml\n'

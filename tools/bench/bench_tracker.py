@@ -3,35 +3,32 @@
     python tools/bench/bench_tracker.py [--configs A.yaml B.yaml] [--frames 30] [--warmup 5]
                                   [--threads 1 2] [--variants reference fast ...] [--write]
 
-Each (config, variant) is an :class:`~pcdet_sot.tracking.online_tracker.OnlineTracker` started
-on the Van of ``velodyne/0000/000000.bin`` (frame 0 of sequence 0000 has no car) and fed that
-scan every frame: one frame = template / search crop + pillarization + network + decode, as
-``tracker.track(points)`` does it. After ``--warmup`` frames each, the trackers take turns, one
-frame each per round (in a new random order every round), for ``--frames`` rounds; medians are
-reported. Per frame the stages are timed too (crop, pillarize, VFE, scatter, backbone, neck,
-head with decode; "other" = collate, tensor conversion, tracker bookkeeping).
+Each (config, variant) is an :class:`~pcdet_sot.tracking.online_tracker.OnlineTracker` started on the Van of
+``velodyne/0000/000000.bin`` (frame 0 of sequence 0000 has no car) and fed that scan every frame: one frame =
+template / search crop + pillarization + network + decode, as ``tracker.track(points)`` does it. After
+``--warmup`` frames each, the trackers take turns, one frame each per round (in a new random order every
+round), for ``--frames`` rounds; medians are reported. Per frame the stages are timed too (crop, pillarize,
+VFE, scatter, backbone, neck, head with decode; "other" = collate, tensor conversion, tracker bookkeeping).
 
-Variants (cumulative fast-path steps, see pcdet_sot/inference/runner.py): ``reference`` (no
-fast path; ``torch.inference_mode`` as every runner), ``+sparse_vfe``, ``+template_cache``, ``fast`` (the config's
-default: + template and search stacked in one batch, + graphs of the dense modules by its
-``DENSE_ENGINE``), each on top of the config's ``TEST.FAST_PATH``,
-``fast+ort_graphs`` (those graphs run by ONNX Runtime, ``DENSE_ENGINE: onnxruntime``),
-``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the Linear layers of backbone, neck
-and head), ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first``
-``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` / ``first:fast+ort_graphs`` (the
-template branch is then computed once per tracklet).
+Variants (cumulative fast-path steps, see pcdet_sot/inference/runner.py): ``reference`` (no fast path;
+``torch.inference_mode`` as every runner), ``+sparse_vfe``, ``+template_cache``, ``fast`` (the config's
+default: + template and search stacked in one batch, + graphs of the dense modules by its ``DENSE_ENGINE``),
+each on top of the config's ``TEST.FAST_PATH``, ``fast-stack_branches`` (fast with ``STACK_BRANCHES`` off: the
+gain of that step alone, isolated), ``fast+ort_graphs`` (those graphs run by ONNX Runtime, ``DENSE_ENGINE:
+onnxruntime``), ``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the Linear layers of backbone, neck
+and head), ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first`` (the template branch
+once per tracklet) ``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` / ``first:fast+ort_graphs``.
 
-With ``--objects`` (default 1 8 32 128 with ``--small``): the multi-object table, ``track_batch``
-of N trackers on the scan at the largest thread count, per config and ``--batch_variants``
+With ``--objects`` (default 1 8 32 128 with ``--small``): the multi-object table, ``track_batch`` of N
+trackers on the scan at the largest thread count, per config and ``--batch_variants``
 (tools/bench/tracker_batch.py), interleaved in one process as the per-frame blocks.
 
-Also measured: GEMM throughput (torch.matmul fp32 / bf16, and an int8 dynamic-quantized
-nn.Linear, 1024 and 2048 square) at each thread count, so that each variant's executed FLOP/s
-(``torch.utils.flop_counter`` on one frame, as tools/analysis/count_flops.py counts; an int8 Linear
-counts as the Linear it replaces) is a fraction of what this machine's GEMM reaches. Weights are
-random (timing does not depend on them: the head finds no foreground, so every frame runs
-the network and the box stays). The ``## Tracker speed (tools/bench/bench_tracker.py)`` section is
-printed, and written into docs/benchmarks.md with ``--write``.
+Also measured: GEMM throughput (torch.matmul fp32 / bf16, and an int8 dynamic-quantized nn.Linear, 1024 and
+2048 square) at each thread count, so that each variant's executed FLOP/s (``torch.utils.flop_counter`` on one
+frame, as tools/analysis/count_flops.py counts; an int8 Linear counts as the Linear it replaces) is a fraction
+of what this machine's GEMM reaches. Weights are random (timing does not depend on them: the head finds no
+foreground, so every frame runs the network and the box stays). The ``## Tracker speed
+(tools/bench/bench_tracker.py)`` section is printed, and written into docs/benchmarks.md with ``--write``.
 
 :func:`measure` runs it, :func:`tabulate` makes the tables, :func:`render` the section.
 """
@@ -74,6 +71,7 @@ VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     '+sparse_vfe': ('torch', dict(OFF, sparse_vfe=True), FP),
     '+template_cache': ('torch', dict(stack_branches=False, dense_engine='eager'), FP),
     'fast': ('torch', {}, FP),
+    'fast-stack_branches': ('torch', dict(stack_branches=False), FP),   # STACK_BRANCHES' own row (issue 31)
     'fast+ort_graphs': ('torch', dict(dense_engine='onnxruntime'), FP),
     'fast+bf16': ('torch', dict(precision='bf16'), FP),
     'fast+int8': ('torch', dict(precision='int8'), FP),
@@ -250,7 +248,6 @@ def measure(args, device, variants):
                 num_points=len(points_of[args.configs[0]]), batches=batches)
 
 
-
 # ---------------------------------------------------------------------------------- tabulate
 def tabulate(args, device, variants, measured):
     """The tables and result lines of the measurements (markdown strings)."""
@@ -300,10 +297,10 @@ are cumulative fast-path steps (`TEST.FAST_PATH`, pcdet_sot/inference/runner.py)
 (none but `torch.inference_mode`), `+sparse_vfe` (PFN on the valid points only), `+template_cache`, `fast`
 (the config's default: + template and search stacked in one batch, + graphs of backbone and
 neck + head by its `DENSE_ENGINE`: TorchScript for the paper-size configs, `mixed` for the small
-ones, whose graphs of one object run in ONNX Runtime), `fast+ort_graphs` (those graphs run by ONNX
-Runtime: `DENSE_ENGINE: onnxruntime`),
-`fast+bf16` (+ bf16 autocast of the neck and head), `fast+int8`
-(+ int8 dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
+ones, whose graphs of one object run in ONNX Runtime), `fast-stack_branches` (fast with template and
+search as two calls: `STACK_BRANCHES` alone), `fast+ort_graphs` (those graphs run by ONNX Runtime:
+`DENSE_ENGINE: onnxruntime`), `fast+bf16` / `fast+int8` (`PRECISION` bf16: autocast of the neck and
+head; int8: dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
 Runtime, fixed pillar budget, fp32, worker threads not spinning between runs); `first:*` use
 template mode `first`, where the template branch runs once per tracklet with the cache. Each variant's
 settings apply on top of its config's `TEST.FAST_PATH`.
@@ -358,9 +355,7 @@ def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--configs', nargs=2, default=None,
                         help='PillarTrack and SMAT configs (default: the paper-size KITTI ones)')
-    parser.add_argument('--small', action='store_true',
-                        help='the small synthetic configs (random weights, as the paper-size ones), '
-                             'in their own section')
+    parser.add_argument('--small', action='store_true', help='the small synthetic configs, own section')
     parser.add_argument('--variants', nargs='+', default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument('--frames', type=int, default=30, help='timed rounds (one frame per tracker each)')
     parser.add_argument('--warmup', type=int, default=5)
@@ -371,8 +366,7 @@ def parse_args(argv=None):
     parser.add_argument('--frame', type=int, default=0)
     parser.add_argument('--object', default='Van', help='class of the tracked object (its first one in the frame)')
     parser.add_argument('--parity_pairs', type=int, default=8, help='pairs for the output-difference table (0: none)')
-    parser.add_argument('--profile', type=int, default=3,
-                        help='frames of torch.profiler on the first config, reference and fast (0: none)')
+    parser.add_argument('--profile', type=int, default=3, help='torch.profiler frames: first config, reference, fast')
     parser.add_argument('--objects', type=int, nargs='*', default=None,
                         help='trackers per track_batch step of the multi-object table, at the largest thread count '
                              '(default: 1 8 32 128 with --small, none otherwise)')
