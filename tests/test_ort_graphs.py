@@ -74,7 +74,8 @@ def test_ort_graph_threads_follow_torch_at_build_time(small_car_network):
 
 def test_dense_engine_values_and_the_renamed_key_are_named(small_car_network):
     model, _ = small_car_network
-    with pytest.raises(ValueError, match="DENSE_ENGINE 'ort' is not an engine; valid: torchscript, onnxruntime, mixed, eager"):
+    with pytest.raises(ValueError, match="DENSE_ENGINE 'ort' is not an engine; valid: torchscript, onnxruntime, "
+                                         "mixed, auto, eager"):
         FastPathOptions(dense_engine='ort')
     with pytest.raises(KeyError, match='TORCHSCRIPT is now DENSE_ENGINE'):
         FastPathOptions.from_config({'FAST_PATH': {'TORCHSCRIPT': False}})

@@ -70,10 +70,13 @@ def dense_graphs(engine, model, device, fusion=False, flush_denormal=False):
     """The :class:`~pcdet_sot.inference.graphs.DenseGraphs` of ``engine`` (one of
     :data:`~pcdet_sot.inference.fast_path.DENSE_ENGINES` but ``eager``); ``fusion``: oneDNN fusion
     of the TorchScript graphs; ``flush_denormal``: ONNX Runtime's threads flush denormal floats
-    too. ``mixed`` picks an engine per batch size on the CPU; on another device (a GPU) its graphs
-    are all TorchScript, as ONNX Runtime's run on the CPU."""
-    if engine == 'torchscript' or (engine == 'mixed' and torch.device(device).type != 'cpu'):
+    too. ``mixed`` picks an engine per batch size on the CPU, ``auto`` per graph and shape by timing
+    them; on another device (a GPU) their graphs are all TorchScript, as ONNX Runtime's run on the CPU."""
+    if engine == 'torchscript' or (engine in ('mixed', 'auto') and torch.device(device).type != 'cpu'):
         return DenseGraphs(model, device, fusion)
+    if engine == 'auto':
+        from .auto_graphs import AutoDenseGraphs
+        return AutoDenseGraphs(model, device, fusion, flush_denormal)
     if engine in ('onnxruntime', 'mixed'):
         from .ort_graphs import MixedDenseGraphs, OrtDenseGraphs
         if engine == 'mixed':

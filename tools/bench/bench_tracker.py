@@ -19,9 +19,8 @@ onnxruntime``), ``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the L
 and head), ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first`` (the template branch
 once per tracklet) ``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` / ``first:fast+ort_graphs``.
 
-With ``--objects`` (default 1 8 32 128 with ``--small``): the multi-object table, ``track_batch`` of N
-trackers on the scan at the largest thread count, per config and ``--batch_variants``
-(tools/bench/tracker_batch.py), interleaved in one process as the per-frame blocks.
+With ``--objects`` (default 1 8 32 128 with ``--small``): the multi-object table, ``track_batch`` of N trackers
+at the largest thread count, per config and ``--batch_variants`` (tools/bench/tracker_batch.py), interleaved.
 
 Also measured: GEMM throughput (torch.matmul fp32 / bf16, and an int8 dynamic-quantized nn.Linear, 1024 and
 2048 square) at each thread count, so that each variant's executed FLOP/s (``torch.utils.flop_counter`` on one
@@ -73,6 +72,7 @@ VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     'fast': ('torch', {}, FP),
     'fast-stack_branches': ('torch', dict(stack_branches=False), FP),   # STACK_BRANCHES' own row (issue 31)
     'fast+ort_graphs': ('torch', dict(dense_engine='onnxruntime'), FP),
+    'fast+auto_engine': ('torch', dict(dense_engine='auto'), FP),   # each graph's engine timed (DENSE_ENGINE auto)
     'fast+bf16': ('torch', dict(precision='bf16'), FP),
     'fast+int8': ('torch', dict(precision='int8'), FP),
     'onnx': ('onnx', None, FP),
@@ -299,7 +299,8 @@ are cumulative fast-path steps (`TEST.FAST_PATH`, pcdet_sot/inference/runner.py)
 neck + head by its `DENSE_ENGINE`: TorchScript for the paper-size configs, `mixed` for the small
 ones, whose graphs of one object run in ONNX Runtime), `fast-stack_branches` (fast with template and
 search as two calls: `STACK_BRANCHES` alone), `fast+ort_graphs` (those graphs run by ONNX Runtime:
-`DENSE_ENGINE: onnxruntime`), `fast+bf16` / `fast+int8` (`PRECISION` bf16: autocast of the neck and
+`DENSE_ENGINE: onnxruntime`; `fast+auto_engine`: `auto`, the fastest engine per graph and shape,
+timed when built), `fast+bf16` / `fast+int8` (`PRECISION` bf16: autocast of the neck and
 head; int8: dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
 Runtime, fixed pillar budget, fp32, worker threads not spinning between runs); `first:*` use
 template mode `first`, where the template branch runs once per tracklet with the cache. Each variant's
