@@ -7,6 +7,9 @@ reads ``KITTI/label_02/SSSS.txt`` (and ``calib/SSSS.txt``, ``oxts/SSSS.txt`` whe
 writes ``OUT/training/{velodyne,label_02,calib,oxts,replay}`` (see
 pcdet_sot/datasets/synthetic/replay.py), which ``cfgs/dataset_configs/kitti_replay_*.yaml`` read.
 A sequence without its own calibration is an error unless ``--calib`` names one for all of them.
+``--randomise_render`` draws each sequence's own range noise, beam and return dropout,
+intensity model and scenery mix from its seed (pcdet_sot/datasets/synthetic/render_randomisation.py,
+which states the ranges) and records them in its stamp; without it the plain render is made.
 """
 import argparse
 import logging
@@ -29,6 +32,12 @@ def parse_args(argv=None):
     parser.add_argument('--seed', type=int, default=0, help='scenery, paint and sensor noise')
     parser.add_argument('--jobs', type=int, default=1, help='sequences rendered in parallel processes')
     parser.add_argument('--overwrite', action='store_true', help='replace sequences already in --out')
+    parser.add_argument('--randomise_render', action='store_true',
+                        help='draw from --seed, per sequence: range noise, return dropout, dead beams '
+                             '(and per frame: beams flickering out), intensity gain/falloff/noise, '
+                             'ground reflectivity, '
+                             'scenery density, spacing and mix (ranges: synthetic/render_randomisation.py), '
+                             'recorded in the stamp; default off: the plain render')
     return parser.parse_args(argv)
 
 
@@ -37,7 +46,7 @@ def main(argv=None):
     logging.basicConfig(level=logging.INFO, format='%(levelname)s %(message)s')
     t0 = time.time()
     summary = make_replay(args.kitti, args.out, calib=args.calib, sequences=args.sequences, seed=args.seed,
-                          overwrite=args.overwrite, progress=True, jobs=args.jobs)
+                          overwrite=args.overwrite, progress=True, jobs=args.jobs, randomise=args.randomise_render)
     elapsed = time.time() - t0
     print(f"{summary['sequences']} sequences, {summary['frames']} frames in {elapsed:.1f} s "
           f"({summary['frames'] / elapsed:.1f} frames/s with {args.jobs} job(s)), "

@@ -29,11 +29,12 @@ import numpy as np
 
 from ..kitti.reader import KittiFormatError, read_calib, read_tracking_labels
 from .oxts import lidar_planar_poses, read_imu_to_velo, read_oxts
+from .render_randomisation import frame_beam_mask, lidar_spec_for, render_for
 from .replay_scenery import replay_scenery
 from .scene import FRAME_DT, FrameInput
 from .sensor import Lidar, LidarSpec
 from .shapes import KITTI_SHAPES, SHAPE_MIN_SIZE, object_template, place_templates
-from .stamp import GENERATOR_VERSION, read_stamp, stamp_contents
+from .stamp import GENERATOR_VERSION, RENDER_KEYS, read_stamp, stamp_contents
 
 # Bump whenever a change alters what a (source folder, seed) pair renders to.
 REPLAY_VERSION = 1
@@ -91,9 +92,10 @@ class ReplaySequence:
         label_file, calib_file: the sequence's labels and calibration.
         oxts_file: its GPS/IMU poses, or None (scenery fixed relative to the sensor).
         seq: sequence number; seed: dataset seed (scenery, paint, sensor noise).
+        scenery_mix: :class:`~.replay_scenery.SceneryMix` (default: the plain replay's street).
     """
 
-    def __init__(self, label_file, calib_file, oxts_file, seq, seed, max_range=80.0):
+    def __init__(self, label_file, calib_file, oxts_file, seq, seed, max_range=80.0, scenery_mix=None):
         self.label_file, self.seq = Path(label_file), int(seq)
         calib = read_calib(calib_file)
         frames = label_frames(label_file)
@@ -124,7 +126,7 @@ class ReplaySequence:
             ground_z = self.poses[:, 2] + self.ground[:, 2]
         rng = np.random.default_rng([self.seed, self.seq, 0])
         self.scenery = replay_scenery(sensor, ground_z, sensor[self.frame_of], centres,
-                                      np.hypot(self.boxes[:, 3], self.boxes[:, 4]) / 2, rng)
+                                      np.hypot(self.boxes[:, 3], self.boxes[:, 4]) / 2, rng, mix=scenery_mix)
         self._scenery_r = np.hypot(self.scenery[:, 4], self.scenery[:, 5])
         self._templates = {}
 
@@ -196,21 +198,29 @@ def replay_stamp_path(root, seq):
     return Path(root) / 'training' / 'replay' / f'{seq:04d}.json'
 
 
-def replay_stamp_contents(seed, num_frames, lidar_spec, label_sha256):
+def replay_stamp_contents(seed, num_frames, lidar_spec, label_sha256, render=None):
     """What a replayed sequence's stamp holds; the synthetic generator's version is in it too,
-    since the replay draws with its shapes and sensor."""
-    return dict(stamp_contents(seed, num_frames, lidar_spec), replay_version=REPLAY_VERSION,
+    since the replay draws with its shapes and sensor (``render``: see :func:`write_replay_sequence`)."""
+    return dict(stamp_contents(seed, num_frames, lidar_spec, render), replay_version=REPLAY_VERSION,
                 labels_sha256=label_sha256)
 
 
-def write_replay_sequence(out_root, label_file, calib_file, oxts_file, seq, seed=0, lidar=None, on_frame=None):
+def write_replay_sequence(out_root, label_file, calib_file, oxts_file, seq, seed=0, lidar=None, on_frame=None,
+                          render=None):
     """Render and write one sequence (module docstring); the stamp is written last.
+
+    ``render``: a randomised render's :class:`~.render_randomisation.RenderParams` (its noise,
+    dropout, dead beams, intensity model and scenery mix replace the plain ones, and the stamp
+    records them), or None: the plain render.
 
     Returns:
         ``{'frames': n, 'points': [per-frame point counts], 'poses': 'oxts' | 'none'}``.
     """
     lidar = lidar if lidar is not None else Lidar(replay_lidar_spec(), seed=seed)
-    replay = ReplaySequence(label_file, calib_file, oxts_file, seq, seed, max_range=lidar.spec.max_range)
+    if render is not None:
+        lidar = Lidar(lidar_spec_for(render, lidar.spec), seed=seed)
+    replay = ReplaySequence(label_file, calib_file, oxts_file, seq, seed, max_range=lidar.spec.max_range,
+                            scenery_mix=None if render is None else render.scenery)
     train = Path(out_root) / 'training'
     velo_dir = train / 'velodyne' / f'{seq:04d}'
     velo_dir.mkdir(parents=True, exist_ok=True)
@@ -229,7 +239,9 @@ def write_replay_sequence(out_root, label_file, calib_file, oxts_file, seq, seed
     counts = []
     for k in range(replay.num_frames):
         f = replay.frame(k)
-        points = lidar.scan(f.prims, f.owner, f.ground, len(f.names), noise)[0]
+        mask = None if render is None else frame_beam_mask(render, seed, seq, k, lidar.tan_el.size)
+        points = lidar.scan(f.prims, f.owner, f.ground, len(f.names), noise, beam_mask=mask,
+                            intensity=None if render is None else render.intensity)[0]
         points.tofile(velo_dir / f'{k:06d}.bin')
         counts.append(points.shape[0])
         if on_frame is not None:
@@ -237,8 +249,8 @@ def write_replay_sequence(out_root, label_file, calib_file, oxts_file, seq, seed
     stamp = replay_stamp_path(out_root, seq)
     stamp.parent.mkdir(parents=True, exist_ok=True)
     tmp = stamp.with_suffix('.json.tmp')
-    tmp.write_text(json.dumps(replay_stamp_contents(seed, replay.num_frames, lidar.spec, _sha256(label_file)),
-                              indent=1))
+    tmp.write_text(json.dumps(replay_stamp_contents(seed, replay.num_frames, lidar.spec, _sha256(label_file),
+                                                    render), indent=1))
     tmp.replace(stamp)
     return {'frames': replay.num_frames, 'points': counts, 'poses': 'none' if oxts_file is None else 'oxts'}
 
@@ -254,8 +266,10 @@ def replay_stamp_problem(stamp, label_file):
     return ', '.join(wrong) or None
 
 
-def stale_replay_sequences(root, sequences, seed=0, lidar_spec=None):
-    """Replayed sequences under ``root`` that the current replay would not make.
+def stale_replay_sequences(root, sequences, seed=0, lidar_spec=None, randomise=False):
+    """Replayed sequences under ``root`` that the current replay would not make (``randomise``:
+    asked for the randomised render, whose drawn parameters must match too; a plain render is
+    stale when asked randomised and the other way round).
 
     Returns:
         ``{seq: reason}`` (``'absent'`` when the sequence has no label file at all).
@@ -270,8 +284,10 @@ def stale_replay_sequences(root, sequences, seed=0, lidar_spec=None):
                 f'{label_file} has no replay stamp {path} (an older replay, or its writing was interrupted)')
             continue
         have = read_stamp(path)
-        want = replay_stamp_contents(seed, have.get('num_frames'), spec, _sha256(label_file))
-        diff = [k for k in want if have.get(k) != want[k]]
+        render = render_for(seed, seq, randomise, spec.elevations_deg.size)
+        want = replay_stamp_contents(seed, have.get('num_frames'), spec if render is None else
+                                     lidar_spec_for(render, spec), _sha256(label_file), render)
+        diff = [k for k in (*want, *(k for k in RENDER_KEYS if k not in want)) if have.get(k) != want.get(k)]
         if diff:
             stale[seq] = f'{path}: {", ".join(diff)} differ from the current replay'
     return stale

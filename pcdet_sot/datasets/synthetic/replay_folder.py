@@ -5,7 +5,8 @@ import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-from .replay import label_frames, replay_stamp_path, write_replay_sequence
+from .render_randomisation import render_for
+from .replay import label_frames, replay_lidar_spec, replay_stamp_path, write_replay_sequence
 
 logger = logging.getLogger(__name__)
 
@@ -54,13 +55,16 @@ def replay_sources(kitti_dir, calib=None, sequences=None):
     return sources
 
 
-def _render(out_dir, src, seed, on_frame=None):
+def _render(out_dir, src, seed, on_frame=None, randomise=False):
+    render = render_for(seed, src['seq'], randomise, replay_lidar_spec().elevations_deg.size)
     return write_replay_sequence(out_dir, src['label_file'], src['calib_file'], src['oxts_file'], src['seq'], seed,
-                                 on_frame=on_frame)
+                                 on_frame=on_frame, render=render)
 
 
-def make_replay(kitti_dir, out_dir, calib=None, sequences=None, seed=0, overwrite=False, progress=False, jobs=1):
-    """Replay ``kitti_dir`` into ``out_dir`` (see :func:`replay_sources` for the arguments).
+def make_replay(kitti_dir, out_dir, calib=None, sequences=None, seed=0, overwrite=False, progress=False, jobs=1,
+                randomise=False):
+    """Replay ``kitti_dir`` into ``out_dir`` (see :func:`replay_sources` for the arguments);
+    ``randomise``: every sequence draws its own render (:mod:`.render_randomisation`).
 
     Says once (log, warning level) which sequences have no poses and which use the shared
     calibration. ``jobs`` > 1 renders sequences in that many processes.
@@ -94,10 +98,10 @@ def make_replay(kitti_dir, out_dir, calib=None, sequences=None, seed=0, overwrit
     try:
         if jobs <= 1:
             for src in sources:
-                results.append(_render(out_dir, src, seed, bar.update if bar is not None else None))
+                results.append(_render(out_dir, src, seed, bar.update if bar is not None else None, randomise))
         else:
             with ProcessPoolExecutor(max_workers=min(jobs, len(sources), os.cpu_count() or 1)) as pool:
-                futures = [pool.submit(_render, out_dir, src, seed) for src in sources]
+                futures = [pool.submit(_render, out_dir, src, seed, None, randomise) for src in sources]
                 for fut in as_completed(futures):
                     results.append(fut.result())
                     if bar is not None:

@@ -8,6 +8,8 @@ any frame: KITTI's annotators label what they see, and a replayed object must no
 behind a made-up wall. All primitives are in the scenery frame (the world frame of the oxts
 poses, or the sensor frame when there are none); rows as in :mod:`.sensor`.
 """
+from dataclasses import dataclass
+
 import numpy as np
 
 from .sensor import PRIM_BOX, PRIM_CYLINDER
@@ -16,6 +18,17 @@ PATH_EXTENSION = 90.0      # metres added before the first and after the last eg
 ROAD_HALF_WIDTH = 3.5      # nothing closer than this to the ego path
 SIGHT_MARGIN = 0.3         # metres kept free around each sensor -> object line of sight
 BELOW_GROUND = 1.0         # scenery starts this far under the ground (no gap on slopes)
+FURNITURE = ('lamp', 'tree', 'bush', 'bin')
+
+
+@dataclass(frozen=True)
+class SceneryMix:
+    """How much of what :func:`candidates` places (the defaults: the replay's street)."""
+    building_chance: float = 0.85     # a lot along the street holds a front (else it stays empty)
+    wall_share: float = 0.15          # of the fronts, low walls instead of house fronts
+    front_gap: float = 1.0            # scale of the 2-10 m gaps between fronts
+    furniture_spacing: float = 1.0    # scale of the 6-20 m between pieces of sidewalk furniture
+    furniture_mix: tuple = (0.3, 0.4, 0.2, 0.1)  # odds of each kind of FURNITURE
 
 
 def path_frame(ego_xy):
@@ -54,8 +67,9 @@ def _along(path, u, lateral):
     return pxy[i, 0] - lateral * np.sin(head), pxy[i, 1] + lateral * np.cos(head), head
 
 
-def candidates(path, rng, ground_z):
-    """Candidate primitives ``(M, 9)`` along both sides of the path."""
+def candidates(path, rng, ground_z, mix=None):
+    """Candidate primitives ``(M, 9)`` along both sides of the path (``mix``: :class:`SceneryMix`)."""
+    mix = mix if mix is not None else SceneryMix()
     length = path[0][-1]
     rows = []
 
@@ -68,19 +82,19 @@ def candidates(path, rng, ground_z):
         u = rng.uniform(0, 10)
         while u < length:  # house fronts, now and then a wall
             size = rng.uniform(8, 35)
-            if rng.random() < 0.85:
-                if rng.random() < 0.15:
+            if rng.random() < mix.building_chance:
+                if rng.random() < mix.wall_share:
                     add(PRIM_BOX, u + size / 2, side * rng.uniform(6, 12), 0.0, size / 2, 0.15,
                         rng.uniform(1.2, 2.6), rng.uniform(0.2, 0.5))
                 else:
                     depth = rng.uniform(8, 20)
                     add(PRIM_BOX, u + size / 2, side * (rng.uniform(7, 16) + depth / 2), 0.0, size / 2, depth / 2,
                         rng.uniform(3.5, 18), rng.uniform(0.15, 0.5))
-            u += size + (0.0 if rng.random() < 0.5 else rng.uniform(2, 10))
+            u += size + (0.0 if rng.random() < 0.5 else rng.uniform(2 * mix.front_gap, 10 * mix.front_gap))
         u = rng.uniform(0, 10)
         while u < length:  # sidewalk furniture
             lateral = side * rng.uniform(ROAD_HALF_WIDTH + 0.5, 8)
-            kind = rng.choice(['lamp', 'tree', 'bush', 'bin'], p=[0.3, 0.4, 0.2, 0.1])
+            kind = rng.choice(FURNITURE, p=mix.furniture_mix)
             if kind == 'lamp':
                 r = rng.uniform(0.08, 0.15)
                 add(PRIM_CYLINDER, u, lateral, 0.0, r, 0.0, rng.uniform(5, 9), rng.uniform(0.4, 0.7))
@@ -93,7 +107,7 @@ def candidates(path, rng, ground_z):
                     rng.uniform(0.2, 0.45))
             else:
                 add(PRIM_CYLINDER, u, lateral, 0.0, 0.3, 0.0, 1.0, rng.uniform(0.1, 0.4))
-            u += rng.uniform(6, 20)
+            u += rng.uniform(6 * mix.furniture_spacing, 20 * mix.furniture_spacing)
     return np.array(rows, dtype=np.float64).reshape(-1, 9)
 
 
@@ -135,14 +149,14 @@ def blocks(prims, seg_from, seg_to, seg_radius, chunk=64):
     return out
 
 
-def replay_scenery(ego_xy, ego_ground_z, sight_from, sight_to, sight_radius, rng):
+def replay_scenery(ego_xy, ego_ground_z, sight_from, sight_to, sight_radius, rng, mix=None):
     """Scenery primitives ``(M, 9)`` for one sequence, in the scenery frame.
 
     Args:
         ego_xy (F, 2), ego_ground_z (F,): the sensor's position and the ground under it per frame.
         sight_from, sight_to (S, 2), sight_radius (S,): for every labelled object of every
             frame, the sensor position and the object's centre, and the object's half diagonal.
-        rng: numpy Generator.
+        rng: numpy Generator. mix: :class:`SceneryMix` (default: the replay's street).
     """
     ego_xy = np.asarray(ego_xy, dtype=np.float64).reshape(-1, 2)
     ego_ground_z = np.asarray(ego_ground_z, dtype=np.float64).reshape(-1)
@@ -151,7 +165,7 @@ def replay_scenery(ego_xy, ego_ground_z, sight_from, sight_to, sight_radius, rng
         return float(ego_ground_z[np.argmin(np.hypot(ego_xy[:, 0] - x, ego_xy[:, 1] - y))])
 
     path = path_frame(ego_xy)
-    prims = candidates(path, rng, ground_z)
+    prims = candidates(path, rng, ground_z, mix)
     road = blocks(prims, path[1], path[1], np.full(path[1].shape[0], ROAD_HALF_WIDTH))
     prims = prims[~road]
     sight = blocks(prims, np.asarray(sight_from, dtype=np.float64).reshape(-1, 2),

@@ -22,6 +22,19 @@ _BIG = 1e30
 GROUND_REFLECTIVITY = 0.3  # asphalt; each return gets a little noise on top
 
 
+@dataclass(frozen=True)
+class IntensityModel:
+    """How a return's intensity follows from the surface (the defaults: the replay's and the
+    synthetic world's model): ``gain * reflectivity * sqrt(min(cos_inc / grazing_cos, 1)) *
+    (1 - range_falloff * range / max_range)``, plus noise; the ground's reflectivity is
+    ``ground_reflectivity`` plus Gaussian ``ground_noise`` per return."""
+    gain: float = 1.0
+    range_falloff: float = 0.35
+    grazing_cos: float = 0.1
+    ground_reflectivity: float = GROUND_REFLECTIVITY
+    ground_noise: float = 0.04
+
+
 def hdl64_elevations_deg():
     """64 beam elevations: upper block +2.0 to -8.33 deg (1/3 deg), lower -8.83 to -24.8."""
     upper = np.linspace(2.0, -8.33, 32)
@@ -228,13 +241,16 @@ class Lidar:
         self.tan_el = np.tan(el)
         self.azimuths = self.spec.azimuths()
 
-    def scan(self, prims, owner, ground, num_objects, rng):
+    def scan(self, prims, owner, ground, num_objects, rng, beam_mask=None, intensity=None):
         """One sweep.
 
         Args:
             prims (M, 9), owner (M,): the primitives (module docstring), owner ids in
                 ``[0, num_objects)`` or -1. ground (3,): the ground plane. rng: a numpy
                 Generator for the noise and dropout.
+            beam_mask (B,) bool: beams that return anything this sweep (default all); the
+                noise draws are the same either way.
+            intensity: :class:`IntensityModel` (default ``IntensityModel()``).
         Returns:
             points (N, 4) float32 ``[x, y, z, intensity]``; potential, visible (num_objects,)
             ray counts per object (before dropout, see :func:`cast_rays`); point_owner (N,)
@@ -254,6 +270,9 @@ class Lidar:
             self.spec.max_range, self.spec.min_range, int(num_objects))
         spec = self.spec
         keep = (hit != HIT_NONE) & (rng.random(hit.shape) >= spec.dropout)
+        if beam_mask is not None:
+            keep &= np.asarray(beam_mask, dtype=bool).reshape(-1, 1)
+        model = intensity if intensity is not None else IntensityModel()
         b_idx, a_idx = np.nonzero(keep)
         th = t[b_idx, a_idx]
         s = self.tan_el[b_idx]
@@ -263,10 +282,10 @@ class Lidar:
         h = hit[b_idx, a_idx]
         refl = np.where(h >= 0, prims[np.maximum(h, 0), 8], 0.0)
         on_ground = h == HIT_GROUND
-        refl[on_ground] = GROUND_REFLECTIVITY + rng.normal(0, 0.04, int(on_ground.sum()))
+        refl[on_ground] = model.ground_reflectivity + rng.normal(0, model.ground_noise, int(on_ground.sum()))
         # returns weaken at grazing incidence and with range, as in the KITTI scans
-        grazing = np.sqrt(np.minimum(cos_inc[b_idx, a_idx] / 0.1, 1.0))
-        inten = refl * grazing * (1 - 0.35 * rng3d / spec.max_range)
+        grazing = np.sqrt(np.minimum(cos_inc[b_idx, a_idx] / model.grazing_cos, 1.0))
+        inten = model.gain * refl * grazing * (1 - model.range_falloff * rng3d / spec.max_range)
         inten = np.clip(np.round(inten + rng.normal(0, spec.intensity_noise, th.shape[0]), 2), 0, 1)
         points = np.stack([th * np.cos(az), th * np.sin(az), th * s, inten], axis=1).astype(np.float32)
         point_owner = np.where(h >= 0, owner[np.maximum(h, 0)], -1)

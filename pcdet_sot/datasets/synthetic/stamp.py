@@ -17,6 +17,8 @@ from .sensor import LidarSpec
 # Bump whenever a change alters what a (seed, sequence, frames) triple produces. Version 1 is
 # the unstamped generator of the first session, whose worlds differ from today's.
 GENERATOR_VERSION = 2
+# what a randomised render adds to a stamp (render_randomisation.py); a plain render has neither key
+RENDER_KEYS = ('render_randomised', 'render_params')
 
 
 def sequence_paths(root, seq):
@@ -29,11 +31,16 @@ def stamp_path(root, seq):
     return Path(root) / 'training' / 'synthetic' / f'{seq:04d}.json'
 
 
-def stamp_contents(seed, num_frames, lidar_spec):
+def stamp_contents(seed, num_frames, lidar_spec, render=None):
+    """A stamp's dict; ``render`` (a randomised render's RenderParams, or None for the plain
+    render) adds ``RENDER_KEYS``: the flag and the drawn parameters, as JSON reads them back."""
     spec = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
             for k, v in dataclasses.asdict(lidar_spec).items()}
-    return {'generator_version': GENERATOR_VERSION, 'seed': int(seed), 'num_frames': int(num_frames),
-            'lidar_spec': spec}
+    stamp = {'generator_version': GENERATOR_VERSION, 'seed': int(seed), 'num_frames': int(num_frames),
+             'lidar_spec': spec}
+    if render is not None:
+        stamp.update(zip(RENDER_KEYS, (True, json.loads(json.dumps(dataclasses.asdict(render))))))
+    return stamp
 
 
 def read_stamp(path):
