@@ -16,6 +16,11 @@ Keys read::
 
 Schedules are stepped once per iteration; epoch milestones are converted to iterations, so
 resuming from an epoch checkpoint lands on the same LR as an uninterrupted run.
+
+Adam and AdamW run fused (``fused=True``, one kernel over all parameters) where every parameter is
+a float tensor on the CPU or a CUDA device: on the small KITTI replay Car (349 tensors, 1 thread)
+the step took 5.4 ms against 23.4 ms for torch's per-tensor loop, the weights within 6e-8 of it
+after 27 steps (tests/test_train_speed.py; docs/benchmarks.md "Training step profile").
 """
 import torch
 from torch.optim import lr_scheduler
@@ -35,17 +40,22 @@ def build_optimizer(model, optim_cfg):
     lr = float(optim_cfg.LR)
     weight_decay = float(optim_cfg.get('WEIGHT_DECAY', 0.0))
     params = [p for p in model.parameters() if p.requires_grad]
-    if name == 'adamw':
+    if name in ('adamw', 'adam'):
         betas = tuple(optim_cfg.get('BETAS', (0.9, 0.999)))
-        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, betas=betas)
-    if name == 'adam':
-        betas = tuple(optim_cfg.get('BETAS', (0.9, 0.999)))
-        return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, betas=betas)
+        cls = torch.optim.AdamW if name == 'adamw' else torch.optim.Adam
+        return cls(params, lr=lr, weight_decay=weight_decay, betas=betas, fused=fused_ok(params) or None)
     if name == 'sgd':
         return torch.optim.SGD(params, lr=lr, weight_decay=weight_decay,
                                momentum=float(optim_cfg.get('MOMENTUM', 0.9)))
     raise ValueError(f"OPTIMIZATION.OPTIMIZER '{optim_cfg.get('OPTIMIZER')}' is unknown; "
                      f"valid: {', '.join(OPTIMIZERS)}")
+
+
+def fused_ok(params):
+    """Whether torch's fused Adam / AdamW takes ``params``: float tensors, all on the CPU or all on
+    CUDA devices (and at least one)."""
+    kinds = {p.device.type for p in params}
+    return bool(params) and all(p.is_floating_point() for p in params) and (kinds == {'cpu'} or kinds == {'cuda'})
 
 
 def build_scheduler(optimizer, optim_cfg, iters_per_epoch, total_epochs):

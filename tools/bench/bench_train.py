@@ -1,9 +1,11 @@
 """Training speed of the small Car config: the data pipeline and the training step (issue 18, goal 5).
 
     python tools/bench/bench_train.py [--batches 12] [--write]
+    python tools/bench/bench_train.py --parts profile [--steps 20] [--profile_cfg CFG] [--write]
+    python tools/bench/bench_train.py --parts speedups [--steps 20] [--profile_cfg CFG] [--write]
 
-Three measurements, written to the ``## Training speed (tools/bench/bench_train.py)`` section of
-docs/benchmarks.md with ``--write`` (printed in any case):
+``--parts section`` (the default): three measurements, written to the ``## Training speed
+(tools/bench/bench_train.py)`` section of docs/benchmarks.md with ``--write`` (printed in any case):
 
 * **pipeline**: training pairs per second of the DataLoader alone (``make_training_pair``:
   scan reads, crops, augmentation, pillarization, collate), with 0 workers (the main process)
@@ -21,6 +23,15 @@ docs/benchmarks.md with ``--write`` (printed in any case):
 The pairs are drawn in training mode from the synthetic test sequences (made when absent, as
 the demo does): the train split is 3.9 GB to make, and a pair's work does not depend on the split.
 Torch runs with its default threads (the cores), as in ``tools/train.py``.
+
+``--parts profile``: one thread; the data pipeline's parts (scan read, crop, pillarize, collate)
+timed on the batches it draws (no worker), then ``--steps`` training steps on them after 3 warm-up
+steps under torch.profiler, the time per model module (forward and its backward), loss and
+optimizer (train_profile.py), and the ops of most self CPU time; section ``## Training step
+profile (tools/bench/bench_train.py --parts profile)``. ``--profile_cfg`` (the KITTI replay small
+Car) draws pairs from its own DATA_PATH, train split. ``--parts speedups``: the step with each of
+its speed-ups added in turn to the old forms, interleaved at one thread, and the loss curve against
+the old forms' (section ``## Training step speed-ups (tools/bench/bench_train.py --parts speedups)``).
 """
 import argparse
 import copy
@@ -42,8 +53,13 @@ from bench_report import add_write_flag, load_stamp, publish, section  # noqa: E
 from fixtures import (CAR_CFG, SYNTHETIC_DATA, conv_spatial_reduction, loader, new_model,  # noqa: E402
                       synthetic_tracklets, train_step)
 from tool_utils import run_main  # noqa: E402
+from train_profile import (pipeline_parts, profile_rows, profile_steps, render_rows, speedup_steps,  # noqa: E402
+                           top_ops)
 
 SECTION = '## Training speed (tools/bench/bench_train.py)'
+PROFILE_SECTION = '## Training step profile (tools/bench/bench_train.py --parts profile)'
+SPEEDUP_SECTION = '## Training step speed-ups (tools/bench/bench_train.py --parts speedups)'
+PROFILE_CFG = 'cfgs/kitti_replay_models/pillartrack_small_car.yaml'
 
 
 def pipeline_rate(cfg, workers, batches, batch_size):
@@ -119,12 +135,86 @@ def render(args, batch_size, rates, steps, documented, loops):
                    'synthetic KITTI-format test split (data/synthetic_kitti)')
 
 
+def profile_part(args):
+    """The ``profile`` part's section: the table of :func:`train_profile.profile_rows` and the top ops."""
+    from pcdet_sot.datasets import build_dataloader
+
+    torch.set_num_threads(1)
+    cfg = cfg_from_yaml_file(args.profile_cfg)
+    batch_size = int(cfg.OPTIMIZATION.BATCH_SIZE_PER_GPU)
+    dataset = build_dataloader(cfg.DATA_CONFIG, batch_size, False, workers=0, training=True, seed=0)[0]
+    stamp = load_stamp()
+    batches, parts = pipeline_parts(dataset, batch_size, args.steps + 3)
+    model, optimizer = new_model(cfg)
+    plain = []
+    for i, batch in enumerate(batches):   # the step without the profiler, on the same batches
+        own = copy.deepcopy(batch)
+        start = time.perf_counter()
+        train_step(model, optimizer, own)
+        if i >= 3:
+            plain.append(time.perf_counter() - start)
+    model, optimizer = new_model(cfg)
+    attr, averages, wall = profile_steps(model, optimizer, batches)
+    rows, total = profile_rows(attr, args.steps, parts)
+    step_ms = float(np.median(plain)) * 1e3
+    body = (f'Where a training step of `{args.profile_cfg}` goes (batch {batch_size}, 1 thread): the data '
+            f'pipeline\'s parts timed by wall clock on the {len(batches)} batches it drew in the main process '
+            f'({parts["total"] * 1e3:.1f} ms per batch), then {args.steps} steps on them after 3 warm-up steps under '
+            f'torch.profiler: each op\'s self CPU time given to the module it ran in, its backward to the module '
+            f'whose forward made it (tools/bench/train_profile.py). A step took {wall * 1e3:.1f} ms under the '
+            f'profiler, {step_ms:.1f} ms (median) without it; {batch_size / (total / 1e3):.1f} pairs / s from the '
+            f'table\'s total ({total:.1f} ms). {stamp}.')
+    table = section(body, ['part', '>forward ms', '>backward ms', '>ms per step', '>share'], render_rows(rows),
+                    f'{cfg.DATA_CONFIG.DATA_PATH} (train split)')
+    ops = '\n'.join(['', 'Ops of most self CPU time:', '', '| op | >self ms per step | >calls per step |'
+                      .replace('>', ''), '|---|---:|---:|', *top_ops(averages, args.steps)])
+    head, foot = table.rsplit('\n\nMachine:', 1)
+    return f'{head}\n{ops}\n\nMachine:{foot}'
+
+
+def speedups_part(args):
+    """The ``speedups`` part's section: each speed-up of the step added in turn to the old forms
+    (train_profile.speedup_steps), interleaved, one thread, with the loss curve against the old one."""
+    from pcdet_sot.datasets import build_dataloader
+
+    torch.set_num_threads(1)
+    cfg = cfg_from_yaml_file(args.profile_cfg)
+    batch_size = int(cfg.OPTIMIZATION.BATCH_SIZE_PER_GPU)
+    dataset = build_dataloader(cfg.DATA_CONFIG, batch_size, False, workers=0, training=True, seed=0)[0]
+    stamp = load_stamp()
+    batches, _ = pipeline_parts(dataset, batch_size, args.steps + 2)
+    runs = speedup_steps(cfg, batches)
+    base_time, base_loss = runs['before']
+    rows = []
+    for label, (step, losses) in runs.items():
+        gap = max(abs(a - b) / max(abs(b), 1e-12) for a, b in zip(losses, base_loss))
+        rows.append(f'| {label} | {step * 1e3:.1f} | {batch_size / step:.1f} | {base_time / step:.2f}x | '
+                    f'{losses[-1]:.4f} | {gap:.1e} |')
+    body = (f'The training step of `{args.profile_cfg}` (batch {batch_size}, 1 thread; forward, loss, backward, '
+            f'optimizer step, no data pipeline) with its speed-ups added one at a time to the old forms '
+            f'(tools/bench/train_profile.py: torch\'s per-tensor AdamW loop, the depthwise conv on the 1 x 1 '
+            f'stage-4 map, the PFN on every padded slot): each variant trains its own copy of one '
+            f'initialisation on the same {len(batches)} batches, one step each per batch in a random order, '
+            f'median of the steps after 2. *Loss gap*: the largest relative difference of a step\'s loss '
+            f'from the old forms\' over the run. {stamp}.')
+    return section(body, ['variant', '>ms per step', '>pairs / s', '>speed-up', '>last loss', '>loss gap'], rows,
+                   f'{cfg.DATA_CONFIG.DATA_PATH} (train split)')
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--parts', choices=('section', 'profile', 'speedups'), default='section')
     parser.add_argument('--batches', type=int, default=12)
+    parser.add_argument('--steps', type=int, default=20, help='profiled / timed steps (--parts profile, speedups)')
+    parser.add_argument('--profile_cfg', default=PROFILE_CFG, help='the model of --parts profile')
     add_write_flag(parser)
     args = parser.parse_args(argv)
-    publish(SECTION, render(args, *measure(args)), write=args.write)
+    if args.parts == 'profile':
+        publish(PROFILE_SECTION, profile_part(args), write=args.write)
+    elif args.parts == 'speedups':
+        publish(SPEEDUP_SECTION, speedups_part(args), write=args.write)
+    else:
+        publish(SECTION, render(args, *measure(args)), write=args.write)
 
 
 if __name__ == '__main__':

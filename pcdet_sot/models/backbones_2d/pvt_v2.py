@@ -7,6 +7,7 @@ LayerNorm. Drop path grows linearly from 0 to ``DROP_PATH_RATE`` over all blocks
 """
 import math
 
+import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
@@ -76,9 +77,25 @@ class DWConvMlp(nn.Module):
 
     def forward(self, x, height, width):
         x = self.fc1(x)
-        x = self.dwconv(tokens_to_map(x, height, width)).flatten(2).transpose(1, 2)
+        if height == width == 1 and torch.is_grad_enabled():
+            x = depthwise_on_one_cell(x, self.dwconv)
+        else:
+            x = self.dwconv(tokens_to_map(x, height, width)).flatten(2).transpose(1, 2)
         x = self.drop(self.act(x))
         return self.drop(self.fc2(x))
+
+
+def depthwise_on_one_cell(tokens, conv):
+    """``conv`` (depthwise, odd kernel, padding k // 2) on a 1 x 1 map of ``tokens`` (B, 1, C): only
+    the centre tap meets the cell (every other one reads padding), so the output is ``tokens * centre +
+    bias``, the conv's result up to float rounding, with the same gradients (zero for the other taps).
+    Used where gradients flow: oneDNN's depthwise backward took 4.9 ms for (8, 2048, 1, 1) against
+    0.27 ms for this form (1 thread, docs/benchmarks.md "Training step profile"); inference keeps the
+    conv (its graphs and outputs unchanged)."""
+    k = conv.kernel_size[0]
+    centre = conv.weight[:, 0, k // 2, k // 2]
+    out = tokens * centre
+    return out + conv.bias if conv.bias is not None else out
 
 
 class PVTBlock(nn.Module):

@@ -83,6 +83,20 @@ class PFNLayer(nn.Module):
         x = torch.where(mask[..., None], x, torch.zeros_like(x))
         return torch.cat([x, x_max.expand_as(x)], dim=2)
 
+    def forward_valid(self, rows, pillar_index, num_pillars):
+        """:meth:`forward` on the valid points only: ``rows`` (N, Cin) with their pillar index (N,)
+        -> (M, 1, C) if last else (N, 2C) (the rows of the dense output's valid slots); the same values
+        up to float rounding, an empty pillar 0. The training path of PillarVFE (``MASK_PADDED_SLOTS``)."""
+        x = self.linear(rows)
+        if self.norm is not None and x.shape[0] > 0:
+            x = self.norm(x)
+        x = self.act(x)
+        index = pillar_index[:, None].expand_as(x)
+        x_max = x.new_zeros(num_pillars, x.shape[1]).scatter_reduce(0, index, x, 'amax', include_self=False)
+        if self.last_vfe:
+            return x_max[:, None, :]
+        return torch.cat([x, x_max[pillar_index]], dim=1)
+
     def forward_all_slots(self, inputs):
         """OpenPCDet's arithmetic: every slot through the BatchNorm (over pillars and slots, as
         its ``(M, C, P)`` call), the activation and the max; nothing masked."""
@@ -182,8 +196,16 @@ class PillarVFE(VFETemplate):
         return self._encoded(pts, xyz - mean[pillar_index], xyz - centre[pillar_index]), pillar_index
 
     def forward(self, batch_dict, **kwargs):
-        features, mask = self.point_features(batch_dict)
-        for pfn in self.pfn_layers:
-            features = pfn(features, mask)
+        """Where gradients flow and padded slots are masked, the PFN runs on the valid points only
+        (:meth:`PFNLayer.forward_valid`; the padded slots' work skipped: docs/benchmarks.md "Training
+        step profile"); otherwise on the dense (M, P, C) slots (inference, OpenPCDet's arithmetic)."""
+        if self.mask_padded_slots and torch.is_grad_enabled():
+            features, pillar_index = self.valid_point_features(batch_dict)
+            for pfn in self.pfn_layers:
+                features = pfn.forward_valid(features, pillar_index, batch_dict['voxels'].shape[0])
+        else:
+            features, mask = self.point_features(batch_dict)
+            for pfn in self.pfn_layers:
+                features = pfn(features, mask)
         batch_dict['pillar_features'] = features.squeeze(1)
         return batch_dict
