@@ -219,12 +219,12 @@ def test_int8_quantizes_a_copy_once(real_frame, network):
 
 def test_int8_errors(network, native_bf16):
     cfg, model, processor = network
-    with pytest.raises(ValueError, match='INT8: dynamic int8 quantization runs on the CPU only'):
+    with pytest.raises(ValueError, match='PRECISION int8: dynamic int8 quantization runs on the CPU only'):
         TorchRunner(model, FastPathOptions(precision='int8'), device='cuda')
-    with pytest.raises(ValueError, match='INT8: no nn.Linear layer to quantize in map_to_bev'):
+    with pytest.raises(ValueError, match='PRECISION int8: no nn.Linear layer to quantize in map_to_bev'):
         quantize_linear_int8(model, ('map_to_bev',))
 
-    class WholeModel(nn.Module):  # not step by step: INT8 / BF16 apply to the whole network
+    class WholeModel(nn.Module):  # not step by step: PRECISION applies to the whole network
         def __init__(self, inner):
             super().__init__()
             self.inner = inner
