@@ -108,7 +108,14 @@ DATASET_KEYS = {'POINT_CLOUD_RANGE': [float],
                 'RESAMPLE_POINTS_THRESHOLD': int,
                 'CROP_CACHE': {'ENABLED': bool, 'PATH': str},
                 'DATA_AUGMENTOR': {'DISABLE_AUG_LIST': [str],
-                                   'AUG_CONFIG_LIST': [Module('DATA_AUGMENTOR', table={'random_flip_y': {'PROBABILITY': float}, 'random_rotation': {'ROT_RANGE': [float]}, 'random_scaling': {'SCALE_RANGE': [float]}})]}}
+                                   'AUG_CONFIG_LIST': [Module('DATA_AUGMENTOR', table={'random_flip_y': {'PROBABILITY': float}, 'random_rotation': {'ROT_RANGE': [float]}, 'random_scaling': {'SCALE_RANGE': [float]}})]},
+                'SEARCH_OFFSET_DRAW': {'MODE': OneOf('uniform', 'displacement'),
+                                       'GAP_WEIGHTS': [float],
+                                       'JITTER': [float]},
+                'HARD_CASE_WEIGHTS': {'FAR': float,
+                                      'OCCLUDED': float,
+                                      'TRUNCATED': float,
+                                      'FAR_RANGE': float}}
 
 TEST_KEYS = {'TEMPLATE_MODE': OneOf('first', 'previous', 'first_and_previous', 'all'),
              'MOTION_MODEL': OneOf('none', 'constant_velocity'),

@@ -25,6 +25,15 @@ TEMPLATE_FRAME_RANGE: 5         # template frame drawn within +-5 frames of the 
 TEMPLATE_SCALE: 1.0             # template crop box = size * scale + offset
 TEMPLATE_OFFSET: 0.0
 RESAMPLE_POINTS_THRESHOLD: 20   # redraw pairs whose template or search has <= 20 points or pillars
+SEARCH_OFFSET_DRAW:             # pcdet_sot/datasets/pair_sampling.py
+  MODE: uniform                 # uniform: U(+-SEARCH_OFFSET); displacement: the train labels' box displacements
+  GAP_WEIGHTS: [0.9, 0.1]       # displacement: P(k = 1, 2): the box k labelled frames earlier is the search centre
+  JITTER: [0.1, 0.1]            # displacement: + U(+-jitter) in x, y[, z]
+HARD_CASE_WEIGHTS:              # sampling weight of a frame whose box is far / occluded / truncated (1: off)
+  FAR: 1.0                      # farther than FAR_RANGE metres (x-y)
+  OCCLUDED: 1.0                 # KITTI occluded >= 1
+  TRUNCATED: 1.0                # KITTI truncated >= 1
+  FAR_RANGE: 40.0
 CROP_CACHE:                     # training: per-object regions as small .npy files instead of whole scans
   ENABLED: False
   PATH: output/crop_cache/kitti_tracking   # relative to the repository root unless absolute

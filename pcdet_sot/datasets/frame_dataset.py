@@ -40,7 +40,8 @@ class FrameDataset(abc.ABC):
     def get_annotations(self, seq):
         """All labelled objects of ``seq``, no points: dict of
         ``frames (L,) int``, ``boxes (L, 7) float`` LiDAR boxes, ``obj_ids (L,) int``,
-        ``names (L,) str``, one row per object and frame."""
+        ``names (L,) str``, one row per object and frame; optionally ``occluded (L,)`` /
+        ``truncated (L,)`` (KITTI's label fields), which the tracklets keep."""
 
     @abc.abstractmethod
     def get_points(self, seq, frame):

@@ -12,6 +12,8 @@ from torch.utils.data import Dataset
 
 from pcdet_sot.datasets.processor import (AUGMENTOR_KEYS, PILLARIZE_KEYS, CropCache, SearchAugmentor,
                                           boxes_to_search_frame, crop_axis_aligned, enlarge_box)
+from pcdet_sot.datasets.pair_sampling import (PAIR_SAMPLING_KEYS, DisplacementOffsets, hard_case_options,
+                                              hard_case_weights, offset_draw_options)
 from pcdet_sot.datasets.processor.pair import BRANCHES, PairProcessor, load_data_to_device  # noqa: F401
 from pcdet_sot.datasets.tracklets import Tracklet, build_tracklets
 
@@ -37,7 +39,9 @@ class SOTDatasetTemplate(Dataset):
     ``previous_box``, where the search frame's z follows the centre), ``TEMPLATE_FRAME_RANGE``
     (template frame within +-this many frames, 5), ``RESAMPLE_POINTS_THRESHOLD`` (pairs whose template or
     search has <= this many points or pillars are redrawn, 20), ``DATA_AUGMENTOR``
-    (search only, see ``processor/augment.py``).
+    (search only, see ``processor/augment.py``); ``SEARCH_OFFSET_DRAW`` (the search centre's offset
+    drawn uniformly, the default, or from the labels' box displacements) and ``HARD_CASE_WEIGHTS``
+    (far / occluded / truncated boxes drawn more often): ``pair_sampling.py``.
 
     Training: one item per annotated frame of every tracklet (the search frame), returned as a
     pair. Test: one item per tracklet (the :class:`Tracklet`; ``iter_frames`` loads its scans).
@@ -46,7 +50,8 @@ class SOTDatasetTemplate(Dataset):
     CONFIG_KEYS = {**PILLARIZE_KEYS, 'DATA_SPLIT': {'train': str, 'test': str}, 'CATEGORY': str,
                    'SEARCH_OFFSET': [float], 'TEMPLATE_FRAME_RANGE': int, 'TEMPLATE_SCALE': float,
                    'TEMPLATE_OFFSET': float, 'SEARCH_FRAME_Z': str, 'RESAMPLE_POINTS_THRESHOLD': int,
-                   'CROP_CACHE': {'ENABLED': bool, 'PATH': str}, 'DATA_AUGMENTOR': AUGMENTOR_KEYS}
+                   'CROP_CACHE': {'ENABLED': bool, 'PATH': str}, 'DATA_AUGMENTOR': AUGMENTOR_KEYS,
+                   **PAIR_SAMPLING_KEYS}
 
     def __init__(self, dataset_cfg, frame_dataset, training, logger=None, seed=None):
         self.dataset_cfg = dataset_cfg
@@ -61,19 +66,29 @@ class SOTDatasetTemplate(Dataset):
 
         pcr = self.processor.point_cloud_range.astype(np.float64)
         self.search_offset = search_offset(dataset_cfg, pcr, self.processor.reference_z)
+        self.offset_draw = offset_draw_options(dataset_cfg, self.processor.reference_z)
+        self.hard_cases = hard_case_options(dataset_cfg)
         self.template_frame_range = int(dataset_cfg.get('TEMPLATE_FRAME_RANGE', 5))
         self.resample_threshold = int(dataset_cfg.get('RESAMPLE_POINTS_THRESHOLD', 20))
         self.augmentor = SearchAugmentor(dataset_cfg.get('DATA_AUGMENTOR')) if training else None
 
         self.crop_cache = None
         cache_cfg = dataset_cfg.get('CROP_CACHE', {})
-        if training and cache_cfg.get('ENABLED', False):
-            self.crop_cache = CropCache(cache_cfg['PATH'], self._region_half_extent(), frame_dataset)
         self.tracklets = frame_dataset.filter_tracklets(build_tracklets(frame_dataset, self.category), training)
         self.samples = [(t, i) for t, trk in enumerate(self.tracklets) for i in range(len(trk))]
         if training and not self.samples:
             raise ValueError(f"empty training set: no {self.category} frames in {frame_dataset.describe()}; "
                              f"check DATA_PATH, SPLITS / DATA_SPLIT and CATEGORY")
+        self.displacements = None   # SEARCH_OFFSET_DRAW displacement: the labels' offsets (pair_sampling.py)
+        if training and self.offset_draw['mode'] == 'displacement':
+            self.displacements = DisplacementOffsets(self.tracklets, self.offset_draw['gap_probs'],
+                                                     self.offset_draw['jitter'], pcr)
+        self.sample_weights = self.sample_probs = None   # (len(samples),) with HARD_CASE_WEIGHTS, training
+        if training and self.hard_cases is not None:
+            self.sample_weights = hard_case_weights(self.hard_cases, self.tracklets, frame_dataset.describe())
+            self.sample_probs = self.sample_weights / self.sample_weights.sum()
+        if training and cache_cfg.get('ENABLED', False):   # after the offsets: their reach sizes the regions
+            self.crop_cache = CropCache(cache_cfg['PATH'], self._region_half_extent(), frame_dataset)
         self.rng = np.random.default_rng(seed)
         self.logger.info(f"{type(frame_dataset).__name__} {self.category}: {len(self.tracklets)} tracklets, "
                          f"{len(self.samples)} frames ({'train' if training else 'test'} mode)")
@@ -94,7 +109,8 @@ class SOTDatasetTemplate(Dataset):
     def _region_half_extent(self):
         """Half-size of the region around an object centre that holds every search pre-crop
         (any jitter) of a pair; templates wider than that use their own extent (see ``_scan_near``)."""
-        return self._search_precrop_half() + np.abs(self.search_offset).max() + 1e-3
+        reach = np.abs(self.search_offset).max() if self.displacements is None else self.displacements.reach()
+        return self._search_precrop_half() + reach + 1e-3
 
     def _scan_near(self, tracklet, pos):
         """The scan of frame ``pos`` of ``tracklet``, or (crop cache on) its region around the object."""
@@ -124,7 +140,10 @@ class SOTDatasetTemplate(Dataset):
         template_scan = search_scan if template_pos == search_pos else self._scan_near(trk, template_pos)
 
         template_points = self.processor.crop_template(template_scan, template_box)
-        jitter = self.rng.uniform(-self.search_offset, self.search_offset)
+        if self.displacements is None:
+            jitter = self.rng.uniform(-self.search_offset, self.search_offset)
+        else:
+            jitter = self.displacements.draw(self.rng, tracklet_index, search_pos)
         search_center = self.processor.search_center(gt_box[:3] + jitter)
         gt_search = boxes_to_search_frame(gt_box, search_center)[0]
         if self.augmentor is not None and self.augmentor.ops:
@@ -158,7 +177,8 @@ class SOTDatasetTemplate(Dataset):
                                              self._draw_template_pos(tracklet_index, search_pos))
             if sample is not None:
                 return sample
-            index = int(self.rng.integers(len(self.samples)))
+            index = int(self.rng.integers(len(self.samples))) if self.sample_probs is None else \
+                int(self.rng.choice(len(self.samples), p=self.sample_probs))
         raise RuntimeError(f"{type(self.frame_dataset).__name__} {self.category}: no training pair with more "
                            f"than {self.resample_threshold} points and pillars in template and search after "
                            f"{self.MAX_DRAWS} draws; are the scans present under the data path?")

@@ -3,16 +3,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+LABEL_FIELDS = ('occluded', 'truncated')   # optional per-row keys of get_annotations a Tracklet keeps
+
 
 @dataclass
 class Tracklet:
     """Frames (sorted) where object ``obj_id`` of ``seq`` is labelled, with its LiDAR
-    boxes ``(T, 7)``; ``category`` is the object's label name (e.g. ``'Van'``)."""
+    boxes ``(T, 7)``; ``category`` is the object's label name (e.g. ``'Van'``); ``occluded`` /
+    ``truncated`` ``(T,)``: the label fields where the frame dataset gives them (KITTI), else None."""
     seq: str
     obj_id: int
     category: str
     frames: list
     boxes: np.ndarray = field(repr=False)
+    occluded: np.ndarray = field(default=None, repr=False)
+    truncated: np.ndarray = field(default=None, repr=False)
 
     def __len__(self):
         return len(self.frames)
@@ -41,5 +46,6 @@ def build_tracklets(frame_dataset, category):
             tracklets.append(Tracklet(seq=seq, obj_id=int(ann['obj_ids'][rows[0]]),
                                       category=str(ann['names'][rows[0]]),
                                       frames=[int(f) for f in obj_frames],
-                                      boxes=np.asarray(ann['boxes'][rows], dtype=np.float64)))
+                                      boxes=np.asarray(ann['boxes'][rows], dtype=np.float64),
+                                      **{key: np.asarray(ann[key])[rows] for key in LABEL_FIELDS if key in ann}))
     return tracklets

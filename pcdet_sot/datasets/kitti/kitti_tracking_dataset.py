@@ -92,6 +92,8 @@ class KittiTrackingDataset(FrameDataset):
         return read_tracking_labels(path, self.get_calib(seq))
 
     def get_annotations(self, seq):
+        """:meth:`FrameDataset.get_annotations` plus the label fields ``occluded (L,) int`` (0-3)
+        and ``truncated (L,) float`` (tracking labels: 0, 1, 2)."""
         if seq not in self._annotations:
             labels = self.get_labels(seq)
             if not labels:
@@ -101,7 +103,9 @@ class KittiTrackingDataset(FrameDataset):
                     frames=np.array([lb.frame for lb in labels], dtype=np.int64),
                     boxes=np.stack([lb.box_lidar for lb in labels]),
                     obj_ids=np.array([lb.track_id for lb in labels], dtype=np.int64),
-                    names=np.array([lb.type for lb in labels]))
+                    names=np.array([lb.type for lb in labels]),
+                    occluded=np.array([lb.occluded for lb in labels], dtype=np.int64),
+                    truncated=np.array([lb.truncated for lb in labels], dtype=np.float64))
         return self._annotations[seq]
 
     def velodyne_path(self, seq, frame):

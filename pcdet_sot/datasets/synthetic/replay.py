@@ -10,7 +10,10 @@ lengths and the splits are the real ones.
 
 Ego motion: with ``oxts/SSSS.txt`` in the source folder the sensor's poses come from it
 (:mod:`.oxts`) and the scenery stands still in the world; without it the scenery is fixed
-relative to the sensor (the caller is told once, never a made-up pose).
+relative to the sensor (the caller is told once, never a made-up pose). ``ego_poses='labels'``
+estimates them from the label file instead (:mod:`.ego_from_labels`: its static objects), with
+the same fallback, logged, when they are too few; ``'none'`` ignores oxts. A choice other than
+``'auto'`` is recorded in the stamp (:func:`stale_replay_sequences`).
 
 Output, per sequence, in the KITTI tracking layout::
 
@@ -22,12 +25,14 @@ Output, per sequence, in the KITTI tracking layout::
 """
 import hashlib
 import json
+import logging
 import shutil
 from pathlib import Path
 
 import numpy as np
 
 from ..kitti.reader import KittiFormatError, read_calib, read_tracking_labels
+from .ego_from_labels import label_ego_poses
 from .oxts import lidar_planar_poses, read_imu_to_velo, read_oxts
 from .render_randomisation import frame_beam_mask, lidar_spec_for, render_for
 from .replay_scenery import replay_scenery
@@ -35,6 +40,9 @@ from .scene import FRAME_DT, FrameInput
 from .sensor import Lidar, LidarSpec
 from .shapes import KITTI_SHAPES, SHAPE_MIN_SIZE, object_template, place_templates
 from .stamp import GENERATOR_VERSION, RENDER_KEYS, read_stamp, stamp_contents
+
+logger = logging.getLogger(__name__)
+EGO_POSES = ('auto', 'labels', 'none')  # auto: oxts/SSSS.txt when there is one, else none
 
 # Bump whenever a change alters what a (source folder, seed) pair renders to.
 REPLAY_VERSION = 1
@@ -92,10 +100,13 @@ class ReplaySequence:
         label_file, calib_file: the sequence's labels and calibration.
         oxts_file: its GPS/IMU poses, or None (scenery fixed relative to the sensor).
         seq: sequence number; seed: dataset seed (scenery, paint, sensor noise).
+        ego_poses: one of ``EGO_POSES`` (module docstring); ``pose_source`` says what was used
+            (``'oxts' | 'labels' | 'none'``), ``pose_fit`` the :class:`.LabelPoses` when asked.
         scenery_mix: :class:`~.replay_scenery.SceneryMix` (default: the plain replay's street).
     """
 
-    def __init__(self, label_file, calib_file, oxts_file, seq, seed, max_range=80.0, scenery_mix=None):
+    def __init__(self, label_file, calib_file, oxts_file, seq, seed, max_range=80.0, scenery_mix=None,
+                 ego_poses='auto'):
         self.label_file, self.seq = Path(label_file), int(seq)
         calib = read_calib(calib_file)
         frames = label_frames(label_file)
@@ -112,9 +123,20 @@ class ReplaySequence:
         self.names = [lb.type for lb in labels]
         self.track_ids = np.array([lb.track_id for lb in labels], dtype=np.int64)
         self.seed, self.max_range = int(seed), max_range
-        self.poses = None
-        if oxts_file is not None:
+        self.poses, self.pose_source, self.pose_fit = None, 'none', None
+        if ego_poses not in EGO_POSES:
+            raise ValueError(f'ego_poses {ego_poses!r}: expected one of {", ".join(EGO_POSES)}')
+        if ego_poses == 'auto' and oxts_file is not None:
             self.poses = lidar_planar_poses(read_oxts(oxts_file, self.num_frames), read_imu_to_velo(calib_file))
+            self.pose_source = 'oxts'
+        elif ego_poses == 'labels':
+            self.pose_fit = label_ego_poses(label_file, calib, self.num_frames)
+            if self.pose_fit.poses is None:
+                logger.warning(f'sequence {self.seq:04d}: no ego poses from its labels ({self.pose_fit.reason}); '
+                               f'its scenery is fixed relative to the sensor')
+            else:
+                self.poses, self.pose_source = self.pose_fit.poses, 'labels'
+        self.ego_stamp = {} if ego_poses == 'auto' else {'ego_poses': ego_poses, 'ego_poses_used': self.pose_source}
         self._by_frame = [np.flatnonzero(self.frame_of == k) for k in range(self.num_frames)]
         self.ground = np.array([fit_ground(self.boxes[i]) for i in self._by_frame])
         centres = self._scenery_xy(self.boxes[:, :2], self.frame_of)
@@ -198,29 +220,32 @@ def replay_stamp_path(root, seq):
     return Path(root) / 'training' / 'replay' / f'{seq:04d}.json'
 
 
-def replay_stamp_contents(seed, num_frames, lidar_spec, label_sha256, render=None):
+def replay_stamp_contents(seed, num_frames, lidar_spec, label_sha256, render=None, ego=None):
     """What a replayed sequence's stamp holds; the synthetic generator's version is in it too,
     since the replay draws with its shapes and sensor (``render``: see :func:`write_replay_sequence`)."""
     return dict(stamp_contents(seed, num_frames, lidar_spec, render), replay_version=REPLAY_VERSION,
-                labels_sha256=label_sha256)
+                labels_sha256=label_sha256, **(ego or {}))
 
 
 def write_replay_sequence(out_root, label_file, calib_file, oxts_file, seq, seed=0, lidar=None, on_frame=None,
-                          render=None):
+                          render=None, ego_poses='auto'):
     """Render and write one sequence (module docstring); the stamp is written last.
 
     ``render``: a randomised render's :class:`~.render_randomisation.RenderParams` (its noise,
     dropout, dead beams, intensity model and scenery mix replace the plain ones, and the stamp
     records them), or None: the plain render.
 
+    ``ego_poses``: see :class:`ReplaySequence`; other than ``'auto'`` the stamp records it.
+
     Returns:
-        ``{'frames': n, 'points': [per-frame point counts], 'poses': 'oxts' | 'none'}``.
+        ``{'frames': n, 'points': [per-frame point counts], 'poses': 'oxts' | 'labels' | 'none',
+        'seq': seq}``.
     """
     lidar = lidar if lidar is not None else Lidar(replay_lidar_spec(), seed=seed)
     if render is not None:
         lidar = Lidar(lidar_spec_for(render, lidar.spec), seed=seed)
     replay = ReplaySequence(label_file, calib_file, oxts_file, seq, seed, max_range=lidar.spec.max_range,
-                            scenery_mix=None if render is None else render.scenery)
+                            scenery_mix=None if render is None else render.scenery, ego_poses=ego_poses)
     train = Path(out_root) / 'training'
     velo_dir = train / 'velodyne' / f'{seq:04d}'
     velo_dir.mkdir(parents=True, exist_ok=True)
@@ -250,9 +275,9 @@ def write_replay_sequence(out_root, label_file, calib_file, oxts_file, seq, seed
     stamp.parent.mkdir(parents=True, exist_ok=True)
     tmp = stamp.with_suffix('.json.tmp')
     tmp.write_text(json.dumps(replay_stamp_contents(seed, replay.num_frames, lidar.spec, _sha256(label_file),
-                                                    render), indent=1))
+                                                    render, ego=replay.ego_stamp), indent=1))
     tmp.replace(stamp)
-    return {'frames': replay.num_frames, 'points': counts, 'poses': 'none' if oxts_file is None else 'oxts'}
+    return {'frames': replay.num_frames, 'points': counts, 'poses': replay.pose_source, 'seq': seq}
 
 
 def replay_stamp_problem(stamp, label_file):
@@ -266,10 +291,13 @@ def replay_stamp_problem(stamp, label_file):
     return ', '.join(wrong) or None
 
 
-def stale_replay_sequences(root, sequences, seed=0, lidar_spec=None, randomise=False):
+def stale_replay_sequences(root, sequences, seed=0, lidar_spec=None, randomise=False, ego_poses='auto'):
     """Replayed sequences under ``root`` that the current replay would not make (``randomise``:
     asked for the randomised render, whose drawn parameters must match too; a plain render is
     stale when asked randomised and the other way round).
+
+    ``ego_poses``: the poses asked for (:class:`ReplaySequence`); a sequence rendered with
+    another choice is stale (its stamp's ``ego_poses``, absent for ``'auto'``).
 
     Returns:
         ``{seq: reason}`` (``'absent'`` when the sequence has no label file at all).
@@ -284,6 +312,9 @@ def stale_replay_sequences(root, sequences, seed=0, lidar_spec=None, randomise=F
                 f'{label_file} has no replay stamp {path} (an older replay, or its writing was interrupted)')
             continue
         have = read_stamp(path)
+        if have.get('ego_poses', 'auto') != ego_poses:
+            stale[seq] = f'{path}: rendered with ego_poses {have.get("ego_poses", "auto")!r}, asked {ego_poses!r}'
+            continue
         render = render_for(seed, seq, randomise, spec.elevations_deg.size)
         want = replay_stamp_contents(seed, have.get('num_frames'), spec if render is None else
                                      lidar_spec_for(render, spec), _sha256(label_file), render)

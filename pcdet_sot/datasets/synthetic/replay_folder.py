@@ -55,22 +55,26 @@ def replay_sources(kitti_dir, calib=None, sequences=None):
     return sources
 
 
-def _render(out_dir, src, seed, on_frame=None, randomise=False):
+def _render(out_dir, src, seed, on_frame=None, randomise=False, ego_poses='auto'):
     render = render_for(seed, src['seq'], randomise, replay_lidar_spec().elevations_deg.size)
     return write_replay_sequence(out_dir, src['label_file'], src['calib_file'], src['oxts_file'], src['seq'], seed,
-                                 on_frame=on_frame, render=render)
+                                 on_frame=on_frame, render=render, ego_poses=ego_poses)
 
 
 def make_replay(kitti_dir, out_dir, calib=None, sequences=None, seed=0, overwrite=False, progress=False, jobs=1,
-                randomise=False):
+                randomise=False, ego_poses='auto'):
     """Replay ``kitti_dir`` into ``out_dir`` (see :func:`replay_sources` for the arguments);
     ``randomise``: every sequence draws its own render (:mod:`.render_randomisation`).
 
     Says once (log, warning level) which sequences have no poses and which use the shared
-    calibration. ``jobs`` > 1 renders sequences in that many processes.
+    calibration. ``jobs`` > 1 renders sequences in that many processes. ``ego_poses``: ``'auto'``
+    (oxts where present, else none), ``'labels'`` (estimated from the labels, see
+    :mod:`.ego_from_labels`; a sequence where that fails is logged and rendered without) or
+    ``'none'``.
 
     Returns:
-        ``{'sequences': n, 'frames': n, 'points_per_frame': mean, 'no_poses': [seq, ...]}``.
+        ``{'sequences': n, 'frames': n, 'points_per_frame': mean, 'no_poses': [seq, ...],
+        'poses': {seq: 'oxts' | 'labels' | 'none'}}``.
     """
     sources = replay_sources(kitti_dir, calib, sequences)
     out_dir = Path(out_dir)
@@ -85,7 +89,9 @@ def make_replay(kitti_dir, out_dir, calib=None, sequences=None, seed=0, overwrit
         logger.warning(f'calibration {calib} used for the sequences without their own: '
                        f'{", ".join(f"{s:04d}" for s in shared)}')
     no_poses = [s['seq'] for s in sources if s['oxts_file'] is None]
-    if no_poses:
+    if ego_poses != 'auto':
+        logger.info(f'ego poses {ego_poses!r} asked: oxts/SSSS.txt files are not used')
+    elif no_poses:
         logger.warning(f'no oxts/SSSS.txt (GPS/IMU poses) in {kitti_dir} for '
                        f'{", ".join(f"{s:04d}" for s in no_poses)}: the scenery there is fixed relative to '
                        f'the sensor (the ego\'s own motion is not rendered)')
@@ -98,10 +104,12 @@ def make_replay(kitti_dir, out_dir, calib=None, sequences=None, seed=0, overwrit
     try:
         if jobs <= 1:
             for src in sources:
-                results.append(_render(out_dir, src, seed, bar.update if bar is not None else None, randomise))
+                results.append(_render(out_dir, src, seed, bar.update if bar is not None else None, randomise,
+                                       ego_poses=ego_poses))
         else:
             with ProcessPoolExecutor(max_workers=min(jobs, len(sources), os.cpu_count() or 1)) as pool:
-                futures = [pool.submit(_render, out_dir, src, seed, None, randomise) for src in sources]
+                futures = [pool.submit(_render, out_dir, src, seed, None, randomise, ego_poses=ego_poses)
+                           for src in sources]
                 for fut in as_completed(futures):
                     results.append(fut.result())
                     if bar is not None:
@@ -110,5 +118,8 @@ def make_replay(kitti_dir, out_dir, calib=None, sequences=None, seed=0, overwrit
         if bar is not None:
             bar.close()
     points = [c for r in results for c in r['points']]
+    used = {r['seq']: r['poses'] for r in results}
     return {'sequences': len(results), 'frames': len(points),
-            'points_per_frame': float(sum(points) / max(len(points), 1)), 'no_poses': no_poses}
+            'points_per_frame': float(sum(points) / max(len(points), 1)),
+            'no_poses': [s['seq'] for s in sources if used.get(s['seq']) == 'none'],
+            'poses': {s['seq']: used[s['seq']] for s in sources if s['seq'] in used}}
