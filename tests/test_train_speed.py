@@ -128,7 +128,7 @@ def test_profile_gives_each_module_its_forward_and_backward():
     attr, averages, wall = train_profile.profile_steps(model, optimizer, batches, warmup=1)
     for scope in train_profile.MODULES + ('head',):
         assert attr[(scope, 'forward')] > 0 and attr[(scope, 'backward')] > 0, scope
-    assert attr[('optimizer', 'forward')] > 0 and attr[('loss', 'forward')] > 0 and wall > 0
+    assert attr[("optimizer", "forward")] > 0 and attr[('loss', 'forward')] > 0 and wall > 0
     assert 'forward' not in model.vfe.__dict__ and 'network' not in model.head.__dict__   # hooks removed
     parts = dict.fromkeys(train_profile.DATA_PARTS + ('other',), 0.001)
     rows, total = train_profile.profile_rows(attr, 2, parts)

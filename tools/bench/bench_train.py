@@ -162,8 +162,10 @@ def profile_part(args):
             f'({parts["total"] * 1e3:.1f} ms per batch), then {args.steps} steps on them after 3 warm-up steps under '
             f'torch.profiler: each op\'s self CPU time given to the module it ran in, its backward to the module '
             f'whose forward made it (tools/bench/train_profile.py). A step took {wall * 1e3:.1f} ms under the '
-            f'profiler, {step_ms:.1f} ms (median) without it; {batch_size / (total / 1e3):.1f} pairs / s from the '
-            f'table\'s total ({total:.1f} ms). {stamp}.')
+            f'profiler, {step_ms:.1f} ms (median) without it: {batch_size / step_ms * 1e3:.1f} pairs / s for the step '
+            f'alone, {batch_size / (step_ms + parts["total"] * 1e3) * 1e3:.1f} with the pipeline in the main process; '
+            f'the table\'s total, {total:.1f} ms, holds the profiler\'s cost. *backward*: autograd\'s own work '
+            f'(no forward op made it); *other*: the step\'s Python outside the modules. {stamp}.')
     table = section(body, ['part', '>forward ms', '>backward ms', '>ms per step', '>share'], render_rows(rows),
                     f'{cfg.DATA_CONFIG.DATA_PATH} (train split)')
     ops = '\n'.join(['', 'Ops of most self CPU time:', '', '| op | >self ms per step | >calls per step |'

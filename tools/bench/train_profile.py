@@ -177,7 +177,8 @@ def profile_rows(attr, steps, data_parts):
     rows = [(f'data: {part}', None, None, data_parts[part] * 1e3) for part in DATA_PARTS + ('other',)]
     for scope in SCOPES + ('backward', 'other'):
         fwd, bwd = ms.get((scope, 'forward'), 0.0), ms.get((scope, 'backward'), 0.0)
-        rows.append((scope, fwd, bwd, fwd + bwd))
+        split = scope in MODULES + ('head', 'loss')   # the others have no forward / backward of their own
+        rows.append((scope, fwd if split else None, bwd if split else None, fwd + bwd))
     total = sum(r[3] for r in rows)
     return [r + (r[3] / total,) for r in rows], total
 
