@@ -9,7 +9,7 @@ import torch
 from pcdet_sot.inference.auto_graphs import CANDIDATES, AutoDenseGraphs
 from pcdet_sot.inference.graphs import DenseGraphs
 from pcdet_sot.inference.runner import FastPathOptions, TorchRunner
-from pcdet_sot.inference.tracing import shapes
+from pcdet_sot.inference.tracing import FusionUnavailable, shapes
 
 
 class Delayed(DenseGraphs):
@@ -72,3 +72,18 @@ def test_the_runner_builds_auto_with_every_engine_as_a_candidate(small_car_netwo
     assert isinstance(runner.graphs, AutoDenseGraphs) and set(runner.graphs.candidates) == set(CANDIDATES)
     runner.prepare((1,))   # the backbone on 2 and 1 maps, the neck + head on 1 pair
     assert len(runner.graphs.choice) == 3 and set(runner.graphs.choice.values()) <= set(CANDIDATES)
+
+
+class Unfusable(DenseGraphs):
+    def build(self, key, wrapper, example):
+        raise FusionUnavailable('this torch build does not fuse it')
+
+
+def test_a_candidate_that_cannot_fuse_is_left_out_and_named(small_car_network, caplog):
+    model, _ = small_car_network
+    candidates = {'unfusable': Unfusable(model, 'cpu'), 'plain': DenseGraphs(model, 'cpu')}
+    auto = AutoDenseGraphs(model, 'cpu', candidates=candidates)
+    x = maps(model, 2)
+    with caplog.at_level(logging.INFO, logger='pcdet_sot.inference.auto_graphs'), torch.inference_mode():
+        auto.backbone(model.backbone_2d, {'spatial_features': x})
+    assert auto.choice == {('backbone', shapes(x)): 'plain'} and 'not built: unfusable' in caplog.text

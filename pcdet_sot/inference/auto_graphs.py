@@ -20,7 +20,7 @@ import torch
 
 from .graphs import DenseGraphs
 from .parity import GRAPH_TOLERANCE
-from .tracing import rebuild, shapes
+from .tracing import FusionUnavailable, rebuild, shapes
 
 CANDIDATES = ('torchscript', 'torchscript_unfused', 'onnxruntime')
 TIMED_RUNS = 5   # per candidate, interleaved (round-robin), on the first call of a shape
@@ -94,7 +94,10 @@ class AutoDenseGraphs(DenseGraphs):
             expected = rebuild(wrapper.layout, flat)   # as a graph's outputs are rebuilt (a tensor may sit twice)
         timings, rejected = {}, []
         for cand_name, cand in self.candidates.items():   # built, and checked once
-            outputs = cand._run(name, module, wrapper, example)
+            try:
+                outputs = cand._run(name, module, wrapper, example)
+            except FusionUnavailable:   # this torch build does not fuse it: named in the log line below
+                outputs = None
             if outputs is None or not agree(outputs, expected):
                 rejected.append(cand_name)
             else:
