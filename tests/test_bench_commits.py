@@ -52,8 +52,8 @@ def run(tool, setup, hooks=None):
 
 def test_two_workers_of_one_tree_give_a_table_and_agree(tool, setup):
     rows = run(tool, setup)
-    assert [(r['config'], r['objects'], r['threads']) for r in rows] == [('pillartrack_small_car', 1, 1),
-                                                                          ('pillartrack_small_car', 3, 1)]
+    name = 'synthetic_models/pillartrack_small_car'
+    assert [(r['config'], r['objects'], r['threads']) for r in rows] == [(name, 1, 1), (name, 3, 1)]
     for r in rows:
         assert set(r['files']) == {'then', 'now'}
         assert all(Path(f).resolve() == REPO / 'pcdet_sot' / '__init__.py' for f in r['files'].values())

@@ -1,36 +1,21 @@
 """Tracker speed of this checkout against an older commit's code, measured in the same run.
 
-    python tools/bench/bench_commits.py [--against 719f24b] [--threads 1 2] [--rounds 10] [--frames 20]
-                                        [--warmup 5] [--parity 8] [--write]
+    python tools/bench/bench_commits.py [--against 719f24b] [--threads 1 2] [--rounds 10] [--frames 20] [--write]
 
 The commit's tree is extracted once (``git archive``) into ``output/worktrees/<commit>``. Per thread
-count, two long-lived workers (tools/bench/commit_worker.py) start with the same environment
-(``OMP_NUM_THREADS=<threads>``, ``OMP_WAIT_POLICY=PASSIVE``): one imports pcdet_sot from that tree,
-one from this checkout, each checked by its ``pcdet_sot.__file__``. Each builds its trackers through
-``pcdet_sot.build_tracker`` (the public API of both) from its own tree's config file and the same
-weights file:
-
-- the shipped small Car (``cfgs/kitti_replay_models/pillartrack_small_car.yaml``, this checkout's
-  ``checkpoints/kitti_replay/pillartrack_small_car.pth`` for both sides): one object (``track``) and
-  128 objects per scan (one ``track_batch`` of 128 trackers sharing the runner, started on the
-  scan's labelled objects in turn);
-- the paper-size ``pillartrack_car`` and ``smat_car`` at batch 1, random weights (torch seed 0,
-  written once by this checkout into ``output/bench_commits/`` and loaded by both sides).
-
-Every tracker is fed the same scan each frame (the real scan ``velodyne/0000/000000.bin``, the one
-object: its first Van, as bench_tracker; without ../shared/data the longest synthetic test tracklet's
-first scan of tools/bench/fixtures.py). After ``--warmup`` frames, ``--rounds`` rounds in which every
-(entry, side) runs one block of ``--frames`` frames, in a new random order each round. Reported: the
-median ms per frame (per step for 128 objects) of each side, now / then with a 95 % bootstrap interval
-over rounds (the rounds resampled, the median of their frames), and the verdict: within noise when the
-interval holds 1, else faster or slower. Parity: fresh trackers of both sides start at the same
-``--parity`` jittered boxes (the paper-size ones on a copy of the random weights whose zero output
-layers are filled with noise, ``pcdet_sot.inference.parity``) and take one step; their boxes and
-scores must agree within the fast path's bound (:data:`BOUND`), or the verdict says the results differ.
+count, two long-lived workers (tools/bench/commit_worker.py), same environment (``OMP_NUM_THREADS``,
+``OMP_WAIT_POLICY=PASSIVE``), import pcdet_sot one from that tree, one from this checkout (checked by
+``pcdet_sot.__file__``) and build trackers by ``pcdet_sot.build_tracker`` from their own tree's config
+and weights: the shipped small Car (each side's own file: this checkout's needs a search frame 719f24b
+lacks) at one object (``track``) and 128 per scan (``track_batch``), the synthetic small Car (one file:
+the small configs' parity), the paper-size ``pillartrack_car`` / ``smat_car`` at batch 1 on
+random weights (seed 0, one file in ``output/bench_commits/``). Every frame is the same scan (the real
+``velodyne/0000/000000.bin``, its first Van, as bench_tracker; else fixtures.py's synthetic tracklet).
+``--rounds`` rounds of one ``--frames`` block per (entry, side), in a new random order each round; now /
+then of the median frame time, 95 % bootstrap interval over rounds (within noise when it holds 1). Parity:
+both sides' fresh trackers start at the same jittered boxes, one step: boxes and scores within :data:`BOUND`.
 """
 import argparse
-import json
-import os
 import shutil
 import subprocess
 import sys
@@ -42,27 +27,31 @@ sys.path[:0] = [str(Path(__file__).resolve().parents[i]) for i in (2, 1)]  # thi
 import numpy as np  # noqa: E402
 import pcdet_sot  # noqa: E402, F401  (first: the OpenMP wait policy before torch loads)
 
-from pcdet_sot.config import ROOT_DIR  # noqa: E402
+from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file, set_experiment_names  # noqa: E402
 from pcdet_sot.inference.parity import box_differences  # noqa: E402
 
 from bench_report import add_write_flag, display_path, footer, publish  # noqa: E402
+from commit_worker import Worker  # noqa: E402
 from tool_utils import KITTI_TRAINING, run_main  # noqa: E402
+from tracker_timing import frame_objects  # noqa: E402
 
-WORKER = Path(__file__).resolve().with_name('commit_worker.py')
 AGAINST = '719f24b'
 SIDES = ('then', 'now')
-SMALL_CAR = ('cfgs/kitti_replay_models/pillartrack_small_car.yaml', 'checkpoints/kitti_replay/pillartrack_small_car.pth')
+SMALL_CAR = ('cfgs/kitti_replay_models/pillartrack_small_car.yaml',
+             'checkpoints/kitti_replay/pillartrack_small_car.pth')
+SYNTHETIC_CAR = 'cfgs/synthetic_models/pillartrack_small_car.yaml'
+SYNTHETIC_CKPT = 'checkpoints/synthetic/pillartrack_small_car.pth'
 PAPER = ('cfgs/kitti_models/pillartrack_car.yaml', 'cfgs/kitti_models/smat_car.yaml')
-# the fast path against the model's own forward, tests/test_inference_fast_path.py: metres, radians, score
-BOUND = {'centre': 1e-5, 'heading': 3e-5, 'score': 1e-6}
+BOUND = {'centre': 1e-5, 'heading': 3e-5, 'score': 1e-6}   # m, rad: the fast path's, tests/test_inference_fast_path.py
 OUT = ROOT_DIR / 'output' / 'bench_commits'
 
 
 def heading(commit=AGAINST):
+    """The section of a run against ``commit``."""
     return f'## Speed against {commit} (tools/bench/bench_commits.py)'
 
 
-SECTION = heading()
+SECTION = heading()   # the section of the default --against
 
 
 def materialise(commit):
@@ -83,54 +72,10 @@ def materialise(commit):
     return tree, sha
 
 
-class Worker:
-    """One side's worker process: ``request(op, **fields)`` -> its reply (raises on a failed one)."""
-
-    def __init__(self, side, tree, threads, log_dir):
-        env = dict(os.environ, OMP_NUM_THREADS=str(threads), OMP_WAIT_POLICY='PASSIVE')
-        env.pop('PYTHONPATH', None)
-        log_dir.mkdir(parents=True, exist_ok=True)
-        self.side, self.tree = side, Path(tree).resolve()
-        self.log = log_dir / f'{side}_{threads}threads.log'
-        with open(self.log, 'w') as log:
-            self.proc = subprocess.Popen([sys.executable, str(WORKER), str(self.tree)], cwd=self.tree, env=env,
-                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, text=True)
-        self.hello = self.read()
-        if not Path(self.hello['file']).resolve().is_relative_to(self.tree):
-            raise RuntimeError(f"{side}: pcdet_sot came from {self.hello['file']}, not from {self.tree}")
-
-    def send(self, op, **fields):
-        self.proc.stdin.write(json.dumps(dict(op=op, **fields)) + '\n')
-        self.proc.stdin.flush()
-
-    def read(self):
-        line = self.proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f'{self.side} worker ended (see {self.log}):\n{self.log.read_text()[-2000:]}')
-        reply = json.loads(line)
-        if not reply.pop('ok'):
-            raise RuntimeError(f"{self.side} worker ({self.tree}): {reply['error']}")
-        return reply
-
-    def request(self, op, **fields):
-        self.send(op, **fields)
-        return self.read()
-
-    def close(self):
-        if self.proc.poll() is None:
-            self.send('quit')
-            try:
-                self.proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-
-
 def random_weights(cfg_file, path, randomize, seed=0):
     """Write a checkpoint of ``cfg_file``'s network with torch seed ``seed`` (and, with
     ``randomize``, its zero output layers filled with noise); returns ``path``."""
     import torch
-
-    from pcdet_sot.config import cfg_from_yaml_file, set_experiment_names
     from pcdet_sot.inference.parity import randomize_untrained_layers
     from pcdet_sot.tracking.builder import build_model
     from pcdet_sot.utils.checkpoint import checkpoint_state, model_identity, save_checkpoint
@@ -146,9 +91,11 @@ def random_weights(cfg_file, path, randomize, seed=0):
 
 def default_entries(objects=128):
     """The measured entries: the shipped small Car at 1 and ``objects`` objects, the paper-size
-    configs at batch 1 (random weights written under output/bench_commits/)."""
-    ckpt = str(ROOT_DIR / SMALL_CAR[1])
-    entries = [dict(name=f'small/{n}', cfg=SMALL_CAR[0], ckpt=ckpt, objects=n) for n in (1, objects)]
+    configs at batch 1 (random weights in output/bench_commits/); the replay Car's file is each side's own
+    (relative: read in its tree), the synthetic Car (one file) is the small configs' parity witness."""
+    entries = [dict(name=f'small/{n}', cfg=SMALL_CAR[0], ckpt=SMALL_CAR[1], objects=n, parity=False)
+               for n in (1, objects)]
+    entries.append(dict(name='synthetic/1', cfg=SYNTHETIC_CAR, ckpt=str(ROOT_DIR / SYNTHETIC_CKPT), objects=1))
     for cfg in PAPER:
         stem = Path(cfg).stem
         entries.append(dict(name=f'{stem}/1', cfg=cfg, objects=1,
@@ -159,15 +106,12 @@ def default_entries(objects=128):
 
 def scan_file(path):
     """``(path, description)``: the scan, its labelled boxes and the one object's box, saved as .npz."""
-    from pcdet_sot.config import cfg_from_yaml_file
-
     cfg = cfg_from_yaml_file(ROOT_DIR / SMALL_CAR[0])
     if (KITTI_TRAINING / 'velodyne' / '0000' / '000000.bin').exists():
-        from tracker_timing import frame_objects
         points, boxes, names = frame_objects(KITTI_TRAINING, cfg.DATA_CONFIG, '0000', 0)
         box = boxes[names.index('Van')]
-        what = (f'`velodyne/0000/000000.bin` of `{display_path(KITTI_TRAINING)}` ({len(points)} points; one object: '
-                f'its first Van; {len(boxes)} labelled objects for the batch)')
+        what = (f'KITTI tracking `velodyne/0000/000000.bin` of `{display_path(KITTI_TRAINING)}` ({len(points)} points; '
+                f'one object: its first Van; the batch: its {len(boxes)} labelled objects in turn)')
     else:
         from fixtures import SYNTHETIC_DATA, synthetic_tracklets
         (scans, box), = synthetic_tracklets(1, SYNTHETIC_DATA)
@@ -203,14 +147,9 @@ def parity_of(replies):
 def ratio_interval(then, now, reps=2000, seed=0):
     """now / then of the median frame time and its 95 % bootstrap interval over rounds (lists of
     per-round arrays, resampled by round)."""
-    rng = np.random.default_rng(seed)
-    rounds = len(then)
     ratio = float(np.median(np.concatenate(now)) / np.median(np.concatenate(then)))
-    draws = []
-    for _ in range(reps):
-        idx = rng.integers(0, rounds, rounds)
-        draws.append(np.median(np.concatenate([now[i] for i in idx])) /
-                     np.median(np.concatenate([then[i] for i in idx])))
+    draws = [np.median(np.concatenate([now[i] for i in idx])) / np.median(np.concatenate([then[i] for i in idx]))
+             for idx in np.random.default_rng(seed).integers(0, len(then), (reps, len(then)))]
     return ratio, tuple(float(q) for q in np.percentile(draws, [2.5, 97.5]))
 
 
@@ -225,25 +164,24 @@ def measure(trees, entries, scan, threads, rounds, frames, warmup, parity=8, hoo
             for side in SIDES:
                 workers[side] = Worker(side, trees[side], count, log_dir)
             for side in SIDES:   # both build at once; nothing is timed yet
-                workers[side].send('setup', scan=scan, entries=entries, warmup=warmup,
-                                   hooks=list((hooks or {}).get(side, ())))
+                workers[side].send('setup', scan=scan, entries=entries, warmup=warmup, hooks=(hooks or {}).get(side))
             for side in SIDES:
                 workers[side].read()
             times = {(e['name'], side): [] for e in entries for side in SIDES}
             blocks = list(times)
             for _ in range(rounds):
                 for i in rng.permutation(len(blocks)):
-                    name, side = blocks[i]
-                    times[blocks[i]].append(np.asarray(workers[side].request('time', name=name, frames=frames)['times']))
+                    reply = workers[blocks[i][1]].request('time', name=blocks[i][0], frames=frames)
+                    times[blocks[i]].append(np.asarray(reply['times']))
             for e in entries:
-                boxes = parity_boxes(scan, e, parity) if parity else None
-                par = parity_of({s: workers[s].request('parity', name=e['name'], boxes=boxes) for s in SIDES}) \
-                    if parity else None
-                then, now = times[(e['name'], 'then')], times[(e['name'], 'now')]
-                ratio, interval = ratio_interval(then, now, seed=seed)
-                rows.append(dict(config=Path(e['cfg']).stem, objects=e['objects'], threads=count, ratio=ratio,
-                                 interval=interval, parity=par, files={s: workers[s].hello['file'] for s in SIDES},
-                                 ms={s: 1e3 * float(np.median(np.concatenate(times[(e['name'], s)]))) for s in SIDES}))
+                par = parity_of({s: workers[s].request('parity', name=e['name'], boxes=parity_boxes(scan, e, parity))
+                                 for s in SIDES}) if parity and e.get('parity', True) else None
+                got = {s: times[(e['name'], s)] for s in SIDES}
+                ratio, interval = ratio_interval(got['then'], got['now'], seed=seed)
+                rows.append(dict(config=str(Path(e['cfg']).relative_to('cfgs').with_suffix('')), objects=e['objects'],
+                                 threads=count, ratio=ratio, interval=interval, parity=par,
+                                 files={s: workers[s].hello['file'] for s in SIDES},
+                                 ms={s: 1e3 * float(np.median(np.concatenate(got[s]))) for s in SIDES}))
         finally:
             for worker in workers.values():
                 worker.close()
@@ -251,6 +189,7 @@ def measure(trees, entries, scan, threads, rounds, frames, warmup, parity=8, hoo
 
 
 def verdict(row):
+    """results differ (parity broken), within noise (the interval holds 1), faster or slower."""
     if row['parity'] is not None and not row['parity']['ok']:
         return '**results differ** (not a speed-up)'
     lo, hi = row['interval']
@@ -265,31 +204,32 @@ def table(rows, commit=AGAINST):
         p = r['parity']
         agree = '-' if p is None else (f"{p['centre']:.1e} / {p['heading']:.1e} / {p.get('score', float('nan')):.1e}"
                                        + ('' if p['status_agree'] else ', statuses differ'))
-        lines.append(f"| {r['config']} | {r['objects']} | {r['threads']} | {r['ms']['then']:.1f} | {r['ms']['now']:.1f} | "
-                     f"{r['ratio']:.2f} [{r['interval'][0]:.2f}, {r['interval'][1]:.2f}] | {verdict(r)} | {agree} |")
+        lines.append(f"| {r['config']} | {r['objects']} | {r['threads']} | {r['ms']['then']:.1f} | "
+                     f"{r['ms']['now']:.1f} | {r['ratio']:.2f} [{r['interval'][0]:.2f}, {r['interval'][1]:.2f}] | "
+                     f"{verdict(r)} | {agree} |")
     return '\n'.join(lines)
 
 
 def render(args, rows, sha, what):
     """The docs/benchmarks.md section."""
     bound = ', '.join(f'{k} {v:.0e}' for k, v in BOUND.items())
-    return f"""`tools/bench/bench_commits.py`: this checkout against the code at {args.against} (`{sha[:12]}`, extracted
-by `git archive` into `output/worktrees/{args.against}`), in the same run: per thread count two worker processes
-with `OMP_NUM_THREADS` = threads and `OMP_WAIT_POLICY=PASSIVE`, each importing its own tree's pcdet_sot
-and building its trackers by `pcdet_sot.build_tracker` from its own tree's config file and the same weights
-file: the shipped small Car (`{SMALL_CAR[0]}`, this checkout's `{SMALL_CAR[1]}`
-for both sides) at one object (`track`) and {args.objects} objects per scan (`track_batch`, per step), the
-paper-size `pillartrack_car` / `smat_car` at batch 1 with random weights (seed 0, one file for both). Scan:
-{what}, every frame. {args.warmup} warm-up frames, then {args.rounds} rounds in which each (entry, side)
-runs a block of {args.frames} frames, in a new random order per round. now / then: the ratio of the median
-frame times, 95 % bootstrap interval over rounds; within noise when it holds 1. Boxes: fresh trackers of
-both sides start at the same {args.parity} jittered boxes and take one step (paper-size configs: their zero
-output layers filled with noise); results differ when a difference exceeds the fast path's bound ({bound},
-tests/test_inference_fast_path.py) or a status differs.
+    return f"""`tools/bench/bench_commits.py`: this checkout against the code at {args.against} (`{sha[:12]}`, by `git
+archive` in `output/worktrees/{args.against}`), in the same run: per thread count two workers (`OMP_NUM_THREADS` =
+threads, `OMP_WAIT_POLICY=PASSIVE`), each importing its own tree's pcdet_sot and building trackers by
+`pcdet_sot.build_tracker` from its own tree's config: the shipped small Car (`{SMALL_CAR[0]}`; each
+side's own `{SMALL_CAR[1]}`: this checkout's is trained for `SEARCH_FRAME_Z: previous_box`, which
+{args.against} lacks, so no parity) at one object (`track`) and {args.objects} per scan (`track_batch`: ms per step);
+the synthetic small Car at one object (this checkout's `{SYNTHETIC_CKPT}` for both: the small configs'
+parity); the paper-size `pillartrack_car` / `smat_car` at batch 1 on random weights (seed 0, one file). Scan: {what},
+every frame. {args.warmup} warm-up frames, then {args.rounds} rounds in which each (entry, side) runs {args.frames} frames,
+in a new random order per round. now / then: ratio of the median frame times, 95 % bootstrap interval over rounds; within
+noise when it holds 1. Boxes: both sides' fresh trackers start at the same jittered boxes ({args.parity} for one
+object) and take one step (paper-size: output layers filled with noise); results differ when a difference
+exceeds the fast path's bound ({bound}, tests/test_inference_fast_path.py) or a status differs.
 
 {table(rows, args.against)}
 
-{footer(f'KITTI tracking {what}')}"""
+{footer(what)}"""
 
 
 def parse_args(argv=None):
@@ -303,8 +243,8 @@ def parse_args(argv=None):
     parser.add_argument('--parity', type=int, default=8, help='start boxes of the one-object parity step (0: none)')
     add_write_flag(parser)
     args = parser.parse_args(argv)
-    if args.rounds < 2:
-        parser.error('--rounds: at least 2 (the interval resamples rounds)')
+    if args.rounds < 2:  # the interval resamples rounds
+        parser.error('--rounds: at least 2')
     return args
 
 

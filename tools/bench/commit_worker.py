@@ -13,10 +13,11 @@ given boxes take one step on the scan: their boxes and scores), ``quit``. Every 
 ``ok``; a failed request answers ``ok: false`` with the traceback and the worker goes on.
 
 This file imports nothing from the tree it runs in but pcdet_sot, so the same worker serves an
-old commit's tree and this checkout.
+old commit's tree and this checkout. :class:`Worker` is the driver's end (it starts this file).
 """
 import json
 import os
+import subprocess
 import sys
 import time
 import traceback
@@ -65,8 +66,8 @@ class Side:
         return [self.OnlineTracker(tracker.model, tracker.processor, tracker.template_mode, runner=tracker.runner)
                 for _ in range(count)]
 
-    def setup(self, scan, entries, warmup=0, hooks=()):
-        for code in hooks:
+    def setup(self, scan, entries, warmup=0, hooks=None):
+        for code in hooks or ():
             exec(compile(code, '<bench_commits hook>', 'exec'), {'__name__': 'bench_commits_hook'})
         data = self.np.load(scan)
         self.points, self.boxes, box = data['points'], data['boxes'], data['box']
@@ -115,6 +116,49 @@ class Side:
         return dict(boxes=self.np.asarray(out, dtype=self.np.float64).reshape(-1, 7).tolist(),
                     scores=[None if t.last_score is None else float(t.last_score) for t in trackers],
                     status=[str(t.last_status) for t in trackers])
+
+
+class Worker:
+    """The driver's end of one side's worker process (this file run in ``tree``): ``request(op,
+    **fields)`` -> its reply (raises on a failed one); stderr goes to ``log_dir``."""
+
+    def __init__(self, side, tree, threads, log_dir):
+        env = dict(os.environ, OMP_NUM_THREADS=str(threads), OMP_WAIT_POLICY='PASSIVE')
+        env.pop('PYTHONPATH', None)
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.side, self.tree = side, Path(tree).resolve()
+        self.log = log_dir / f'{side}_{threads}threads.log'
+        with open(self.log, 'w') as log:
+            self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), str(self.tree)], cwd=self.tree,
+                                         env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, text=True)
+        self.hello = self.read()
+        if not Path(self.hello['file']).resolve().is_relative_to(self.tree):
+            raise RuntimeError(f"{side}: pcdet_sot came from {self.hello['file']}, not from {self.tree}")
+
+    def send(self, op, **fields):
+        self.proc.stdin.write(json.dumps(dict(op=op, **fields)) + '\n')
+        self.proc.stdin.flush()
+
+    def read(self):
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f'{self.side} worker ended (see {self.log}):\n{self.log.read_text()[-2000:]}')
+        reply = json.loads(line)
+        if not reply.pop('ok'):
+            raise RuntimeError(f"{self.side} worker ({self.tree}): {reply['error']}")
+        return reply
+
+    def request(self, op, **fields):
+        self.send(op, **fields)
+        return self.read()
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.send('quit')
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
 
 
 def serve(tree):
