@@ -86,7 +86,8 @@ def test_dense_engine_values_and_the_renamed_key_are_named(small_car_network):
     with pytest.raises(ValueError, match='onnxruntime runs on the CPU, the runner device is cuda'):
         dense_graphs('onnxruntime', model, 'cuda')
     assert type(dense_graphs('mixed', model, 'cuda')) is DenseGraphs   # the small configs' engine on a GPU
-    with pytest.raises(ValueError, match="'eager' builds no graphs; valid: torchscript, onnxruntime, mixed$"):
+    assert type(dense_graphs('auto', model, 'cuda')) is DenseGraphs   # auto times CPU engines only
+    with pytest.raises(ValueError, match="'eager' builds no graphs; valid: torchscript, onnxruntime, mixed, auto$"):
         dense_graphs('eager', model, 'cpu')
 
 
