@@ -8,7 +8,9 @@ is tracked on the validation split (one ``tools/test.py`` process, one torch thr
 ``results.json`` is reused unless ``--rerun``): that is the run's learning curve
 (``docs/figures/levers_<class>_val.png``), and the run's best checkpoint by validation Success is
 the one it would ship. It is paired by tracklet against the current recipe (the file shipped at
-the commit before the levers), with 95% bootstrap intervals; the levers are chosen here, never on
+the commit before the levers) or against the run it names (``Lever.against``: a control trained
+the same way but for the lever, evaluated on the same validation render), with 95% bootstrap
+intervals, best epoch against best epoch and last against last; the levers are chosen here, never on
 the test split. Each run is evaluated with its own search frame and grid (``--set``), so a result
 stays that of its run when a config's defaults change. Prints the
 ``## KITTI replay: training levers on the validation split (tools/bench/bench_levers.py)`` section
@@ -47,12 +49,14 @@ def search_frame(half, offset, voxel, z='absolute', z_weight=1.5, xy_weight=1.0)
             'MODEL.HEAD.LOSS_CONFIG.CODE_WEIGHTS', f'[{xy_weight},{xy_weight},{z_weight},1.0,1.0]']
 
 
-def schedule(epochs, decay, iters=None, init=None):
+def schedule(epochs, decay, iters=None, init=None, lr=None):
     """tools/train.py flags of a run of ``epochs`` (``iters`` iterations each; None: the whole train
-    split), the LR decayed at ``decay``, from the weights of ``init`` (a repository path) when named."""
+    split), the LR (``lr``; None: the config's) decayed at the epochs ``decay``, from the weights of
+    ``init`` (a repository path) when named."""
     return (['--epochs', str(epochs)] + (['--max_iters_per_epoch', str(iters)] if iters else [])
             + (['--pretrained_model', init] if init else [])
-            + ['--set', 'OPTIMIZATION.DECAY_STEP_LIST', f'[{decay[0]},{decay[1]}]'])
+            + ['--set'] + (['OPTIMIZATION.LR', str(lr)] if lr is not None else [])
+            + ['OPTIMIZATION.DECAY_STEP_LIST', '[' + ','.join(str(d) for d in decay) + ']'])
 
 
 @dataclass(frozen=True)
@@ -62,6 +66,9 @@ class Lever:
     flags: list              # tools/train.py schedule flags (:func:`schedule`)
     iters_per_epoch: int     # iterations of 8 pairs per epoch (the learning curve's x axis)
     epochs: tuple = None     # the epochs evaluated (None: every checkpoint of the run)
+    against: str = None      # the tag of the run it is paired against (None: the current recipe's file)
+    eval_data: str = None    # the validation render (a DATA_PATH; None: the training render's, VAL_DATA)
+    start_iters: int = 0     # iterations of the weights it starts from (the learning curve's x offset)
 
 
 @dataclass(frozen=True)
@@ -79,9 +86,16 @@ class ClassLevers:
         return f'cfgs/kitti_replay_models/pillartrack_small_{key}.yaml'
 
 
+MAP_64 = ['DATA_CONFIG.DATA_PROCESSOR.MAX_NUMBER_OF_VOXELS.train', '4096',   # every pillar of a 64 x 64 map
+          'DATA_CONFIG.DATA_PROCESSOR.MAX_NUMBER_OF_VOXELS.test', '4096']
 CAR_PREVIOUS_BOX = search_frame(3.2, 1.6, 0.2, 'previous_box', 9.0)
 CAR_RUN = 'output/kitti_replay_models/pillartrack_small_car/zref20k_zw9/ckpt/checkpoint_epoch_{}.pth'
 CAR_INIT_EPOCH = 16   # the Car file shipped when the other classes' runs started
+FINE_TUNE_EPOCHS = 4
+# The Car levers measured as a fine-tune of the shipped weights: each is paired against the control
+# ft4e, trained the same way without the lever (an equal budget, 1/5 of a run from scratch).
+SEED7_VAL = 'data/kitti_replay_seed7/training'   # sequences 17-20 rendered with seed 7 (tools/make_replay.py)
+FINE_TUNE = schedule(FINE_TUNE_EPOCHS, (3,), 1000, init=CAR_RUN.format(CAR_INIT_EPOCH), lr=5e-05)
 CLASSES = {
     'car': ClassLevers('Car', '719f24b', 'absolute z, z loss weight 1.5, 5000 iterations',
                        search_frame(3.2, 1.6, 0.2), {
@@ -93,6 +107,23 @@ CLASSES = {
             Lever('zref5k_zw9', CAR_PREVIOUS_BOX, schedule(10, (7, 9), 500), 500, (4, 10)),
         'search frame at the previous box z, z loss weight 9, the 20000-iteration (4x) schedule':
             Lever('zref20k_zw9', CAR_PREVIOUS_BOX, schedule(20, (14, 18), 1000), 1000),
+        "the paper's Car pillars (0.1 m, a 64 x 64 map), at zref5k_zw9's wall clock (2900 iterations of 0.5 s "
+        'against 5000 of 0.29 s, one thread)':
+            Lever('res01_eqtime', search_frame(3.2, 1.6, 0.1, 'previous_box', 9.0) + MAP_64,
+                  schedule(10, (7, 9), 290), 290, (4, 10), against='zref5k_zw9'),
+        f'control of the fine-tune levers: the 4x run\'s epoch {CAR_INIT_EPOCH}, {FINE_TUNE_EPOCHS} more epochs at '
+        'LR 5e-5 (10x less after epoch 3)':
+            Lever('ft4e', CAR_PREVIOUS_BOX, FINE_TUNE, 1000, against='zref20k_zw9', start_iters=CAR_INIT_EPOCH * 1000),
+        'fine-tune: training pairs like the test situation (the search centre at the box 1 or 2 labelled frames '
+        'earlier, P 0.9 / 0.1, +-0.1 m; far > 40 m and occluded frames drawn 2x as often)':
+            Lever('ft4e_pairs', CAR_PREVIOUS_BOX + [
+                'DATA_CONFIG.SEARCH_OFFSET_DRAW.MODE', 'displacement', 'DATA_CONFIG.HARD_CASE_WEIGHTS.FAR', '2.0',
+                'DATA_CONFIG.HARD_CASE_WEIGHTS.OCCLUDED', '2.0'], FINE_TUNE, 1000, against='ft4e',
+                start_iters=CAR_INIT_EPOCH * 1000),
+        'fine-tune: render randomisation (tools/make_replay.py --randomise_render: sensor noise, beam dropout, '
+        'intensity, scenery density and kind), validated on a plain render of another seed (7)':
+            Lever('ft4e_rand', CAR_PREVIOUS_BOX + ['DATA_CONFIG.DATA_PATH', 'data/kitti_replay_rand/training'],
+                  FINE_TUNE, 1000, against='ft4e', eval_data=SEED7_VAL, start_iters=CAR_INIT_EPOCH * 1000),
     }, shipped='zref20k_zw9', oracles=True),
     'ped': ClassLevers('Pedestrian', 'e2a0cea', 'absolute z, z loss weight 1.5, 5000 iterations',
                        search_frame(1.2, 0.6, 0.075, xy_weight=1.5), {
@@ -105,6 +136,10 @@ CLASSES = {
         f'the Car recipe and grid (+-3.2 m at 0.2 m), from the Car run\'s epoch {CAR_INIT_EPOCH}, 12 epochs '
         '(3000 iterations)':
             Lever('carinit12e', CAR_PREVIOUS_BOX, schedule(12, (9, 11), init=CAR_RUN.format(CAR_INIT_EPOCH)), 250),
+        f"KITTI's +-6.4 m area at the Car pillars (0.2 m, a 64 x 64 map; +-3.2 m centre jitter), from the Car "
+        f"run's epoch {CAR_INIT_EPOCH}, 12 epochs (3000 iterations): the searches that came up empty":
+            Lever('carinit12e_area64', search_frame(6.4, 3.2, 0.2, 'previous_box', 9.0) + MAP_64,
+                  schedule(12, (9, 11), init=CAR_RUN.format(CAR_INIT_EPOCH)), 250, against='carinit12e'),
     }, shipped='carinit12e'),
     'cyc': ClassLevers('Cyclist', 'e2a0cea', 'absolute z, z loss weight 1.5, 1920 iterations',
                        search_frame(1.6, 0.8, 0.1), {
@@ -116,14 +151,18 @@ CLASSES = {
 }
 
 
-def evaluate(key, ckpt, sets, out_tag, rerun, oracle=()):
-    """Records of ``ckpt`` on the validation split (evaluated unless its results.json exists), with
-    the ``oracle`` runs of tools/test.py (the ground truth given to the tracker) when named."""
+def evaluate(key, ckpt, sets, out_tag, rerun, oracle=(), eval_data=None):
+    """Records of ``ckpt`` on the validation split of the render ``eval_data`` (a DATA_PATH; None: the
+    one ``sets`` name, else the config's), evaluated unless its results.json exists, with the
+    ``oracle`` runs of tools/test.py (the ground truth given to the tracker) when named."""
     name = f'epoch_{checkpoint_epoch(ckpt)}' if checkpoint_epoch(ckpt) is not None else Path(ckpt).stem
     name += f"_oracle_{'+'.join(oracle)}" if oracle else ''
-    path = RUNS / f'pillartrack_small_{key}' / out_tag / 'eval' / name / SPLIT / 'levers' / 'results.json'
+    eval_tag = 'levers' if eval_data is None else f'levers_{Path(eval_data).parent.name}'
+    path = RUNS / f'pillartrack_small_{key}' / out_tag / 'eval' / name / SPLIT / eval_tag / 'results.json'
+    data = ['DATA_CONFIG.DATA_PATH', eval_data] if eval_data is not None else []
     args = ['--cfg_file', CLASSES[key].cfg(key), '--ckpt', str(ckpt), '--split', SPLIT, '--extra_tag', out_tag,
-            '--eval_tag', 'levers', '--batch_size', '8', *(['--oracle', *oracle] if oracle else []), '--set', *sets]
+            '--eval_tag', eval_tag, '--batch_size', '8', *(['--oracle', *oracle] if oracle else []),
+            '--set', *sets, *data]
     return test_py_records(args, path, rerun)
 
 
@@ -157,14 +196,28 @@ def oracle_lines(key, entries, rerun):
     return lines
 
 
-def curve(key, lever, rerun):
-    """``{epoch: records}`` of the evaluated checkpoints of ``lever``'s run."""
+def curve(key, lever, rerun, eval_data=None):
+    """``{epoch: records}`` of the evaluated checkpoints of ``lever``'s run, on the render ``eval_data``
+    (None: the lever's own validation render)."""
     ckpts = [c for c in list_checkpoints(RUNS / f'pillartrack_small_{key}' / lever.tag / 'ckpt')
              if lever.epochs is None or checkpoint_epoch(c) in lever.epochs]
     if not ckpts:
         raise FileNotFoundError(f'no checkpoint_epoch_N.pth of the {key} run {lever.tag!r}: train the lever first '
                                 f'(the command is in {SECTION!r})')
-    return {checkpoint_epoch(c): evaluate(key, c, lever.sets, lever.tag, rerun) for c in ckpts}
+    data = lever.eval_data if eval_data is None else eval_data
+    return {checkpoint_epoch(c): evaluate(key, c, lever.sets, lever.tag, rerun, eval_data=data) for c in ckpts}
+
+
+def reference(key, lever, baseline, rerun):
+    """``(name, best records, last records)`` of what ``lever`` is paired against, on its validation render."""
+    spec = CLASSES[key]
+    if lever.against is None:
+        records = baseline if lever.eval_data is None else evaluate(
+            key, baseline_file(key), spec.baseline_sets, 'current_recipe', rerun, eval_data=lever.eval_data)
+        return 'current recipe', records, records
+    ref = next(lv for lv in spec.levers.values() if lv.tag == lever.against)
+    per_epoch = curve(key, ref, rerun, eval_data=lever.eval_data or ref.eval_data)
+    return ref.tag, per_epoch[best_epoch(per_epoch)], per_epoch[max(per_epoch)]
 
 
 def success(records):
@@ -188,7 +241,9 @@ def plot(key, curves, baseline):
     for name, per_epoch in curves.items():
         epochs = sorted(per_epoch)
         per = CLASSES[key].levers[name].iters_per_epoch
-        ax.plot([e * per for e in epochs], [success(per_epoch[e]) for e in epochs], marker='o', label=name[:70])
+        start = CLASSES[key].levers[name].start_iters
+        ax.plot([start + e * per for e in epochs], [success(per_epoch[e]) for e in epochs], marker='o',
+                label=name[:70])
     ax.axhline(success(baseline), color='k', linestyle='--', label='current recipe (shipped file)')
     ax.set_xlabel('training iterations (8 pairs each)')
     ax.set_ylabel(f'validation Success (sequences 17-18, {CLASSES[key].label})')
@@ -200,27 +255,33 @@ def plot(key, curves, baseline):
     plt.close(fig)
 
 
-def class_lines(key, curves, baseline, oracles):
-    """The subsection of class ``key``: the runs against the current recipe, the Success per epoch,
-    the oracle runs and the training commands."""
+def render_name(eval_data):
+    """The render folder of a validation DATA_PATH (None: the training render, data/kitti_replay)."""
+    return 'kitti_replay' if eval_data is None else Path(eval_data).parent.name
+
+
+def class_lines(key, curves, baseline, refs, oracles):
+    """The subsection of class ``key``: each run against what it is paired with (``refs``: row name ->
+    :func:`reference`), the Success per epoch, the oracle runs and the training commands."""
     spec = CLASSES[key]
     base_ci = bootstrap_interval(baseline)
     lines = [f'### {spec.label}', '',
              f'Validation split ({SPLIT}: sequences 17-18, {base_ci["tracklets"]} tracklets, {len(baseline)} frames). '
              f'Learning curves: `{figure_path(key).relative_to(REPO)}`.', '',
-             '| run | epochs evaluated | best epoch | Success, best [95% CI] | Precision, best | '
-             'best - current recipe, Success [95% CI] | Success, last | last - current recipe [95% CI] |',
-             '|---|---:|---:|---:|---:|---:|---:|---:|',
-             f'| current recipe: the shipped file of {spec.baseline_commit} ({spec.baseline_recipe}) | 1 | | '
-             f'{interval_text(success(baseline), base_ci["success"])} | '
-             f'{precision_auc([r["distance"] for r in baseline]):.1f} | | | |']
+             '| run | validation render | epochs evaluated | best epoch | Success, best [95% CI] | Precision, best | '
+             'paired against | best - it, Success [95% CI] | Success, last | last - it [95% CI] |',
+             '|---|---|---:|---:|---:|---:|---|---:|---:|---:|',
+             f'| current recipe: the shipped file of {spec.baseline_commit} ({spec.baseline_recipe}) | '
+             f'{render_name(None)} | 1 | | {interval_text(success(baseline), base_ci["success"])} | '
+             f'{precision_auc([r["distance"] for r in baseline]):.1f} | | | | |']
     for name, per_epoch in curves.items():
         best, last = best_epoch(per_epoch), max(per_epoch)
-        d_best, d_last = paired_difference(per_epoch[best], baseline), paired_difference(per_epoch[last], baseline)
+        ref_name, ref_best, ref_last = refs[name]
+        d_best, d_last = paired_difference(per_epoch[best], ref_best), paired_difference(per_epoch[last], ref_last)
         ci = bootstrap_interval(per_epoch[best])
-        lines.append(f'| {name} | {len(per_epoch)} | {best} | '
+        lines.append(f'| {name} | {render_name(spec.levers[name].eval_data)} | {len(per_epoch)} | {best} | '
                      f'{interval_text(success(per_epoch[best]), ci["success"])} | '
-                     f'{precision_auc([r["distance"] for r in per_epoch[best]]):.1f} | '
+                     f'{precision_auc([r["distance"] for r in per_epoch[best]]):.1f} | {ref_name} | '
                      f'{interval_text(d_best["success"], d_best["success_interval"], "+")} | '
                      f'{success(per_epoch[last]):.1f} | '
                      f'{interval_text(d_last["success"], d_last["success_interval"], "+")} |')
@@ -258,6 +319,7 @@ def class_section(key, rerun):
     spec = CLASSES[key]
     baseline = evaluate(key, baseline_file(key), spec.baseline_sets, 'current_recipe', rerun)
     curves = {name: curve(key, lever, rerun) for name, lever in spec.levers.items()}
+    refs = {name: reference(key, lever, baseline, rerun) for name, lever in spec.levers.items()}
     plot(key, curves, baseline)
     oracles = []
     if spec.oracles:
@@ -267,7 +329,7 @@ def class_section(key, rerun):
         oracles = oracle_lines(key, [('current recipe', baseline_file(key), spec.baseline_sets, 'current_recipe'),
                                      (f'the best run ({lever.tag}), epoch {best}', ckpt, lever.sets, lever.tag)],
                                rerun)
-    return class_lines(key, curves, baseline, oracles)
+    return class_lines(key, curves, baseline, refs, oracles)
 
 
 def main(argv=None):
@@ -278,7 +340,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     lines = ['Paper protocol (search at the previous box, every tracklet). Each run\'s checkpoints are evaluated '
              'on the validation split; *best* is the run\'s best epoch by validation Success (the one it would '
-             'ship), *last* its final epoch. Differences: paired by tracklet against the current recipe, 95% '
+             'ship), *last* its final epoch. Differences: paired by tracklet against the current recipe or against '
+             'the run a row names (best epoch against best, last against last, on the row\'s validation render), 95% '
              'bootstrap intervals. Every run is listed, those that did not help too.', '']
     for key in args.classes:
         lines += class_section(key, args.rerun)

@@ -22,8 +22,8 @@ once per tracklet) ``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` / `
 With ``--objects`` (default 1 8 32 128 with ``--small``): the multi-object table, ``track_batch`` of N trackers
 at the largest thread count, per config and ``--batch_variants`` (tools/bench/tracker_batch.py), interleaved.
 
-Also measured: GEMM throughput (torch.matmul fp32 / bf16, and an int8 dynamic-quantized nn.Linear, 1024 and
-2048 square) at each thread count, so that each variant's executed FLOP/s (``torch.utils.flop_counter`` on one
+Also measured: GEMM throughput (fp32 the better of torch.matmul and ONNX Runtime, bf16 torch.matmul, an int8
+dynamic-quantized nn.Linear; 1024 and 2048 square) at each thread count, so that each variant's executed FLOP/s (``torch.utils.flop_counter`` on one
 frame, as tools/analysis/count_flops.py counts; an int8 Linear counts as the Linear it replaces) is a fraction
 of what this machine's GEMM reaches. Weights are random (timing does not depend on them: the head finds no
 foreground, so every frame runs the network and the box stays). The ``## Tracker speed
@@ -307,13 +307,14 @@ template mode `first`, where the template branch runs once per tracklet with the
 settings apply on top of its config's `TEST.FAST_PATH`.
 GFLOP / frame: `torch.utils.flop_counter` on one frame of that variant (matmuls, convolutions,
 attention, an int8 Linear as the Linear it replaces; the ONNX graph counted on its PyTorch twin);
-% of GEMM peak: against the best square GEMM (fp32 `torch.matmul`; bf16 for bf16 variants; for
-int8 variants an int8 dynamic-quantized `nn.Linear`) at the same thread count.
+% of GEMM peak: against the best square GEMM (fp32: the better of `torch.matmul` and an ONNX
+Runtime MatMul, whose kernels the ORT graphs use; bf16 for bf16 variants; for int8 variants an
+int8 dynamic-quantized `nn.Linear`) at the same thread count.
 
 {load}
 
-GEMM throughput (`torch.matmul` fp32 / bf16 and an int8 dynamic-quantized `nn.Linear` on fp32
-rows, median of 7, best of 1024 / 2048 square, the better of the measurements just before and
+GEMM throughput (fp32 the better of `torch.matmul` and ONNX Runtime, bf16 `torch.matmul`, and an
+int8 dynamic-quantized `nn.Linear` on fp32 rows, median of 7, best of 1024 / 2048 square, the better of the measurements just before and
 just after each thread count's block):
 
 {tables['gemm']}

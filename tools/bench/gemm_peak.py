@@ -1,5 +1,9 @@
-"""How fast this machine's GEMMs run (fp32 / bf16 ``torch.matmul``, an int8 dynamic-quantized
-``nn.Linear``): the peak that tools/bench/bench_tracker.py holds each variant's FLOP/s against."""
+"""How fast this machine's GEMMs run (fp32: the better of ``torch.matmul`` and an ONNX Runtime
+MatMul, since the ORT graphs run their products in ORT's own kernels; bf16 ``torch.matmul``; an
+int8 dynamic-quantized ``nn.Linear``): the peak that tools/bench/bench_tracker.py holds each
+variant's FLOP/s against."""
+import importlib.util
+import io
 import time
 
 import numpy as np
@@ -10,6 +14,18 @@ from pcdet_sot.inference.graphs import frozen_trace
 from pcdet_sot.inference.quantize import quantize_linear_int8
 
 GEMM_DTYPES = ('float32', 'bfloat16', 'int8')
+
+
+def ort_square_gemm(n, threads):
+    """One (n, n) x (n, n) fp32 product in a one-node ONNX Runtime MatMul session (``threads``
+    intra-op threads, the session settings of the ORT graphs)."""
+    from pcdet_sot.inference.ort_graphs import ort_session
+    layer = nn.Linear(n, n, bias=False)
+    x = torch.randn(n, n)
+    buffer = io.BytesIO()
+    torch.onnx.export(layer, (x,), buffer, input_names=['x'], output_names=['y'], dynamo=False)
+    session, array = ort_session(buffer.getvalue(), threads), x.numpy()
+    return lambda: session.run(['y'], {'x': array})
 
 
 def square_gemm(dtype, n):
@@ -25,12 +41,16 @@ def square_gemm(dtype, n):
 
 
 def gemm_throughput(threads, sizes=(1024, 2048), repeats=7):
-    """``{(dtype name, threads): GFLOP/s}``: median of ``repeats`` square GEMMs, best size."""
+    """``{(dtype name, threads): GFLOP/s}``: median of ``repeats`` square GEMMs, best size; float32
+    the better of torch and ONNX Runtime (where onnxruntime is installed)."""
     out = {}
     for num in threads:
         torch.set_num_threads(num)
         for dtype in GEMM_DTYPES:
             out[(dtype, num)] = best_rate(lambda n, dtype=dtype: square_gemm(dtype, n), sizes, repeats)
+        if importlib.util.find_spec('onnxruntime') is not None:
+            out[('float32', num)] = max(out[('float32', num)],
+                                        best_rate(lambda n, num=num: ort_square_gemm(n, num), sizes, repeats))
     return out
 
 
