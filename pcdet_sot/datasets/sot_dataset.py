@@ -92,6 +92,10 @@ class SOTDatasetTemplate(Dataset):
         self.rng = np.random.default_rng(seed)
         self.logger.info(f"{type(frame_dataset).__name__} {self.category}: {len(self.tracklets)} tracklets, "
                          f"{len(self.samples)} frames ({'train' if training else 'test'} mode)")
+        if self.displacements is not None or self.sample_weights is not None:
+            hard = 0.0 if self.sample_weights is None else float(self.sample_probs[self.sample_weights != 1].sum())
+            self.logger.info(f"pair sampling: search offsets {self.offset_draw['mode']}, hard cases "
+                             f"{self.hard_cases} ({100 * hard:.1f} % of the draws weighted other than 1)")
 
     def set_seed(self, seed):
         self.rng = np.random.default_rng(seed)
