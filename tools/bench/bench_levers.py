@@ -140,7 +140,7 @@ CLASSES = {
         f"run's epoch {CAR_INIT_EPOCH}, 12 epochs (3000 iterations): the searches that came up empty":
             Lever('carinit12e_area64', search_frame(6.4, 3.2, 0.2, 'previous_box', 9.0) + MAP_64,
                   schedule(12, (9, 11), init=CAR_RUN.format(CAR_INIT_EPOCH)), 250, against='carinit12e'),
-    }, shipped='carinit12e'),
+    }, shipped='carinit12e_area64'),
     'cyc': ClassLevers('Cyclist', 'e2a0cea', 'absolute z, z loss weight 1.5, 1920 iterations',
                        search_frame(1.6, 0.8, 0.1), {
         f"the Car recipe at the Cyclist grid (+-1.6 m at 0.1 m), from the Car run's epoch {CAR_INIT_EPOCH}, "
