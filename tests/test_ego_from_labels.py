@@ -138,6 +138,35 @@ def _naive_poses(label_file, calib_file):
     return efl._chain(np.array(steps))
 
 
+def test_a_crowd_walking_together_is_not_the_world(tmp_path):
+    """An ego standing still (as in KITTI 0016): ten pedestrians crossing in step outnumber
+    four parked cars, three of them close together (a slight turn fits those and the crowd);
+    the poses stay at the origin."""
+    true = _true_poses(speed=0.0, yaw_rate=0.0)
+    t = np.arange(FRAMES) * FRAME_DT
+    cars = [(24.8, -19.2), (24.0, -16.3), (24.5, -13.7), (37.1, -0.7)]
+    objs = _objects(cars) + [('Pedestrian', np.stack([21.0 - 0.9 * t + 0.3 * (i % 3), 9.0 - 0.9 * t + 0.5 * i], 1),
+                              np.full(FRAMES, -2.36)) for i in range(10)]
+    fit = label_ego_poses(*_write(tmp_path, objs, true))
+    assert fit.reason is None
+    pos, head = _errors(fit.poses, true)
+    assert pos.max() < POS_BOUND_CM and head.max() < HEADING_BOUND_DEG, (pos.max(), head.max())
+
+
+def test_creeping_traffic_is_not_the_world(tmp_path):
+    """Cars creeping at 1.5-2.5 m/s move 15-25 cm per frame, inside a step's inlier distance:
+    over the one-second baseline they are outliers, so four parked cars give the poses."""
+    true = _true_poses(speed=0.0, yaw_rate=0.0)
+    t = np.arange(FRAMES) * FRAME_DT
+    objs = _objects([(15.0, -6.0), (23.0, -6.5), (31.0, -6.0), (20.0, 7.0)])
+    objs += [('Car', np.stack([10.0 + 8 * i + v * t, 0 * t + (i % 2) * 3.5], 1), np.zeros(FRAMES))
+             for i, v in enumerate((1.5, 2.0, 2.5, 2.0, 1.5))]
+    fit = label_ego_poses(*_write(tmp_path, objs, true))
+    assert fit.reason is None
+    pos, head = _errors(fit.poses, true)
+    assert pos.max() < POS_BOUND_CM and head.max() < HEADING_BOUND_DEG, (pos.max(), head.max())
+
+
 def test_short_gaps_are_bridged_long_ones_fall_back(tmp_path, caplog):
     """A frame without labels is bridged (constant motion); too few parked cars for a stretch:
     no poses, and the replay logs the sequence and why, then fixes the scenery to the sensor."""
@@ -148,12 +177,12 @@ def test_short_gaps_are_bridged_long_ones_fall_back(tmp_path, caplog):
     few = _objects(PARKED[:2], walkers=1, traffic=4)
     label_file, calib_file = _write(tmp_path, few, true)
     fit = label_ego_poses(label_file, calib_file)
-    assert fit.poses is None and 'static tracks' in fit.reason and str(label_file) in fit.reason
+    assert fit.poses is None and 'of static tracks, need 3' in fit.reason and str(label_file) in fit.reason
     with caplog.at_level(logging.WARNING, logger='pcdet_sot'):
         replay = ReplaySequence(label_file, calib_file, None, 7, 0, ego_poses='labels')
     assert replay.poses is None and replay.pose_source == 'none'
-    assert any('sequence 0007: no ego poses from its labels' in r.getMessage() and 'static tracks' in r.getMessage()
-               for r in caplog.records)
+    assert any('sequence 0007: no ego poses from its labels' in r.getMessage()
+               and 'of static tracks, need 3' in r.getMessage() for r in caplog.records)
 
 
 def test_bad_label_files_are_errors_naming_the_file(tmp_path):
