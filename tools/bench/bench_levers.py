@@ -17,6 +17,7 @@ stays that of its run when a config's defaults change. Prints the
 and writes it into docs/benchmarks.md with ``--write``.
 """
 import argparse
+import json
 import shlex
 import subprocess
 import sys
@@ -95,6 +96,7 @@ FINE_TUNE_EPOCHS = 4
 # The Car levers measured as a fine-tune of the shipped weights: each is paired against the control
 # ft4e, trained the same way without the lever (an equal budget, 1/5 of a run from scratch).
 SEED7_VAL = 'data/kitti_replay_seed7/training'   # sequences 17-20 rendered with seed 7 (tools/make_replay.py)
+EGO_DATA = REPO / 'data' / 'kitti_replay_ego' / 'training'   # tools/make_replay.py --ego_poses labels, 0-18
 FINE_TUNE = schedule(FINE_TUNE_EPOCHS, (3,), 1000, init=CAR_RUN.format(CAR_INIT_EPOCH), lr=5e-05)
 CLASSES = {
     'car': ClassLevers('Car', '719f24b', 'absolute z, z loss weight 1.5, 5000 iterations',
@@ -315,6 +317,23 @@ def shipped_training(key):
     return training_command(key, spec.shipped), f'the best epoch by validation Success ({SECTION[3:]})'
 
 
+def ego_poses_lines():
+    """Why ego motion from the labels is no training lever here: the sequences of the ``--ego_poses
+    labels`` render (its stamps) whose poses were found, the rest having fallen back to scenery fixed
+    to the sensor."""
+    stamps = sorted((EGO_DATA / 'replay').glob('*.json'))
+    if not stamps:
+        return ['', f'Ego motion from the labels: not measured ({EGO_DATA.relative_to(REPO)} is not rendered: '
+                    'tools/make_replay.py --ego_poses labels --sequences 0 ... 18).']
+    found = [p.stem for p in stamps if json.loads(p.read_text()).get('ego_poses_used') == 'labels']
+    return ['', f'Ego motion from the labels (tools/make_replay.py --ego_poses labels, '
+                f'`{EGO_DATA.relative_to(REPO)}`): poses found for {len(found)} of {len(stamps)} train and '
+                f'validation sequences ({", ".join(found) or "none"}); the others have too few static vehicles '
+                'in view (labels cover the camera\'s field only) and fall back to scenery fixed to the sensor, '
+                'as today. A run on that render would differ from the control by those sequences\' scenery '
+                'alone, and the validation sequences render as today, so it is not trained.']
+
+
 def class_section(key, rerun):
     spec = CLASSES[key]
     baseline = evaluate(key, baseline_file(key), spec.baseline_sets, 'current_recipe', rerun)
@@ -329,7 +348,7 @@ def class_section(key, rerun):
         oracles = oracle_lines(key, [('current recipe', baseline_file(key), spec.baseline_sets, 'current_recipe'),
                                      (f'the best run ({lever.tag}), epoch {best}', ckpt, lever.sets, lever.tag)],
                                rerun)
-    return class_lines(key, curves, baseline, refs, oracles)
+    return class_lines(key, curves, baseline, refs, oracles + (ego_poses_lines() if key == 'car' else []))
 
 
 def main(argv=None):
