@@ -138,6 +138,19 @@ def _parse_label_line(path, line_no, parts):
     return frame, track_id, parts[2], occluded, numbers
 
 
+def label_frames(label_file):
+    """Frame numbers of every line of a label file (DontCare included)."""
+    frames = []
+    with open(label_file, encoding='utf-8') as f:
+        for line_no, line in enumerate(f, 1):
+            parts = line.split()
+            if parts:
+                if not parts[0].lstrip('-').isdigit():
+                    raise KittiFormatError(f'{label_file}, line {line_no}: frame {parts[0]!r} is not an integer')
+                frames.append(int(parts[0]))
+    return frames
+
+
 def read_tracking_labels(path, calib):
     """All non-DontCare objects of a tracking label file, in file order, as
     :class:`TrackingLabel` records (LiDAR boxes via ``calib``)."""

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..kitti.reader import KittiFormatError, read_calib, read_tracking_labels
+from ..kitti.reader import KittiFormatError, label_frames, read_calib, read_tracking_labels
 from .scene import FRAME_DT
 
 INLIER_DISTANCE = 0.3               # m, position residual of a static track between two frames
@@ -221,7 +221,6 @@ def label_ego_poses(label_file, calib, num_frames=None):
     tracks = np.array([lb.track_id for lb in labels], np.int64)
     boxes = np.array([lb.box_lidar for lb in labels], np.float64).reshape(-1, 7)
     if num_frames is None:
-        from .replay import label_frames  # here: the replay imports this module
         num_frames = max(label_frames(label_file), default=-1) + 1
     if frames.size and (frames.min() < 0 or frames.max() >= num_frames):
         raise KittiFormatError(f'{label_file}: frame {int(frames.min() if frames.min() < 0 else frames.max())} '

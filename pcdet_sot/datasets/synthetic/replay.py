@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..kitti.reader import KittiFormatError, read_calib, read_tracking_labels
+from ..kitti.reader import KittiFormatError, label_frames, read_calib, read_tracking_labels
 from .ego_from_labels import label_ego_poses
 from .oxts import lidar_planar_poses, read_imu_to_velo, read_oxts
 from .render_randomisation import frame_beam_mask, lidar_spec_for, render_for
@@ -55,19 +55,6 @@ _STRIDE = {'Pedestrian': 1.4, 'Cyclist': 2.2}  # metres per gait / pedal cycle, 
 def replay_lidar_spec():
     """The sensor of the replay (see docs/benchmarks.md, KITTI replay fidelity)."""
     return LidarSpec()
-
-
-def label_frames(label_file):
-    """Frame numbers of every line of a label file (DontCare included)."""
-    frames = []
-    with open(label_file, encoding='utf-8') as f:
-        for line_no, line in enumerate(f, 1):
-            parts = line.split()
-            if parts:
-                if not parts[0].lstrip('-').isdigit():
-                    raise KittiFormatError(f'{label_file}, line {line_no}: frame {parts[0]!r} is not an integer')
-                frames.append(int(parts[0]))
-    return frames
 
 
 def fit_ground(boxes, mount_height=MOUNT_HEIGHT):

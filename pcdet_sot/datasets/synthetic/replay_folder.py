@@ -5,8 +5,9 @@ import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+from ..kitti.reader import label_frames
 from .render_randomisation import render_for
-from .replay import label_frames, replay_lidar_spec, replay_stamp_path, write_replay_sequence
+from .replay import replay_lidar_spec, replay_stamp_path, write_replay_sequence
 
 logger = logging.getLogger(__name__)
 
