@@ -37,14 +37,14 @@ SHAPES = ((2, 256, 2048, 'stage 4 MLP in, batch 1'), (2, 2048, 256, 'stage 4 MLP
           (8192, 256, 32, 'stage 1 MLP out, 64 objects'), (4096, 64, 64, 'neck tokens, 64 objects'))
 
 
-def ort_linear(layer, x):
-    """A one-node ONNX Runtime session of ``layer`` (1 intra-op thread, the session settings of
-    the ORT graphs): ``fn(numpy x) -> y``."""
+def ort_linear(layer, x, threads=1):
+    """A one-node ONNX Runtime session of ``layer`` (``threads`` intra-op threads, the session
+    settings of the ORT graphs): ``fn(numpy x) -> y``."""
     buffer = io.BytesIO()
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', DeprecationWarning)
         torch.onnx.export(layer, (x,), buffer, input_names=['x'], output_names=['y'], dynamo=False)
-    session = ort_session(buffer.getvalue(), 1)
+    session = ort_session(buffer.getvalue(), threads)
     return lambda array: session.run(['y'], {'x': array})[0]
 
 

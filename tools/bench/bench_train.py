@@ -135,8 +135,10 @@ def render(args, batch_size, rates, steps, documented, loops):
                    'synthetic KITTI-format test split (data/synthetic_kitti)')
 
 
-def profile_part(args):
-    """The ``profile`` part's section: the table of :func:`train_profile.profile_rows` and the top ops."""
+def one_thread_batches(args, count):
+    """``(cfg, batch size, load stamp, batches, pipeline parts)`` of the profile and speed-up parts:
+    torch on one thread, ``count`` training batches of ``--profile_cfg`` drawn in the main process
+    (:func:`train_profile.pipeline_parts`)."""
     from pcdet_sot.datasets import build_dataloader
 
     torch.set_num_threads(1)
@@ -144,7 +146,12 @@ def profile_part(args):
     batch_size = int(cfg.OPTIMIZATION.BATCH_SIZE_PER_GPU)
     dataset = build_dataloader(cfg.DATA_CONFIG, batch_size, False, workers=0, training=True, seed=0)[0]
     stamp = load_stamp()
-    batches, parts = pipeline_parts(dataset, batch_size, args.steps + 3)
+    return (cfg, batch_size, stamp) + tuple(pipeline_parts(dataset, batch_size, count))
+
+
+def profile_part(args):
+    """The ``profile`` part's section: the table of :func:`train_profile.profile_rows` and the top ops."""
+    cfg, batch_size, stamp, batches, parts = one_thread_batches(args, args.steps + 3)
     model, optimizer = new_model(cfg)
     plain = []
     for i, batch in enumerate(batches):   # the step without the profiler, on the same batches
@@ -177,14 +184,7 @@ def profile_part(args):
 def speedups_part(args):
     """The ``speedups`` part's section: each speed-up of the step added in turn to the old forms
     (train_profile.speedup_steps), interleaved, one thread, with the loss curve against the old one."""
-    from pcdet_sot.datasets import build_dataloader
-
-    torch.set_num_threads(1)
-    cfg = cfg_from_yaml_file(args.profile_cfg)
-    batch_size = int(cfg.OPTIMIZATION.BATCH_SIZE_PER_GPU)
-    dataset = build_dataloader(cfg.DATA_CONFIG, batch_size, False, workers=0, training=True, seed=0)[0]
-    stamp = load_stamp()
-    batches, _ = pipeline_parts(dataset, batch_size, args.steps + 2)
+    cfg, batch_size, stamp, batches, _ = one_thread_batches(args, args.steps + 2)
     runs = speedup_steps(cfg, batches)
     base_time, base_loss = runs['before']
     rows = []

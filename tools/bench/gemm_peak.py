@@ -3,7 +3,6 @@ MatMul, since the ORT graphs run their products in ORT's own kernels; bf16 ``tor
 int8 dynamic-quantized ``nn.Linear``): the peak that tools/bench/bench_tracker.py holds each
 variant's FLOP/s against."""
 import importlib.util
-import io
 import time
 
 import numpy as np
@@ -17,15 +16,12 @@ GEMM_DTYPES = ('float32', 'bfloat16', 'int8')
 
 
 def ort_square_gemm(n, threads):
-    """One (n, n) x (n, n) fp32 product in a one-node ONNX Runtime MatMul session (``threads``
-    intra-op threads, the session settings of the ORT graphs)."""
-    from pcdet_sot.inference.ort_graphs import ort_session
-    layer = nn.Linear(n, n, bias=False)
+    """One (n, n) x (n, n) fp32 product in a one-node ONNX Runtime session (``threads`` intra-op
+    threads, the session settings of the ORT graphs: bench_gemm.ort_linear)."""
+    from bench_gemm import ort_linear
     x = torch.randn(n, n)
-    buffer = io.BytesIO()
-    torch.onnx.export(layer, (x,), buffer, input_names=['x'], output_names=['y'], dynamo=False)
-    session, array = ort_session(buffer.getvalue(), threads), x.numpy()
-    return lambda: session.run(['y'], {'x': array})
+    run, array = ort_linear(nn.Linear(n, n, bias=False), x, threads), x.numpy()
+    return lambda: run(array)
 
 
 def square_gemm(dtype, n):
