@@ -241,7 +241,7 @@ def test_bench_tracker_measure_runs_end_to_end_on_small_configs(kitti_root, monk
     for a report here: this checks the plumbing of measure -> tabulate -> render)."""
     tool = load_tool('bench/bench_tracker')
     monkeypatch.setattr(tool, 'gemm_throughput',
-                        lambda threads: {(dt, t): 1e6 for dt in ('float32', 'bfloat16', 'int8') for t in threads})
+                        lambda threads, dtypes: {(dt, t): 1e6 for dt in dtypes for t in threads})
     args = tool.parse_args(['--configs', 'cfgs/synthetic_models/pillartrack_small_car.yaml',
                             'cfgs/synthetic_models/smat_small_car.yaml', '--root', str(kitti_root),
                             '--threads', '1', '--frames', '1', '--warmup', '0', '--variants', 'reference', 'fast',
@@ -344,3 +344,17 @@ def test_a_footer_writes_the_paths_of_this_machine_relative_to_the_repository(mo
     assert str(REPO.parent) not in text or REPO.parent == Path('/'), text
     assert 'Data: `data/kitti_replay`, the labels of ../shared/data/kitti_tracking/training; the repository ..' in text
     assert 'python tools/bench/bench_replay.py --kitti ../shared/data/kitti_tracking/training --write`' in text
+
+
+def test_bench_tracker_leaves_out_emulated_precisions_by_default(monkeypatch):
+    """By default a variant whose precision this CPU would emulate is not run (bf16 on AVX2 takes
+    ~10x the fp32 frame) and the section says which and why; named with --variants it runs."""
+    tool = load_tool('bench/bench_tracker')
+    monkeypatch.setattr(tool, 'emulated', lambda precision: 'emulated here' if precision == 'bf16' else None)
+    args = tool.parse_args([])
+    assert 'fast+bf16' not in args.variants and 'fast+int8' in args.variants and 'fast' in args.variants
+    assert '`fast+bf16` (emulated here' in tool.left_out(args)
+    named = tool.parse_args(['--variants', 'fast', 'fast+bf16'])
+    assert named.variants == ['fast', 'fast+bf16'] and tool.left_out(named) == ''
+    monkeypatch.setattr(tool, 'emulated', lambda precision: None)
+    assert tool.parse_args([]).variants == list(tool.VARIANTS)

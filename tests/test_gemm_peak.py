@@ -91,7 +91,7 @@ def test_bench_speed_batch_part_stops_above_either_peak(monkeypatch, today_gflop
             out.update(DENSE_MS=2.0, DENSE_GFLOP=0.2)
         return out
     monkeypatch.setattr(tool, 'run_child', child)
-    monkeypatch.setattr(tool, 'gemm_throughput', lambda threads: {('float32', 2): 200.0})
+    monkeypatch.setattr(tool, 'gemm_throughput', lambda threads, dtypes: {(dt, 2): 200.0 for dt in dtypes})
     monkeypatch.setattr(tool, 'onednn_fp32_throughput', lambda threads: onednn)
     monkeypatch.setattr(tool, 'real_scan', lambda cfg: (None, [None] * 3, None))
     monkeypatch.setattr(tool, 'load_stamp', lambda: 'stubbed')

@@ -256,7 +256,7 @@ def batch_part(args):
     torch.set_num_threads(2)
     cfg = cfg_from_yaml_file(CAR_CFG)
     _, boxes, _ = real_scan(cfg)
-    before_rate = gemm_throughput([2])[('float32', 2)]
+    before_rate = gemm_throughput([2], dtypes=('float32',))[('float32', 2)]
     paths = ('before', 'one_chunk', 'unfused', 'today', 'ort')
     runs = {num: {path: [] for path in paths} for num in args.objects}
     for repeat in range(args.batch_repeats):   # whole rounds over every N and path: a slow spell of the machine
@@ -266,7 +266,7 @@ def batch_part(args):
                                                  f'batch {path} {num}'))
     measured = {num: {path: {key: float(np.median([r[key] for r in results])) for key in results[0]}
                       for path, results in per_path.items()} for num, per_path in runs.items()}
-    peak = max(before_rate, gemm_throughput([2])[('float32', 2)])   # the better of before and after, as bench_tracker
+    peak = max(before_rate, gemm_throughput([2], dtypes=('float32',))[('float32', 2)])   # the better of before and after, as bench_tracker
     onednn_peak = onednn_fp32_throughput(2)
     rows = []
     for num, results in measured.items():

@@ -52,6 +52,7 @@ from pcdet_sot.inference.parity import jittered_samples, randomize_untrained_lay
 from pcdet_sot.inference.runner import TorchRunner  # noqa: E402
 from pcdet_sot.tracking.builder import build_model, build_processor  # noqa: E402
 from pcdet_sot.tracking.online_tracker import OnlineTracker  # noqa: E402
+from pcdet_sot.utils.cpu_features import emulated  # noqa: E402
 
 from bench_report import add_write_flag, display_path, footer, publish  # noqa: E402
 from gemm_peak import gemm_dtype, gemm_throughput, percent_of_peak  # noqa: E402
@@ -78,13 +79,17 @@ VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     'onnx': ('onnx', None, FP),
     'first:no_cache': ('torch', dict(cache_template=False), FIRST),
     'first:fast': ('torch', {}, FIRST),
-    'first:fast+int8': ('torch', dict(precision='int8'), FIRST),
-    'first:fast+ort_graphs': ('torch', dict(dense_engine='onnxruntime'), FIRST),
 }
 BATCH_VARIANTS = ('fast', 'fast+ort_graphs')   # the multi-object table's
 STAGES = ('crop', 'pillarize', 'vfe', 'map_to_bev', 'backbone_2d', 'neck', 'head', 'neck_head', 'network', 'other')
 STAGE_TITLES = ('crop', 'pillarize', 'VFE', 'scatter', 'backbone', 'neck', 'head + decode',
                 'neck + head (graph) + decode', 'ORT network', 'other')
+
+
+def emulated_here(variant):
+    """Why ``variant`` would run an emulated precision on this CPU (None: it runs natively)."""
+    overrides = VARIANTS[variant][1] or {}
+    return emulated(overrides['precision']) if 'precision' in overrides else None
 
 
 def build_entries(configs, variants, threads, points_box_of, timer, device, onnx_cache):
@@ -166,7 +171,8 @@ def goal_bounds(a, b, gflops, gemm, threads, ms):
     work_a, work_b = gflops[(a, ref)], gflops[(b, ref)]
     need = 30 * work_a
     peaks = ', '.join(f"{100 * need / gemm[(dt, threads)]:.0f}% of the {name} peak"
-                      for dt, name in (('float32', 'fp32'), ('bfloat16', 'bf16'), ('int8', 'int8')))
+                      for dt, name in (('float32', 'fp32'), ('bfloat16', 'bf16'), ('int8', 'int8'))
+                      if (dt, threads) in gemm)
     return (f'Work ({ref}, {threads} thread(s)): {short(a)} {work_a:.2f} GFLOP per frame, {short(b)} {work_b:.2f}, '
             f'a GFLOP ratio of {work_b / work_a:.2f}x. 30 FPS of {short(a)} means {need:.0f} GFLOP/s sustained '
             f'over the whole network: {peaks} (the GEMM table above), against {min(reached):.0f}-'
@@ -231,9 +237,10 @@ def measure(args, device, variants):
         entries = build_entries(configs, variants, threads, points_box_of, timer, device, onnx_cache)
         warm_up(entries, points_of, args.warmup)
         gflops = {(e.config, e.variant): executed_gflop(e, points_of[e.config]) for e in entries}
-        before = gemm_throughput([threads])
+        dtypes = tuple(dict.fromkeys(gemm_dtype(v) for v in variants))
+        before = gemm_throughput([threads], dtypes=dtypes)
         run_block(entries, points_of, args.frames, timer)
-        after = gemm_throughput([threads])
+        after = gemm_throughput([threads], dtypes=dtypes)
         gemm.update({k: max(before[k], after[k]) for k in before})
         torch.set_num_threads(threads)
         blocks[threads] = dict(entries=entries, gflops=gflops)
@@ -262,8 +269,8 @@ def tabulate(args, device, variants, measured):
         summary[threads] = ms
         print(f'--- {threads} thread(s)\n{table}\nPillarTrack / SMAT speed: {"; ".join(ratios)}\n{stages}\n')
     gemm_table = '\n'.join(['| threads | fp32 GFLOP/s | bf16 GFLOP/s | int8 GOP/s |', '|---|---|---|---|'] + [
-        f"| {t} | {gemm[('float32', t)]:.0f} | {gemm[('bfloat16', t)]:.0f} | {gemm[('int8', t)]:.0f} |"
-        for t in args.threads])
+        '| ' + ' | '.join([str(t)] + [f"{gemm[(dt, t)]:.0f}" if (dt, t) in gemm else 'not measured (no such variant run)'
+                                      for dt in ('float32', 'bfloat16', 'int8')]) + ' |' for t in args.threads])
     a, b = args.configs
     goal_lines = []
     for threads, ms in summary.items():
@@ -279,6 +286,14 @@ def tabulate(args, device, variants, measured):
 
 
 # ---------------------------------------------------------------------------------- render
+def left_out(args):
+    """The sentence naming the default variants not run on this CPU, and why ('' if none)."""
+    if not args.left_out:
+        return ''
+    return ' Not run here: ' + '; '.join(f'`{v}` ({why}; `TEST.FAST_PATH.PRECISION` refuses it on this CPU)'
+                                         for v, why in args.left_out.items()) + '.'
+
+
 def render(args, device, measured, tables):
     """The docs/benchmarks.md section: what was run, the tables, machine, environment, command."""
     a = args.configs[0]
@@ -304,7 +319,7 @@ timed when built), `fast+bf16` / `fast+int8` (`PRECISION` bf16: autocast of the 
 head; int8: dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
 Runtime, fixed pillar budget, fp32, worker threads not spinning between runs); `first:*` use
 template mode `first`, where the template branch runs once per tracklet with the cache. Each variant's
-settings apply on top of its config's `TEST.FAST_PATH`.
+settings apply on top of its config's `TEST.FAST_PATH`.{left_out(args)}
 GFLOP / frame: `torch.utils.flop_counter` on one frame of that variant (matmuls, convolutions,
 attention, an int8 Linear as the Linear it replaces; the ONNX graph counted on its PyTorch twin);
 % of GEMM peak: against the best square GEMM (fp32: the better of `torch.matmul` and an ONNX
@@ -358,7 +373,8 @@ def parse_args(argv=None):
     parser.add_argument('--configs', nargs=2, default=None,
                         help='PillarTrack and SMAT configs (default: the paper-size KITTI ones)')
     parser.add_argument('--small', action='store_true', help='the small synthetic configs, own section')
-    parser.add_argument('--variants', nargs='+', default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument('--variants', nargs='+', default=None, choices=list(VARIANTS),
+                        help='default: every variant but those of a precision this CPU would emulate')
     parser.add_argument('--frames', type=int, default=30, help='timed rounds (one frame per tracker each)')
     parser.add_argument('--warmup', type=int, default=5)
     parser.add_argument('--threads', type=int, nargs='+', default=[1, 2], help='torch / ORT intra-op threads')
@@ -379,6 +395,10 @@ def parse_args(argv=None):
     if args.small and args.configs is not None:
         parser.error('--small names its configs: give --configs or --small, not both')
     args.configs = list(SMALL_CONFIGS if args.small else args.configs or DEFAULT_CONFIGS)
+    args.left_out = {}
+    if args.variants is None:
+        args.left_out = {v: emulated_here(v) for v in VARIANTS if args.device == 'cpu' and emulated_here(v)}
+        args.variants = [v for v in VARIANTS if v not in args.left_out]
     if args.objects is None:
         args.objects = [1, 8, 32, 128] if args.small else []
     if any(VARIANTS[v][0] != 'torch' or VARIANTS[v][2] != FP for v in args.batch_variants):

@@ -36,15 +36,17 @@ def square_gemm(dtype, n):
     return lambda: torch.matmul(a, b)
 
 
-def gemm_throughput(threads, sizes=(1024, 2048), repeats=7):
-    """``{(dtype name, threads): GFLOP/s}``: median of ``repeats`` square GEMMs, best size; float32
-    the better of torch and ONNX Runtime (where onnxruntime is installed)."""
+def gemm_throughput(threads, sizes=(1024, 2048), repeats=7, dtypes=GEMM_DTYPES):
+    """``{(dtype name, threads): GFLOP/s}`` of ``dtypes``: median of ``repeats`` square GEMMs, best
+    size; float32 the better of torch and ONNX Runtime (where onnxruntime is installed). Ask only
+    for the dtypes a benchmark holds rows against: an emulated bf16 product of 2048 takes many
+    seconds a call (AVX2 without AVX512-BF16)."""
     out = {}
     for num in threads:
         torch.set_num_threads(num)
-        for dtype in GEMM_DTYPES:
+        for dtype in dtypes:
             out[(dtype, num)] = best_rate(lambda n, dtype=dtype: square_gemm(dtype, n), sizes, repeats)
-        if importlib.util.find_spec('onnxruntime') is not None:
+        if 'float32' in dtypes and importlib.util.find_spec('onnxruntime') is not None:
             out[('float32', num)] = max(out[('float32', num)],
                                         best_rate(lambda n, num=num: ort_square_gemm(n, num), sizes, repeats))
     return out
