@@ -1,5 +1,5 @@
 """The config keys of the built-in modules and sections, read by pcdet_sot.config_schema so that a
-config loads without importing torch. Written by `python -m pcdet_sot.config_schema` from the
+config loads without importing torch. Written by `python -m pcdet_sot.config_table` from the
 CONFIG_KEYS of the registered classes (FAMILIES), SOTDatasetTemplate.CONFIG_KEYS (DATASET_KEYS),
 tracking/builder.py (TEST_KEYS) and train_utils/optimization.py (OPTIMIZATION_KEYS): edit those,
 then run it again (tests/test_config.py fails while this file differs)."""

@@ -31,16 +31,14 @@ plugin) has its section left unchecked, with a warning.
 
 The check imports neither torch nor the modules: the keys of the built-in modules and of the
 sections without a ``NAME`` are read from :mod:`pcdet_sot.builtin_config_keys`, a table written
-from the declarations by ``python -m pcdet_sot.config_schema`` (tests/test_config.py holds it
+from the declarations by ``python -m pcdet_sot.config_table`` (tests/test_config.py holds it
 equal to them). A family's registry itself (its ``__all__``, plugins included) is read instead
 once its package is imported (where ``register`` adds classes) or when entry-point plugins are
 installed.
 """
 import difflib
 import logging
-import pprint
 import sys
-from pathlib import Path
 
 from .config import ConfigError
 
@@ -52,7 +50,6 @@ REPLACED_KEYS = {'TEST.FAST_PATH.BF16': 'replaced by TEST.FAST_PATH.PRECISION bf
 
 LOGGER = logging.getLogger(__name__)
 CODE_SET_KEYS = ('ROOT_DIR', 'LOCAL_RANK', 'TAG', 'EXP_GROUP_PATH')  # written by the code, not by files
-TABLE_FILE = Path(__file__).with_name('builtin_config_keys.py')
 
 
 class _Any:
@@ -290,30 +287,6 @@ def _as_source(spec):
     return _Source(repr(spec))
 
 
-def _source(spec, indent=0):
-    return pprint.pformat(_as_source(spec), width=110 - indent, sort_dicts=False).replace('\n', '\n' + ' ' * indent)
-
-
-def render_builtin_table():
-    """The text of :data:`TABLE_FILE`, from the declarations (imports the modules, so torch)."""
-    from .datasets.sot_dataset import SOTDatasetTemplate
-    from .registry import FAMILY_PACKAGES, get_family
-    from .tracking.builder import TEST_KEYS
-    from .train_utils.optimization import OPTIMIZATION_KEYS
-
-    families = {family: {name: declared_config_keys(cls) for name, cls in get_family(family).items()}
-                for family in FAMILY_PACKAGES}
-    parts = [f'{name} = {_source(value, len(name) + 3)}\n' for name, value in (
-        ('FAMILIES', families), ('DATASET_KEYS', SOTDatasetTemplate.CONFIG_KEYS), ('TEST_KEYS', TEST_KEYS),
-        ('OPTIMIZATION_KEYS', OPTIMIZATION_KEYS))]
-    return ('"""The config keys of the built-in modules and sections, read by pcdet_sot.config_schema so that a\n'
-            'config loads without importing torch. Written by `python -m pcdet_sot.config_schema` from the\n'
-            'CONFIG_KEYS of the registered classes (FAMILIES), SOTDatasetTemplate.CONFIG_KEYS (DATASET_KEYS),\n'
-            'tracking/builder.py (TEST_KEYS) and train_utils/optimization.py (OPTIMIZATION_KEYS): edit those,\n'
-            'then run it again (tests/test_config.py fails while this file differs)."""\n'
-            'from .config_schema import ANY, MapOf, Module, OneOf  # noqa: F401\n\n' + '\n'.join(parts))
-
-
 def check_config(config, origins=None, default_origin='the config'):
     """Raise :class:`ConfigError` listing every undeclared or mistyped key of ``config`` (a full
     model config, or a dataset config: one with a top-level ``DATASET``); log the ignored ones.
@@ -332,9 +305,3 @@ def check_config(config, origins=None, default_origin='the config'):
         raise ConfigError('config keys that no module reads, or of the wrong type:\n  ' + '\n  '.join(check.errors))
     return config
 
-
-if __name__ == '__main__':
-    from pcdet_sot.config_schema import TABLE_FILE as _FILE, render_builtin_table as _render  # not __main__'s copy
-
-    _FILE.write_text(_render())
-    print(f'wrote {_FILE}')

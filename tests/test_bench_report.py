@@ -223,11 +223,13 @@ def test_bench_tracker_writes_only_what_it_measured():
 
 
 def test_bench_tracker_variants_apply_on_top_of_the_configs_fast_path():
-    """A variant changes only its own settings: the small configs' DENSE_ENGINE mixed stays."""
-    from pcdet_sot.config import cfg_from_yaml_file
+    """A variant changes only its own settings: the config's DENSE_ENGINE (mixed in the shipped
+    configs; torchscript in a user's) stays."""
+    from pcdet_sot.config import cfg_from_list, cfg_from_yaml_file
 
     tool = load_tool('bench/bench_tracker')
     small, paper = (cfg_from_yaml_file(REPO / c) for c in (tool.SMALL_CONFIGS[0], tool.DEFAULT_CONFIGS[0]))
+    cfg_from_list(['TEST.FAST_PATH.DENSE_ENGINE', 'torchscript'], paper)
     for name in ('fast', 'first:no_cache', 'fast-stack_branches'):   # the last: STACK_BRANCHES' isolated row
         overrides = tool.VARIANTS[name][1]
         opts = tool.config_options(small, **overrides)

@@ -132,9 +132,9 @@ def test_configs_load_without_torch():
 def test_builtin_key_table_matches_the_declarations():
     """Input: the CONFIG_KEYS of every registered class, SOTDatasetTemplate's, TEST_KEYS and
     OPTIMIZATION_KEYS. Expected: pcdet_sot/builtin_config_keys.py is what
-    ``python -m pcdet_sot.config_schema`` writes from them (a key added to a class and not to the
+    ``python -m pcdet_sot.config_table`` writes from them (a key added to a class and not to the
     table would be refused when a config loads)."""
-    from pcdet_sot import config_schema
+    from pcdet_sot import config_table
 
-    assert config_schema.TABLE_FILE.read_text() == config_schema.render_builtin_table(), \
-        'pcdet_sot/builtin_config_keys.py is out of date: run python -m pcdet_sot.config_schema'
+    assert config_table.TABLE_FILE.read_text() == config_table.render_builtin_table(), \
+        'pcdet_sot/builtin_config_keys.py is out of date: run python -m pcdet_sot.config_table'

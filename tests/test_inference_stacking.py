@@ -137,30 +137,6 @@ def test_a_cpu_runner_flushes_denormals_the_reference_path_too(small_car_network
         torch.set_flush_denormal(False)
 
 
-def test_the_before_path_of_bench_speed_runs_the_old_forms_and_agrees(small_car_network):
-    from pcdet_sot.models.backbones_2d import pvt_v2
-    from tool_utils import load_tool
-
-    bench = load_tool('bench/bench_speed')
-    model, processor = small_car_network
-    samples = jittered_samples(processor, car_scan(CENTRE), car_box(CENTRE), 3)
-    calls = []
-    hook = model.backbone_2d.register_forward_hook(lambda m, i, o: calls.append(o['spatial_features'].shape[0]))
-    convs = []
-    sr = next(m for m in model.backbone_2d.modules() if getattr(m, 'sr_ratio', 1) > 1).sr
-    conv_hook = sr.register_forward_hook(lambda m, i, o: convs.append(1))
-    try:
-        before = bench.BeforeRunner(model).predict(samples)
-    finally:
-        hook.remove()
-        conv_hook.remove()
-        torch.set_flush_denormal(False)
-    today = TorchRunner(model, FastPathOptions()).predict(samples)
-    assert calls == [3, 3] and convs  # two branch calls, the reduction through the conv module
-    assert pvt_v2.patch_conv is patch_conv  # restored (fixtures.conv_spatial_reduction)
-    np.testing.assert_allclose(before[0], today[0], atol=1e-4)
-
-
 def test_torchscript_graphs_agree_with_the_eager_modules_and_are_traced_once_per_shape(small_car_network, monkeypatch):
     from pcdet_sot.inference import graphs
 

@@ -75,7 +75,7 @@ def test_ort_graph_threads_follow_torch_at_build_time(small_car_network):
 def test_dense_engine_values_and_the_renamed_key_are_named(small_car_network):
     model, _ = small_car_network
     with pytest.raises(ValueError, match="DENSE_ENGINE 'ort' is not an engine; valid: torchscript, onnxruntime, "
-                                         "mixed, auto, eager"):
+                                         "mixed, eager"):
         FastPathOptions(dense_engine='ort')
     with pytest.raises(KeyError, match='TORCHSCRIPT is now DENSE_ENGINE'):
         FastPathOptions.from_config({'FAST_PATH': {'TORCHSCRIPT': False}})
@@ -85,9 +85,8 @@ def test_dense_engine_values_and_the_renamed_key_are_named(small_car_network):
     assert TorchRunner(model, FastPathOptions(dense_engine='onnxruntime', precision='int8')).graphs is None
     with pytest.raises(ValueError, match='onnxruntime runs on the CPU, the runner device is cuda'):
         dense_graphs('onnxruntime', model, 'cuda')
-    assert type(dense_graphs('mixed', model, 'cuda')) is DenseGraphs   # the small configs' engine on a GPU
-    assert type(dense_graphs('auto', model, 'cuda')) is DenseGraphs   # auto times CPU engines only
-    with pytest.raises(ValueError, match="'eager' builds no graphs; valid: torchscript, onnxruntime, mixed, auto$"):
+    assert type(dense_graphs('mixed', model, 'cuda')) is DenseGraphs   # the shipped configs' engine on a GPU
+    with pytest.raises(ValueError, match="'eager' builds no graphs; valid: torchscript, onnxruntime, mixed$"):
         dense_graphs('eager', model, 'cpu')
 
 

@@ -84,7 +84,7 @@ TEST:
                                   # the model; the head's box / class output layers stay fp32), refused on an x86 CPU
                                   # without AVX2, a warning without VNNI; bf16 and int8: faster, not exact, no graphs
     STACK_BRANCHES: True          # template and search through the branch modules as one batch (float rounding)
-    DENSE_ENGINE: torchscript     # backbone and neck + head as graphs: torchscript (oneDNN-fused from 2 maps / 4 pairs on
-                                  # the CPU), onnxruntime or mixed (ONNX Runtime for one tracker's frame, TorchScript
-                                  # for larger batches and on a GPU), eager
+    DENSE_ENGINE: mixed           # backbone and neck + head as graphs: mixed (ONNX Runtime for one tracker's frame, the
+                                  # fastest at batch 1 here: docs/benchmarks.md, Tracker speed; TorchScript, oneDNN-
+                                  # fused, for larger batches and on a GPU), torchscript, onnxruntime, eager
     BATCH_THREADS: 0              # chunks of a batch run at once on their own threads; 0: torch's thread count, 1: off

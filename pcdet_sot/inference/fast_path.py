@@ -40,14 +40,14 @@ STACK_BRANCHES        True    the template and search branches (same grid) throu
                               branch, as with a cached template)
 DENSE_ENGINE          (below) the backbone and the neck + head network as graphs, built per input
                               shape (:mod:`pcdet_sot.inference.graphs`; equal up to float rounding):
-                              ``torchscript`` (the default: traced and frozen), ``onnxruntime`` (exported and
-                              run by ONNX Runtime, CPU only, needs the ``onnx`` extra; lower
-                              per-operation cost, docs/benchmarks.md), ``mixed`` (ONNX Runtime for
-                              one tracker's frame, TorchScript for larger batches; on a GPU all
-                              TorchScript; the small configs set it), ``auto`` (each graph and
-                              shape timed in every engine on its first call, the fastest within
-                              the parity bound kept and logged: :mod:`pcdet_sot.inference.auto_graphs`;
-                              CPU) or ``eager`` (no graphs);
+                              ``mixed`` (every shipped config sets it: ONNX Runtime for one
+                              tracker's frame, whose lower per-operation cost is the fastest at
+                              batch 1 for the small and the paper-size configs on both CPUs
+                              measured, TorchScript, oneDNN-fused, for the larger batches of
+                              ``track_batch``; on a GPU all TorchScript; needs the ``onnx`` extra),
+                              ``torchscript`` (the class default, for configs without the key:
+                              traced and frozen), ``onnxruntime`` (exported and run by ONNX
+                              Runtime at every batch size, CPU only) or ``eager`` (no graphs);
                               graphs only with PRECISION fp32, else eager
 BATCH_THREADS         0       a ``predict`` or ``track_batch`` of 2 or more samples split into at
                               most that many chunks run at once, each on its own thread with one
@@ -83,7 +83,7 @@ from dataclasses import dataclass, fields
 
 from ..config_schema import REPLACED_KEYS, OneOf
 
-DENSE_ENGINES = ('torchscript', 'onnxruntime', 'mixed', 'auto', 'eager')   # TEST.FAST_PATH.DENSE_ENGINE (runner.dense_graphs)
+DENSE_ENGINES = ('torchscript', 'onnxruntime', 'mixed', 'eager')   # TEST.FAST_PATH.DENSE_ENGINE (runner.dense_graphs)
 PRECISIONS = ('fp32', 'bf16', 'int8')   # TEST.FAST_PATH.PRECISION
 BF16_MODULES = ('neck', 'head')   # the modules PRECISION bf16 autocasts
 INT8_MODULES = ('backbone_2d', 'neck', 'head')   # those whose Linear layers PRECISION int8 quantizes

@@ -9,8 +9,6 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-GRAPH_TOLERANCE = 1e-4   # a dense graph's outputs vs its module's forward, absolute and relative (DENSE_ENGINE auto)
-
 
 @torch.no_grad()
 def randomize_untrained_layers(model, seed=0, std=0.05):

@@ -61,22 +61,14 @@ def stage(around, name):
     return around(name) if around is not None else contextlib.nullcontext()
 
 
-def run_branch_modules(model, branch, replace=None, around=None, after=None):
-    """``model.run_branch(branch, replace, around, after)`` (kept for tools/bench/bench_speed.py)."""
-    return model.run_branch(branch, replace, around, after)
-
-
 def dense_graphs(engine, model, device, fusion=False, flush_denormal=False):
     """The :class:`~pcdet_sot.inference.graphs.DenseGraphs` of ``engine`` (one of
     :data:`~pcdet_sot.inference.fast_path.DENSE_ENGINES` but ``eager``); ``fusion``: oneDNN fusion
     of the TorchScript graphs; ``flush_denormal``: ONNX Runtime's threads flush denormal floats
-    too. ``mixed`` picks an engine per batch size on the CPU, ``auto`` per graph and shape by timing
-    them; on another device (a GPU) their graphs are all TorchScript, as ONNX Runtime's run on the CPU."""
-    if engine == 'torchscript' or (engine in ('mixed', 'auto') and torch.device(device).type != 'cpu'):
+    too. ``mixed`` picks an engine per batch size on the CPU; on another device (a GPU) its graphs
+    are all TorchScript, as ONNX Runtime's run on the CPU."""
+    if engine == 'torchscript' or (engine == 'mixed' and torch.device(device).type != 'cpu'):
         return DenseGraphs(model, device, fusion)
-    if engine == 'auto':
-        from .auto_graphs import AutoDenseGraphs
-        return AutoDenseGraphs(model, device, fusion, flush_denormal)
     if engine in ('onnxruntime', 'mixed'):
         from .ort_graphs import MixedDenseGraphs, OrtDenseGraphs
         if engine == 'mixed':
@@ -132,7 +124,6 @@ class TorchRunner:
     ``allow_emulated=True`` (not a config key: for benchmarks that measure that cost) runs them anyway.
     """
 
-    keeps_heap = True   # process-wide; bench_speed's BeforeRunner (malloc's default) sets it False
     flushes_denormals = True   # process-wide; bench_speed sets it False for its unflushed paths
     fuses = True   # oneDNN fusion of the TorchScript graphs and the PFN product; bench_speed's unfused path: False
 
@@ -156,7 +147,7 @@ class TorchRunner:
             if graphs else None
         if flush:
             torch.set_flush_denormal(True)
-        if self.keeps_heap and self.device.type == 'cpu':
+        if self.device.type == 'cpu':
             keep_freed_memory()
         threads = self.options.batch_threads or (torch.get_num_threads() if self.device.type == 'cpu' else 1)
         self.batch_threads = BatchThreads(threads, flush) if threads > 1 else None

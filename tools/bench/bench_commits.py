@@ -7,8 +7,8 @@ count, two long-lived workers (tools/bench/commit_worker.py), same environment (
 ``OMP_WAIT_POLICY=PASSIVE``), import pcdet_sot one from that tree, one from this checkout (checked by
 ``pcdet_sot.__file__``) and build trackers by ``pcdet_sot.build_tracker`` from their own tree's config
 and weights: the shipped small Car (each side's own file: this checkout's needs a search frame 719f24b
-lacks) at one object (``track``) and 128 per scan (``track_batch``), the synthetic small Car (one file:
-the small configs' parity), the paper-size ``pillartrack_car`` / ``smat_car`` at batch 1 on
+lacks) at one object (``track``) and 128 per scan (``track_batch``), the synthetic small Car at both (one
+file: the small configs' parity, and the code apart from the replay Car's weights), the paper-size ``pillartrack_car`` / ``smat_car`` at batch 1 on
 random weights (seed 0, one file in ``output/bench_commits/``). Every frame is the same scan (the real
 ``velodyne/0000/000000.bin``, its first Van, as bench_tracker; else fixtures.py's synthetic tracklet).
 ``--rounds`` rounds of one ``--frames`` block per (entry, side), in a new random order each round; now /
@@ -92,10 +92,12 @@ def random_weights(cfg_file, path, randomize, seed=0):
 def default_entries(objects=128):
     """The measured entries: the shipped small Car at 1 and ``objects`` objects, the paper-size
     configs at batch 1 (random weights in output/bench_commits/); the replay Car's file is each side's own
-    (relative: read in its tree), the synthetic Car (one file) is the small configs' parity witness."""
+    (relative: read in its tree), the synthetic Car (one file, at 1 and ``objects`` objects) is the
+    small configs' parity witness and separates the code from the replay Car's weights."""
     entries = [dict(name=f'small/{n}', cfg=SMALL_CAR[0], ckpt=SMALL_CAR[1], objects=n, parity=False)
                for n in (1, objects)]
-    entries.append(dict(name='synthetic/1', cfg=SYNTHETIC_CAR, ckpt=str(ROOT_DIR / SYNTHETIC_CKPT), objects=1))
+    entries += [dict(name=f'synthetic/{n}', cfg=SYNTHETIC_CAR, ckpt=str(ROOT_DIR / SYNTHETIC_CKPT), objects=n)
+                for n in (1, objects)]
     for cfg in PAPER:
         stem = Path(cfg).stem
         entries.append(dict(name=f'{stem}/1', cfg=cfg, objects=1,
@@ -219,8 +221,8 @@ threads, `OMP_WAIT_POLICY=PASSIVE`), each importing its own tree's pcdet_sot and
 `pcdet_sot.build_tracker` from its own tree's config: the shipped small Car (`{SMALL_CAR[0]}`; each
 side's own `{SMALL_CAR[1]}`: this checkout's is trained for `SEARCH_FRAME_Z: previous_box`, which
 {args.against} lacks, so no parity) at one object (`track`) and {args.objects} per scan (`track_batch`: ms per step);
-the synthetic small Car at one object (this checkout's `{SYNTHETIC_CKPT}` for both: the small configs'
-parity); the paper-size `pillartrack_car` / `smat_car` at batch 1 on random weights (seed 0, one file). Scan: {what},
+the synthetic small Car at one object and {args.objects} (this checkout's `{SYNTHETIC_CKPT}` for both: the small
+configs' parity, and the code's speed apart from the replay Car's weights); the paper-size `pillartrack_car` / `smat_car` at batch 1 on random weights (seed 0, one file). Scan: {what},
 every frame. {args.warmup} warm-up frames, then {args.rounds} rounds in which each (entry, side) runs {args.frames} frames,
 in a new random order per round. now / then: ratio of the median frame times, 95 % bootstrap interval over rounds; within
 noise when it holds 1. Boxes: both sides' fresh trackers start at the same jittered boxes ({args.parity} for one

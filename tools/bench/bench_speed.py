@@ -6,11 +6,9 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
 
 * **frame**: the small configs, batch 1, one torch thread, shipped (or random) weights,
   tracking the Van of the real scan ``velodyne/0000/000000.bin`` (fed every frame, so the
-  template changes every step as in mode ``first_and_previous``): the inference path of
-  commit 1bece5e (:class:`BeforeRunner`: template and search as two calls, eager modules (no
-  TorchScript graphs), the VFE's point features on every padded slot, the spatial reduction
-  as a convolution, denormals not flushed) against the config's fast path (the small configs'
-  ``DENSE_ENGINE: mixed``) and that with TorchScript graphs, interleaved in one process in blocks of frames per path (``--block``), median ms per
+  template changes every step as in mode ``first_and_previous``): the reference path
+  (``TEST.FAST_PATH False``: the model's modules one by one, as in its ``forward``) against the
+  config's fast path (the small configs' ``DENSE_ENGINE: mixed``) and that with TorchScript graphs, interleaved in one process in blocks of frames per path (``--block``), median ms per
   frame end to end, and the largest box difference; then the same paths on the longest synthetic
   test tracklets of each config's class (``--frame_tracklets``), one tracklet per path in turn.
 * **batch**: ``track_batch`` over 1, 2, 8, 32 and 128 objects of the real scan (its labelled
@@ -38,15 +36,14 @@ import torch  # noqa: E402
 from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 from pcdet_sot.config import ROOT_DIR, cfg_from_yaml_file  # noqa: E402
-from pcdet_sot.inference.pfn import pfn_valid_points  # noqa: E402
-from pcdet_sot.inference.runner import FastPathOptions, TorchRunner, run_branch_modules  # noqa: E402
+from pcdet_sot.inference.runner import FastPathOptions, TorchRunner  # noqa: E402
 from pcdet_sot.tracking.builder import build_model, build_processor  # noqa: E402
 from pcdet_sot.tracking.online_tracker import OnlineTracker, track_batch  # noqa: E402
 from pcdet_sot.utils.threads import thread_settings  # noqa: E402
 
 from bench_report import add_write_flag, load_stamp, publish, section  # noqa: E402
-from fixtures import (CAR_CFG, CAR_CKPT, SCAN, SMALL, SYNTHETIC_DATA, conv_spatial_reduction, real_scan,  # noqa: E402
-                      short_trained_model, synthetic_tracklets, tracker_of)
+from fixtures import (CAR_CFG, CAR_CKPT, SCAN, SMALL, SYNTHETIC_DATA, real_scan, short_trained_model,  # noqa: E402
+                      synthetic_tracklets, tracker_of)
 from gemm_peak import gemm_throughput, onednn_fp32_throughput, percent_of_peak  # noqa: E402
 from tool_utils import KITTI_TRAINING, run_main  # noqa: E402
 from tracker_timing import StageTimer, config_options, eager_modules, run_child  # noqa: E402
@@ -56,34 +53,6 @@ DENSE_MODULES = ('PVTv2Siamese', 'CrossFPN', 'SetPredictionHead')   # flop-count
 SECTIONS = {part: f'## Small-model speed: {title} (tools/bench/bench_speed.py --parts {part})' for part, title in (
     ('frame', 'one object, one thread'), ('batch', 'many objects per scan'),
     ('spells', 'slow spells'))}
-
-
-def padded_sparse_vfe(vfe, branch):
-    features, mask = vfe.point_features(branch)
-    branch['pillar_features'] = pfn_valid_points(vfe.pfn_layers, features, mask)
-    return branch
-
-
-class BeforeRunner(TorchRunner):
-    """The inference path of commit 1bece5e, for the side-by-side figures (malloc's setting is
-    process-wide: this runner leaves it as it is, so in a process with a default runner both
-    paths run with freed memory kept). It runs that commit's steps on today's modules, whose
-    own code has moved on since: the scatter's channels-last map, the neck's and the head's 1x1
-    convs as matrix products, attention over a single key without the kernel."""
-
-    keeps_heap = flushes_denormals = False
-
-    def __init__(self, model):
-        super().__init__(model, FastPathOptions(stack_branches=False, dense_engine='eager', batch_threads=1))
-
-    def encode_branch(self, branch):
-        with conv_spatial_reduction():
-            return run_branch_modules(self.model, branch, {'vfe': padded_sparse_vfe}, self._around, self._after)
-
-    def predict(self, *args, **kwargs):
-        torch.set_flush_denormal(False)
-        self.model.eval()   # 1bece5e walked the modules on every call
-        return super().predict(*args, **kwargs)
 
 
 class AfterRunner(TorchRunner):
@@ -99,12 +68,12 @@ class AfterRunner(TorchRunner):
 
 
 # -------------------------------------------------------------------- frame
-FRAME_PATHS = ('before', 'today', 'torchscript')
+FRAME_PATHS = ('reference', 'today', 'torchscript')
 
 
 def frame_runners(cfg, model):
-    """The frame part's paths on ``model``: *before*, ``cfg``'s fast path, that with TorchScript graphs."""
-    runners = {'before': BeforeRunner(model)}
+    """The frame part's paths on ``model``: the reference, ``cfg``'s fast path, that with TorchScript graphs."""
+    runners = {'reference': TorchRunner(model, FastPathOptions.reference())}
     for path, overrides in (('today', {}), ('torchscript', {'dense_engine': 'torchscript'})):
         runners[path] = AfterRunner(model, config_options(cfg, **overrides))
         runners[path].prepare((1,))   # as build_tracker does: no graph is built while tracking
@@ -149,11 +118,11 @@ def time_tracklets(cfg, runners, tracklets, rng):
 
 
 def frame_row(name, weights, scans, times, outs):
-    apart = {k: np.abs(np.stack(outs['before']) - np.stack(outs[k])).max(axis=1) for k in FRAME_PATHS[1:]}
+    apart = {k: np.abs(np.stack(outs['reference']) - np.stack(outs[k])).max(axis=1) for k in FRAME_PATHS[1:]}
     diff = {k: f'{d.max():.1e} ({int((d > 0.01).sum())} > 1 cm)' for k, d in apart.items()}
-    before, today, script = (1000 * np.median(times[k]) for k in FRAME_PATHS)
-    return (f"| {name} | {weights} | {scans} | {before:.1f} | {today:.1f} | {before / today:.2f}x | "
-            f"{1000 / today:.0f} | {script:.1f} | {before / script:.2f}x | {script / today:.2f}x | "
+    ref, today, script = (1000 * np.median(times[k]) for k in FRAME_PATHS)
+    return (f"| {name} | {weights} | {scans} | {ref:.1f} | {today:.1f} | {ref / today:.2f}x | "
+            f"{1000 / today:.0f} | {script:.1f} | {ref / script:.2f}x | {script / today:.2f}x | "
             f"{diff['today']} | {diff['torchscript']} |")
 
 
@@ -181,18 +150,18 @@ def frame_part(args):
             f'speed falls on every path alike). *Synthetic*: the {args.frame_tracklets} longest test tracklets '
             f'of the config\'s class in the synthetic KITTI-format data (made by the tool when absent), each '
             f'tracked whole by each path in turn (random order per tracklet), every frame after the first timed. '
-            f'Median ms per frame end to end (crop, pillarize, network, decode). *Before*: the '
-            f'path of commit 1bece5e (`BeforeRunner` in the tool); *today*: the config\'s `TEST.FAST_PATH` '
+            f'Median ms per frame end to end (crop, pillarize, network, decode). *Reference*: '
+            f'`TEST.FAST_PATH False` (the model\'s modules one by one, as in its `forward`); *today*: the config\'s `TEST.FAST_PATH` '
             f'(the small configs\' `DENSE_ENGINE: mixed`: at batch 1 the backbone and neck + head graphs run by '
             f'ONNX Runtime); *TorchScript graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE torchscript` (those '
             f'graphs traced and frozen, the default of the paper-size configs). Goal: 5 ms (200 FPS). '
-            f'Box difference: the largest coordinate difference between that path\'s boxes and *before*\'s over '
+            f'Box difference: the largest coordinate difference between that path\'s boxes and the reference\'s over '
             f'all frames, and how many frames differ by more than 1 cm, in closed loop (each path feeds its own box '
             f'back, so a rounding difference can grow, and where a foreground score is near the threshold, '
             f'rounding can flip it and the tracks part from there on; the per-call parity is what '
             f'tests/test_inference_stacking.py, test_inference_fast_path.py and test_ort_graphs.py assert). '
             f'{load_stamp()}.')
-    return section(body, ['config', 'weights', 'scans', '>before ms', '>today ms', '>speed-up', '>today FPS',
+    return section(body, ['config', 'weights', 'scans', '>reference ms', '>today ms', '>speed-up', '>today FPS',
                           '>TorchScript graphs ms', '>speed-up', '>TorchScript / today', '>box difference, today',
                           '>box difference, TorchScript graphs'], rows,
                    f'{SCAN}; synthetic KITTI-format test split (data/synthetic_kitti)', f', {thread_settings()}')
@@ -217,23 +186,21 @@ class UnfusedRunner(TorchRunner):
 def batch_child(path, num, rounds):
     """One ``track_batch`` timing in this (fresh) process: prints ``STEP_MS``, for today's paths
     ``GFLOP`` per step and, for ``one_chunk`` (``BATCH_THREADS`` 1: the stages run on this
-    thread, so the timer sees them), ``DENSE_MS``. *before*: :class:`BeforeRunner`, each
-    tracker given its own view of the scan (1bece5e checked the scan once per tracker),
-    malloc's default settings."""
+    thread, so the timer sees them), ``DENSE_MS``. *reference*: ``TEST.FAST_PATH False``."""
     torch.set_num_threads(2)
     cfg = cfg_from_yaml_file(CAR_CFG)
     model = build_model(cfg, ROOT_DIR / CAR_CKPT, torch.device('cpu'))
-    runner = BeforeRunner(model) if path == 'before' else \
+    runner = TorchRunner(model, FastPathOptions.reference()) if path == 'reference' else \
         (UnfusedRunner if path == 'unfused' else TorchRunner)(model, config_options(cfg, **BATCH_PATHS[path]))
     points, boxes, _ = real_scan(cfg)
     processor = build_processor(cfg.DATA_CONFIG)
     trackers = [OnlineTracker(model, processor, runner=runner) for _ in range(num)]
     for i, t in enumerate(trackers):
         t.init(points, boxes[i % len(boxes)])
-    scans = [points[:] for _ in range(num)] if path == 'before' else [points] * num
+    scans = [points] * num
     for _ in range(2):
         track_batch(trackers, scans)
-    if path != 'before':
+    if path != 'reference':
         with FlopCounterMode(display=False) as counter, eager_modules(runner):
             track_batch(trackers, scans)
         dense = sum(sum(v.values()) for k, v in counter.get_flop_counts().items() if k in DENSE_MODULES)
@@ -257,7 +224,7 @@ def batch_part(args):
     cfg = cfg_from_yaml_file(CAR_CFG)
     _, boxes, _ = real_scan(cfg)
     before_rate = gemm_throughput([2], dtypes=('float32',))[('float32', 2)]
-    paths = ('before', 'one_chunk', 'unfused', 'today', 'ort')
+    paths = ('reference', 'one_chunk', 'unfused', 'today', 'ort')
     runs = {num: {path: [] for path in paths} for num in args.objects}
     for repeat in range(args.batch_repeats):   # whole rounds over every N and path: a slow spell of the machine
         for num in args.objects:               # falls on one round of each, not on one path
@@ -277,10 +244,10 @@ def batch_part(args):
         dense_rate = results['one_chunk']['DENSE_GFLOP'] / dense_s
         dense = percent_of_peak(f'{num} objects, dense network', dense_rate, peak, 2)
         onednn = percent_of_peak(f'{num} objects, today', rate['today'], onednn_peak, 2, 'oneDNN fp32 GEMM peak')
-        rows.append(f"| {num} | {1000 * step['before']:.1f} | {num / step['before']:.0f} | {1000 * step['one_chunk']:.1f} | "
+        rows.append(f"| {num} | {1000 * step['reference']:.1f} | {num / step['reference']:.0f} | {1000 * step['one_chunk']:.1f} | "
                     f"{num / step['one_chunk']:.0f} | {share['one_chunk']:.0f} % | {1000 * dense_s:.1f} | "
                     f"{dense:.0f} % | {1000 * step['today']:.1f} | {num / step['today']:.0f} | "
-                    f"{step['before'] / step['today']:.2f}x | {step['one_chunk'] / step['today']:.2f}x | "
+                    f"{step['reference'] / step['today']:.2f}x | {step['one_chunk'] / step['today']:.2f}x | "
                     f"{rate['today']:.1f} | {share['today']:.0f} % | "
                     f"{onednn:.0f} % | {1000 * step['unfused']:.1f} | "
                     f"{step['unfused'] / step['today']:.2f}x | "
@@ -289,8 +256,8 @@ def batch_part(args):
             f'replicated to N) on that scan, 2 torch threads, shipped small Car weights; median of '
             f'{args.batch_rounds} steps after 2 in a fresh process per path and N, and the median of '
             f'{args.batch_repeats} such processes, in rounds over every N and path (the order alternates). '
-            f'*Before*: the path of commit 1bece5e (`BeforeRunner`; the scan checked once per tracker; '
-            f'malloc\'s default settings). *One chunk*: today\'s fast path with `BATCH_THREADS 1` (one network '
+            f'*Reference*: `TEST.FAST_PATH False` (the modules one by one, one network call for all trackers). '
+            f'*One chunk*: today\'s fast path with `BATCH_THREADS 1` (one network '
             f'call on 2 intra-op threads). *Today*: the config\'s `TEST.FAST_PATH` (`BATCH_THREADS` 0: the trackers '
             f'in 2 chunks that crop, run the network and update at once, one thread and one intra-op thread '
             f'each, from 2 objects; a single object on one of those threads; `DENSE_ENGINE: mixed`: the graphs of '
@@ -305,10 +272,10 @@ def batch_part(args):
             f'multiplies at {onednn_peak:.1f} GFLOP/s here (tools/bench/gemm_peak.py `onednn_fp32_throughput`), and '
             f'*today, of the oneDNN rate* holds today against that. '
             f'Goal: 40 % of the GEMM rate at {max(args.objects)} objects. {load_stamp()}.')
-    return section(body, ['>objects', '>before ms per step', '>before object-frames / s', '>one chunk ms per step',
+    return section(body, ['>objects', '>reference ms per step', '>reference object-frames / s', '>one chunk ms per step',
                           '>one chunk object-frames / s', '>one chunk, of the GEMM rate', '>dense network ms',
                           '>dense network, of the GEMM rate', '>today ms per step', '>today object-frames / s',
-                          '>today vs before', '>today vs one chunk', '>today executed GFLOP/s',
+                          '>today vs reference', '>today vs one chunk', '>today executed GFLOP/s',
                           '>today, of the GEMM rate', '>today, of the oneDNN rate', '>unfused ms per step',
                           '>today vs unfused', '>ORT graphs ms per step', '>ORT graphs object-frames / s',
                           '>ORT graphs, of the GEMM rate'],

@@ -17,7 +17,7 @@ each on top of the config's ``TEST.FAST_PATH``, ``fast-stack_branches`` (fast wi
 gain of that step alone, isolated), ``fast+ort_graphs`` (those graphs run by ONNX Runtime, ``DENSE_ENGINE:
 onnxruntime``), ``fast+bf16``, ``fast+int8`` (int8 dynamic quantization of the Linear layers of backbone, neck
 and head), ``onnx`` (ONNX Runtime, fixed pillar budget), and in template mode ``first`` (the template branch
-once per tracklet) ``first:no_cache`` / ``first:fast`` / ``first:fast+int8`` / ``first:fast+ort_graphs``.
+once per tracklet) ``first:no_cache`` / ``first:fast``.
 
 With ``--objects`` (default 1 8 32 128 with ``--small``): the multi-object table, ``track_batch`` of N trackers
 at the largest thread count, per config and ``--batch_variants`` (tools/bench/tracker_batch.py), interleaved.
@@ -73,7 +73,6 @@ VARIANTS = {  # name: (backend, FastPathOptions overrides, template mode)
     'fast': ('torch', {}, FP),
     'fast-stack_branches': ('torch', dict(stack_branches=False), FP),   # STACK_BRANCHES' own row (issue 31)
     'fast+ort_graphs': ('torch', dict(dense_engine='onnxruntime'), FP),
-    'fast+auto_engine': ('torch', dict(dense_engine='auto'), FP),   # each graph's engine timed (DENSE_ENGINE auto)
     'fast+bf16': ('torch', dict(precision='bf16'), FP),
     'fast+int8': ('torch', dict(precision='int8'), FP),
     'onnx': ('onnx', None, FP),
@@ -247,6 +246,8 @@ def measure(args, device, variants):
         if args.profile and threads == args.threads[0]:
             profiles = {e.variant: profile_table(e, points_of[e.config], args.profile) for e in entries
                         if e.config == args.configs[0] and e.variant in ('reference', 'fast')}
+        for e in entries:
+            e.release()
     batches = measure_batches(args, device, configs, {v: VARIANTS[v][1] for v in args.batch_variants}) \
         if args.objects else None
     load_end = os.getloadavg()[0]
@@ -311,11 +312,10 @@ every (config, variant) tracks one frame in turn (random order per round): media
 are cumulative fast-path steps (`TEST.FAST_PATH`, pcdet_sot/inference/runner.py): `reference`
 (none but `torch.inference_mode`), `+sparse_vfe` (PFN on the valid points only), `+template_cache`, `fast`
 (the config's default: + template and search stacked in one batch, + graphs of backbone and
-neck + head by its `DENSE_ENGINE`: TorchScript for the paper-size configs, `mixed` for the small
-ones, whose graphs of one object run in ONNX Runtime), `fast-stack_branches` (fast with template and
+neck + head by its `DENSE_ENGINE`: `mixed` in every shipped config, whose graphs of one object run in
+ONNX Runtime, those of larger batches in TorchScript), `fast-stack_branches` (fast with template and
 search as two calls: `STACK_BRANCHES` alone), `fast+ort_graphs` (those graphs run by ONNX Runtime:
-`DENSE_ENGINE: onnxruntime`; `fast+auto_engine`: `auto`, the fastest engine per graph and shape,
-timed when built), `fast+bf16` / `fast+int8` (`PRECISION` bf16: autocast of the neck and
+`DENSE_ENGINE: onnxruntime`), `fast+bf16` / `fast+int8` (`PRECISION` bf16: autocast of the neck and
 head; int8: dynamic quantization of the Linear layers of backbone, neck and head), `onnx` (ONNX
 Runtime, fixed pillar budget, fp32, worker threads not spinning between runs); `first:*` use
 template mode `first`, where the template branch runs once per tracklet with the cache. Each variant's

@@ -26,7 +26,7 @@ def ort_square_gemm(n, threads):
 
 def square_gemm(dtype, n):
     """A function computing one (n, n) x (n, n) product: torch.matmul in ``float32`` / ``bfloat16``;
-    ``int8``: an nn.Linear(n, n) dynamically quantized as ``TEST.FAST_PATH.INT8`` does (the
+    ``int8``: an nn.Linear(n, n) dynamically quantized as ``TEST.FAST_PATH.PRECISION int8`` does (the
     activation quantization included) on n fp32 rows."""
     if dtype == 'int8':
         layer = quantize_linear_int8(nn.Sequential(nn.Linear(n, n, bias=False)))

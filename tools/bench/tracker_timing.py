@@ -73,6 +73,11 @@ class Entry:
         self.config, self.variant, self.tracker, self.runner, self.flop_fn = config, variant, tracker, runner, flop_fn
         self.times, self.stages, self.status = [], [], Counter()
 
+    def release(self):
+        """Drop the tracker and its runner (graphs, sessions), keeping the measurements: a paper-size
+        block's runners hold GBs, and the next thread count builds its own."""
+        self.tracker = self.runner = self.flop_fn = None
+
 
 def sample_of(tracker, points):
     """The network input the tracker's next step would build (read-only)."""
