@@ -3,7 +3,7 @@ config loads without importing torch. Written by `python -m pcdet_sot.config_tab
 CONFIG_KEYS of the registered classes (FAMILIES), SOTDatasetTemplate.CONFIG_KEYS (DATASET_KEYS),
 tracking/builder.py (TEST_KEYS) and train_utils/optimization.py (OPTIMIZATION_KEYS): edit those,
 then run it again (tests/test_config.py fails while this file differs)."""
-from .config_schema import ANY, MapOf, Module, OneOf  # noqa: F401
+from .config_specs import ANY, MapOf, Module, OneOf  # noqa: F401
 
 FAMILIES = {'VFE': {'VFETemplate': None,
                     'PillarVFE': {'NUM_FILTERS': [int],

@@ -16,13 +16,11 @@ from pathlib import Path
 import yaml
 from easydict import EasyDict
 
+from .config_specs import ConfigError
+
 ROOT_DIR = Path(__file__).resolve().parent.parent
 CFG_ROOT = ROOT_DIR / 'cfgs'
 BASE_KEY = '_BASE_CONFIG_'
-
-
-class ConfigError(ValueError):
-    pass
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):

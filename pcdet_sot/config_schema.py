@@ -40,7 +40,7 @@ import difflib
 import logging
 import sys
 
-from .config import ConfigError
+from .config_specs import ANY, ConfigError, MapOf, Module, OneOf  # noqa: F401  (the spec types, imported from here too)
 
 # removed keys and what replaced them (issue 31): the load error says so instead of listing the valid keys
 REPLACED_KEYS = {'TEST.FAST_PATH.BF16': 'replaced by TEST.FAST_PATH.PRECISION bf16',
@@ -52,59 +52,16 @@ LOGGER = logging.getLogger(__name__)
 CODE_SET_KEYS = ('ROOT_DIR', 'LOCAL_RANK', 'TAG', 'EXP_GROUP_PATH')  # written by the code, not by files
 
 
-class _Any:
-    def __repr__(self):
-        return 'ANY'
+def module_choices(spec):
+    """``{NAME: keys or None}`` of every choice of a :class:`Module` spec."""
+    if spec.table is not None:
+        return dict(spec.table)
+    if not _registry_in_use(spec.family):
+        return dict(_builtin_table().FAMILIES[spec.family])
+    from .registry import list_modules, get_family
 
-
-ANY = _Any()
-
-
-class MapOf:
-    """A mapping with free keys (split names, modes) whose values all match ``value``."""
-
-    def __init__(self, value):
-        self.value = value
-
-    def __repr__(self):
-        return f'MapOf({_as_source(self.value)!r})'
-
-
-class OneOf:
-    """One of ``choices`` (the names a value selects from, checked when the config loads rather
-    than when the code first uses it)."""
-
-    def __init__(self, *choices):
-        self.choices = tuple(choices)
-
-    def __repr__(self):
-        return f"OneOf({', '.join(map(repr, self.choices))})"
-
-
-class Module:
-    """A section whose ``name_key`` names a class of registry ``family``; ``extra()`` gives keys
-    that every class of the family accepts (the dataset processor's keys for DATA_CONFIG).
-    ``table``: ``{NAME: keys}`` instead of a registry family (the augmentations)."""
-
-    def __init__(self, family, name_key='NAME', extra=None, table=None):
-        self.family, self.name_key, self.extra, self.table = family, name_key, extra, table
-
-    def __repr__(self):
-        name_key = '' if self.name_key == 'NAME' else f', name_key={self.name_key!r}'
-        extra = '' if self.extra is None else f', extra={self.extra!r}'
-        table = '' if self.table is None else f', table={_as_source(self.table)!r}'
-        return f'Module({self.family!r}{name_key}{extra}{table})'
-
-    def choices(self):
-        """``{NAME: keys or None}`` of every choice."""
-        if self.table is not None:
-            return dict(self.table)
-        if not _registry_in_use(self.family):
-            return dict(_builtin_table().FAMILIES[self.family])
-        from .registry import list_modules, get_family
-
-        list_modules()  # plugins included
-        return {name: declared_config_keys(cls) for name, cls in get_family(self.family).items()}
+    list_modules()  # plugins included
+    return {name: declared_config_keys(cls) for name, cls in get_family(spec.family).items()}
 
 
 def _registry_in_use(family):
@@ -242,7 +199,7 @@ class _Check:
 
     def module(self, value, spec, path):
         name = value.get(spec.name_key)
-        choices = spec.choices()
+        choices = module_choices(spec)
         if name not in choices:
             got = f'unknown {spec.family} {name!r}' if isinstance(name, str) else f'needs a {spec.name_key}'
             return self.error(path + (spec.name_key,), f"{got}; registered {spec.family} names: "
@@ -266,25 +223,6 @@ def config_keys():
     data = Module('DATASET', name_key='DATASET', extra=lambda: table.DATASET_KEYS)
     return {'DATA_CONFIG': data, 'MODEL': Module('TRACKER'), 'OPTIMIZATION': table.OPTIMIZATION_KEYS,
             'TEST': table.TEST_KEYS, **{key: ANY for key in CODE_SET_KEYS}}
-
-
-class _Source:
-    def __init__(self, text):
-        self.text = text
-
-    def __repr__(self):
-        return self.text
-
-
-def _as_source(spec):
-    """``spec`` with its types and spec objects as objects whose repr is their Python source."""
-    if isinstance(spec, type) or spec is None:
-        return _Source(getattr(spec, '__name__', 'None'))
-    if isinstance(spec, (list, tuple)):
-        return type(spec)(map(_as_source, spec))
-    if isinstance(spec, dict):
-        return {key: _as_source(value) for key, value in spec.items()}
-    return _Source(repr(spec))
 
 
 def check_config(config, origins=None, default_origin='the config'):

@@ -7,7 +7,8 @@ the check never imports this file.
 import pprint
 from pathlib import Path
 
-from .config_schema import _as_source, declared_config_keys
+from .config_schema import declared_config_keys
+from .config_specs import as_source
 from .datasets.sot_dataset import SOTDatasetTemplate
 from .registry import FAMILY_PACKAGES, get_family
 from .tracking.builder import TEST_KEYS
@@ -17,7 +18,7 @@ TABLE_FILE = Path(__file__).with_name('builtin_config_keys.py')
 
 
 def source(spec, indent=0):
-    return pprint.pformat(_as_source(spec), width=110 - indent, sort_dicts=False).replace('\n', '\n' + ' ' * indent)
+    return pprint.pformat(as_source(spec), width=110 - indent, sort_dicts=False).replace('\n', '\n' + ' ' * indent)
 
 
 def render_builtin_table():
@@ -32,7 +33,7 @@ def render_builtin_table():
             'CONFIG_KEYS of the registered classes (FAMILIES), SOTDatasetTemplate.CONFIG_KEYS (DATASET_KEYS),\n'
             'tracking/builder.py (TEST_KEYS) and train_utils/optimization.py (OPTIMIZATION_KEYS): edit those,\n'
             'then run it again (tests/test_config.py fails while this file differs)."""\n'
-            'from .config_schema import ANY, MapOf, Module, OneOf  # noqa: F401\n\n' + '\n'.join(parts))
+            'from .config_specs import ANY, MapOf, Module, OneOf  # noqa: F401\n\n' + '\n'.join(parts))
 
 
 if __name__ == '__main__':

@@ -139,3 +139,46 @@ def test_predict_in_chunk_threads_keeps_the_order_of_samples_and_cache_entries(s
     for a, b in zip(serial[3], chunked[3]):
         for level_a, level_b in zip(a[1], b[1]):
             torch.testing.assert_close(level_b, level_a, atol=1e-4, rtol=1e-4)
+
+
+def test_chunk_threads_run_a_shared_graph_at_once(small_car_network):
+    """The graphs' lock guards the lookup and the build, not the run: two chunk threads calling one
+    built graph are inside it together (held during the run, the second waits on the lock while the
+    first waits for it at the barrier, and the barrier breaks: the 1.5x slower 128-object step that
+    tools/bench/bench_commits.py measured against 719f24b)."""
+    import threading
+
+    from pcdet_sot.inference.graphs import DenseGraphs
+
+    model, _ = small_car_network
+    graphs = DenseGraphs(model, 'cpu')
+    scatter = model.map_to_bev
+    branch = {'spatial_features': torch.zeros(2, scatter.num_bev_features, scatter.ny, scatter.nx)}
+    with torch.inference_mode():
+        graphs.backbone(model.backbone_2d, dict(branch))
+    assert len(graphs.graphs) == 1
+    together = threading.Barrier(2, timeout=10)
+
+    def meeting(graph):
+        def run(*args):
+            together.wait()
+            return graph(*args)
+        return run
+
+    key = next(iter(graphs.graphs))
+    graphs.graphs[key] = meeting(graphs.graphs[key])
+    errors = []
+
+    def call():
+        try:
+            with torch.inference_mode():
+                graphs.backbone(model.backbone_2d, dict(branch))
+        except threading.BrokenBarrierError as error:
+            errors.append(error)
+
+    threads = [threading.Thread(target=call) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, 'the second chunk thread waited for the first one to leave the graph'

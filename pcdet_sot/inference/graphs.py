@@ -164,9 +164,15 @@ class DenseGraphs:
         args = example if isinstance(example, tuple) else (example,)
         own = DenseGraphs if fixed else type(self)
         key = own.graph_key(self, name, example)
-        with self._lock:
-            if key in self.graphs:
+        with self._lock:   # the lookup only: the chunk threads of BATCH_THREADS run their graphs at once
+            graph = self.graphs.get(key)
+            if graph is not None:
                 self.graphs.move_to_end(key)
+                layout = self.layouts[key]
+        if graph is not None:
+            return rebuild(layout, graph(*args))
+        with self._lock:   # a graph is built by one thread at a time
+            if key in self.graphs:   # by another thread, meanwhile
                 return rebuild(self.layouts[key], self.graphs[key](*args))
             try:
                 wrapper.eager_layout = None

@@ -102,8 +102,9 @@ def main(argv=None):
     body = (f'`{display_path(ROOT_DIR / CFG)}` with `{display_path(ROOT_DIR / CKPT)}`, 1 thread. The backbone graph '
             f'on N maps and the neck + head graph on N pairs (random maps in the scatter\'s layout), traced unfused '
             f'and with oneDNN fusion, interleaved, median ms per call; *fused / unfused* below 1 is faster fused. The '
-            f'tracker fuses from {FUSION_MIN_BATCH["backbone"]} maps and {FUSION_MIN_BATCH["neck_head"]} pairs '
-            f'(`FUSION_MIN_BATCH`); a frame of one object runs the backbone on 2 maps (template and search) or 1 '
+            f'TorchScript graphs fuse from {FUSION_MIN_BATCH["backbone"]} maps and {FUSION_MIN_BATCH["neck_head"]} pairs '
+            f'(`FUSION_MIN_BATCH`; under the shipped `DENSE_ENGINE: mixed` the graphs of 1-2 maps / pairs run in ONNX '
+            f'Runtime instead); a frame of one object runs the backbone on 2 maps (template and search) or 1 '
             f'(template kept) and the neck + head on 1 pair. The fused backbone of one map is not built: torch 2.13\'s '
             f'fusion corrupted the heap there. Then the PFN layer (folded Linear and LeakyReLU) on N rows: `addmm` and '
             f'the activation against the fused graph of pcdet_sot/inference/pfn_product.py over blocks of '
@@ -111,8 +112,8 @@ def main(argv=None):
     text = (section(body, ['>N', '>backbone unfused ms', '>backbone fused ms', '>backbone fused / unfused',
                            '>neck + head unfused ms', '>neck + head fused ms', '>neck + head fused / unfused'],
                     graphs, 'random maps', ', 1 thread')
-            + '\n' + f'The frame of one tracker (its neck + head of 1 pair unfused, the default) is timed once, in '
-                     f'`{FRAME_SECTION}`; fused, that pair\'s graph is the N = 1 row above.\n'
+            + '\n' + f'The frame of one tracker (its graphs in ONNX Runtime under `mixed`) is timed once, in '
+                     f'`{FRAME_SECTION}`; in TorchScript, fused, its pair\'s graph is the N = 1 row above.\n'
             + '\n' + section('The PFN product, the same run.', ['rows x in -> out', '>plain ms', '>fused ms',
                                                                  '>fused / plain'], pfn, 'random rows', ', 1 thread'))
     publish(SECTION, text, write=args.write)

@@ -147,15 +147,20 @@ def publish(heading, body, write=False, bench_file=BENCH_FILE):
         print(f'\nwritten to {bench_file}')
 
 
-def load_stamp():
+def other_runnable():
     """Other runnable processes (``procs_running`` of /proc/stat less this one, the median of 5
-    readings 0.2 s apart) when a part starts: what shared the cores (the load average lags)."""
+    readings 0.2 s apart): what shares the cores now (the load average lags by minutes)."""
     counts = []
     for _ in range(5):
         with open('/proc/stat') as f:
             counts.append(next(int(ln.split()[1]) for ln in f if ln.startswith('procs_running')) - 1)
         time.sleep(0.2)
-    return f'{int(np.median(counts))} other runnable processes when the part started'
+    return int(np.median(counts))
+
+
+def load_stamp(count=None):
+    """The sentence of :func:`other_runnable` when a part starts (``count``: one read already)."""
+    return f'{other_runnable() if count is None else count} other runnable processes when the part started'
 
 
 def section(intro, header, rows, data, note=''):

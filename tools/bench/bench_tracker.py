@@ -34,7 +34,6 @@ foreground, so every frame runs the network and the box stays). The ``## Tracker
 import argparse
 import copy
 import io
-import os
 import sys
 from collections import Counter
 from pathlib import Path
@@ -54,7 +53,7 @@ from pcdet_sot.tracking.builder import build_model, build_processor  # noqa: E40
 from pcdet_sot.tracking.online_tracker import OnlineTracker  # noqa: E402
 from pcdet_sot.utils.cpu_features import emulated  # noqa: E402
 
-from bench_report import add_write_flag, display_path, footer, publish  # noqa: E402
+from bench_report import add_write_flag, display_path, footer, load_stamp, other_runnable, publish  # noqa: E402
 from gemm_peak import gemm_dtype, gemm_throughput, percent_of_peak  # noqa: E402
 from tool_utils import KITTI_TRAINING, run_main  # noqa: E402
 from tracker_batch import batch_part, measure_batches  # noqa: E402
@@ -216,7 +215,7 @@ def block_tables(entries, gemm, threads, gflops, device):
 # ---------------------------------------------------------------------------------- measure
 def measure(args, device, variants):
     """Run the benchmark; returns the raw measurements (no formatting)."""
-    load_start = os.getloadavg()[0]
+    load_start = other_runnable()
     torch.manual_seed(0)
     configs, points_box_of = {}, {}
     for cfg_file in args.configs:
@@ -250,9 +249,8 @@ def measure(args, device, variants):
             e.release()
     batches = measure_batches(args, device, configs, {v: VARIANTS[v][1] for v in args.batch_variants}) \
         if args.objects else None
-    load_end = os.getloadavg()[0]
     parity = parity_table(configs, variants, points_box_of, args.parity_pairs) if args.parity_pairs else ''
-    return dict(gemm=gemm, blocks=blocks, profiles=profiles, parity=parity, load=(load_start, load_end),
+    return dict(gemm=gemm, blocks=blocks, profiles=profiles, parity=parity, load=load_start,
                 num_points=len(points_of[args.configs[0]]), batches=batches)
 
 
@@ -298,11 +296,9 @@ def left_out(args):
 def render(args, device, measured, tables):
     """The docs/benchmarks.md section: what was run, the tables, machine, environment, command."""
     a = args.configs[0]
-    load_start, load_end = measured['load']
     scan = f'`velodyne/{args.seq}/{args.frame:06d}.bin` of `{display_path(args.root)}` ({measured["num_points"]} points)'
-    load = (f'1-min load average {load_start:.1f} before the start and {load_end:.1f} at the end (this benchmark '
-            f'included), {os.cpu_count()} cores.')
-    if load_start > 0.5 * os.cpu_count():
+    load = f'{load_stamp(measured["load"])}.'
+    if measured['load'] > 0:
         load = (f'**The machine was loaded** (other jobs shared the cores): {load} Absolute numbers are noisy; '
                 f'compare variants within one table (they were measured interleaved).')
     parts = [f"""`tools/bench/bench_tracker.py`: `OnlineTracker.track` on the scan {scan}
