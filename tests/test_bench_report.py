@@ -212,11 +212,13 @@ def test_bench_tracker_writes_only_what_it_measured():
             entries.append(e)
     measured = dict(gemm={(dt, 1): 100.0 for dt in ('float32', 'bfloat16', 'int8')},
                     blocks={1: dict(entries=entries, gflops={(e.config, e.variant): 2.0 for e in entries})},
-                    profiles={}, parity='', load=(0.0, 0.0), num_points=123, batches=None)
+                    profiles={}, parity='', load=0, num_points=123, batches=None)
     device = torch.device('cpu')
     tables = tool.tabulate(args, device, list(args.variants), measured)
     body = tool.render(args, device, measured, tables)
     assert 'FPS ratio at most 1.20x' in body and 'a GFLOP ratio of 1.00x' in body
+    assert '0 other runnable processes when the part started' in body and 'was loaded' not in body
+    assert '**The machine was loaded**' in tool.render(args, device, dict(measured, load=1), tables)
     for unmeasured in ('tends to the GFLOP ratio', 'GPU', 'per-kernel latency', 'because'):
         assert unmeasured not in body
     assert f'torch {torch.__version__}' in body and 'Command: `' in body and 'Data: KITTI tracking' in body

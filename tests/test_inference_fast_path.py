@@ -83,22 +83,21 @@ def test_options_from_config():
 
 MODEL_CFGS = sorted(str(p.relative_to(ROOT_DIR)) for p in (ROOT_DIR / 'cfgs').glob('*_models/*.yaml')
                     if re.search(r'^(MODEL|_BASE_CONFIG_):', p.read_text(), re.M))   # not the section fragments
-SMALL_FAST_PATH = {'DENSE_ENGINE': 'mixed'}   # what the small configs change
+SHIPPED_FAST_PATH = {'DENSE_ENGINE': 'mixed'}   # what every shipped config sets apart from FastPathOptions' defaults
 
 
 @pytest.mark.parametrize('cfg_file', MODEL_CFGS)
 def test_every_fast_path_key_can_be_set_from_the_command_line(cfg_file):
     """--set only changes keys a config holds: the base config lists every TEST.FAST_PATH key, with
-    the option's default (the README tells users to --set DENSE_ENGINE, PRECISION, ...), and
-    the small configs change only SMALL_FAST_PATH."""
+    the option's default but SHIPPED_FAST_PATH, measured per family (the README tells users to
+    --set DENSE_ENGINE, PRECISION, ...)."""
     cfg = cfg_from_yaml_file(ROOT_DIR / cfg_file)
     held = cfg.TEST.FAST_PATH
     defaults = FastPathOptions()
     for field in fields(FastPathOptions):
         key = field.name.upper()
         assert key in held, f'{cfg_file}: TEST.FAST_PATH has no {key}'
-        default = SMALL_FAST_PATH.get(key, getattr(defaults, field.name)) if 'small' in cfg_file else \
-            getattr(defaults, field.name)
+        default = SHIPPED_FAST_PATH.get(key, getattr(defaults, field.name))
         assert (tuple(held[key]) if isinstance(default, tuple) else held[key]) == default, key
     cfg_from_list(['TEST.FAST_PATH.DENSE_ENGINE', 'onnxruntime', 'TEST.FAST_PATH.PRECISION', 'int8',
                    'TEST.FAST_PATH.BATCH_THREADS', '1'], cfg)
