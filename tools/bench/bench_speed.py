@@ -8,7 +8,7 @@ Each part writes its own section of docs/benchmarks.md (with ``--write``; printe
   tracking the Van of the real scan ``velodyne/0000/000000.bin`` (fed every frame, so the
   template changes every step as in mode ``first_and_previous``): the reference path
   (``TEST.FAST_PATH False``: the model's modules one by one, as in its ``forward``) against the
-  config's fast path (the small configs' ``DENSE_ENGINE: mixed``) and that with TorchScript graphs, interleaved in one process in blocks of frames per path (``--block``), median ms per
+  config's fast path (``DENSE_ENGINE: mixed``) and that with TorchScript graphs, interleaved in one process in blocks of frames per path (``--block``), median ms per
   frame end to end, and the largest box difference; then the same paths on the longest synthetic
   test tracklets of each config's class (``--frame_tracklets``), one tracklet per path in turn.
 * **batch**: ``track_batch`` over 1, 2, 8, 32 and 128 objects of the real scan (its labelled
@@ -152,9 +152,9 @@ def frame_part(args):
             f'tracked whole by each path in turn (random order per tracklet), every frame after the first timed. '
             f'Median ms per frame end to end (crop, pillarize, network, decode). *Reference*: '
             f'`TEST.FAST_PATH False` (the model\'s modules one by one, as in its `forward`); *today*: the config\'s `TEST.FAST_PATH` '
-            f'(the small configs\' `DENSE_ENGINE: mixed`: at batch 1 the backbone and neck + head graphs run by '
-            f'ONNX Runtime); *TorchScript graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE torchscript` (those '
-            f'graphs traced and frozen, the default of the paper-size configs). Goal: 5 ms (200 FPS). '
+            f'(`DENSE_ENGINE: mixed`, as in every shipped config: at batch 1 the backbone and neck + head graphs '
+            f'run by ONNX Runtime); *TorchScript graphs*: today with `TEST.FAST_PATH.DENSE_ENGINE torchscript` '
+            f'(those graphs traced and frozen, the class default for configs without the key). Goal: 5 ms (200 FPS). '
             f'Box difference: the largest coordinate difference between that path\'s boxes and the reference\'s over '
             f'all frames, and how many frames differ by more than 1 cm, in closed loop (each path feeds its own box '
             f'back, so a rounding difference can grow, and where a foreground score is near the threshold, '

@@ -393,7 +393,8 @@ def parse_args(argv=None):
     args.configs = list(SMALL_CONFIGS if args.small else args.configs or DEFAULT_CONFIGS)
     args.left_out = {}
     if args.variants is None:
-        args.left_out = {v: emulated_here(v) for v in VARIANTS if args.device == 'cpu' and emulated_here(v)}
+        why = {v: emulated_here(v) for v in VARIANTS} if args.device == 'cpu' else {}
+        args.left_out = {v: reason for v, reason in why.items() if reason}
         args.variants = [v for v in VARIANTS if v not in args.left_out]
     if args.objects is None:
         args.objects = [1, 8, 32, 128] if args.small else []
